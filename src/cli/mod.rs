@@ -1,0 +1,87 @@
+//! Command-line interface: the only layer that prints. One file per subcommand, each with
+//! its `Args` (clap derive) and a `run` that returns `anyhow::Result<ExitCode>`.
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod bench;
+mod diff;
+mod gc;
+mod run;
+mod runs;
+mod show;
+mod simulate;
+mod solve_mpc;
+
+/// Exit code for bad user input (config, flags, files): nothing was computed or lost.
+pub const EXIT_USAGE: u8 = 2;
+
+#[derive(Debug, Parser)]
+#[command(name = "mpcbo", version, about = "Bayesian-optimised MPC weights for CAVs at an unsignalized intersection")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run a pipeline (pipelines/NAME.yaml) or an experiment (experiments/NAME.yaml).
+    Run(run::Args),
+    /// List recorded runs.
+    Runs(runs::Args),
+    /// Compare two runs, stage keys or artifacts.
+    Diff(diff::Args),
+    /// Print an artifact's manifest, schema and first rows.
+    Show(show::Args),
+    /// Remove artifacts that no recorded run references.
+    Gc(gc::Args),
+    /// Solve the game-theoretic MPC for states read from a JSONL file.
+    SolveMpc(solve_mpc::Args),
+    /// Run one closed-loop simulation, or a batch from a JSONL file.
+    Simulate(simulate::Args),
+    /// Benchmarks that are commands (e.g. `bench bo`).
+    Bench(bench::Args),
+}
+
+/// Parses the command line, runs the subcommand and maps errors to exit codes: errors print
+/// their whole chain; user-input errors exit with [`EXIT_USAGE`].
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(EXIT_USAGE) } else { ExitCode::SUCCESS };
+        }
+    };
+    let result = match cli.command {
+        Command::Run(a) => run::run(a),
+        Command::Runs(a) => runs::run(a),
+        Command::Diff(a) => diff::run(a),
+        Command::Show(a) => show::run(a),
+        Command::Gc(a) => gc::run(a),
+        Command::SolveMpc(a) => solve_mpc::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Bench(a) => bench::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(exit_code_of(&e))
+        }
+    }
+}
+
+/// A [`UserError`] anywhere in the chain means bad input (exit 2); anything else is 1.
+fn exit_code_of(e: &anyhow::Error) -> u8 {
+    if e.chain().any(|c| c.is::<UserError>()) {
+        EXIT_USAGE
+    } else {
+        1
+    }
+}
+
+/// Marks an error as the user's (bad file, key or value): exit code 2.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UserError(pub String);

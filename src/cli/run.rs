@@ -1,0 +1,9 @@
+//! `mpcbo run` (not implemented yet).
+use std::process::ExitCode;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("`run` is not implemented yet")
+}

@@ -1,0 +1,1 @@
+//! TODO: the simulated human (SPEC sec. 3)

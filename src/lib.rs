@@ -1,0 +1,23 @@
+//! mpcbo: reproduces "Optimal Weight Adaptation of MPC for CAVs in Mixed Traffic with
+//! Bayesian Optimization" at full scale, as a cached, resumable pipeline.
+//!
+//! Layers, with dependencies pointing one way (see STYLE.md):
+//! pure numerics (`model`, `mpc`, `hdv`, `estimate`, `sim`, `gp`, `bo`, `stats`; no IO)
+//! <- generic pipeline engine (`pipeline`; knows nothing of vehicles)
+//! <- stage kinds (`stages`) and read-only analysis (`analysis`, `plot`) <- `cli`.
+#![forbid(unsafe_code)]
+#![warn(missing_debug_implementations)]
+
+pub mod model;
+pub mod mpc;
+pub mod hdv;
+pub mod estimate;
+pub mod sim;
+pub mod gp;
+pub mod bo;
+pub mod stats;
+pub mod pipeline;
+pub mod stages;
+pub mod analysis;
+pub mod plot;
+pub mod cli;

@@ -1,0 +1,75 @@
+//! Interface types of the MPC shared with the simulator and the CLI.
+use serde::{Deserialize, Serialize};
+
+/// Number of decision variables: H accelerations per vehicle, u1_0..u1_{H-1} then u2_0..u2_{H-1}.
+pub const NU: usize = 20;
+
+/// Measured state the MPC plans from: distances to the conflict point (d = p - c, negative
+/// before it) and speeds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MpcState {
+    pub d1: f64,
+    pub v1: f64,
+    pub d2: f64,
+    pub v2: f64,
+}
+
+/// Objective weights: CAV (a_u, a_v) = omega_1, HDV as believed (h_u, h_v) = omega_2, shared s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MpcWeights {
+    pub a_u: f64,
+    pub a_v: f64,
+    pub h_u: f64,
+    pub h_v: f64,
+    pub s: f64,
+}
+
+/// How a solve ended. Non-convergence is a status, not an error: every solve returns a
+/// finite action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MpcStatus {
+    /// Converged on the hard problem.
+    Solved,
+    /// The hard problem looked infeasible; the elastic (L1-penalised slack) problem was solved.
+    Elastic,
+    /// Iteration limit reached; the best iterate is returned.
+    MaxIterations,
+    /// Numerical trouble; a safe fallback action is returned.
+    NumericalError,
+}
+
+impl MpcStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MpcStatus::Solved => "solved",
+            MpcStatus::Elastic => "elastic",
+            MpcStatus::MaxIterations => "max_iterations",
+            MpcStatus::NumericalError => "numerical_error",
+        }
+    }
+}
+
+/// Which solver backs the MPC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverKind {
+    /// Dense primal-dual interior point on nalgebra (default).
+    #[default]
+    Dense,
+    /// SQP with Clarabel QP subproblems (cross-check and fallback).
+    ClarabelSqp,
+}
+
+/// Result of one MPC solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MpcSolution {
+    /// u1_0..u1_9 then u2_0..u2_9.
+    pub u: [f64; NU],
+    /// Objective J of SPEC sec. 2 at `u` (without elastic penalty).
+    pub objective: f64,
+    pub status: MpcStatus,
+    /// Largest violation of the hard constraints at `u` (0 when feasible).
+    pub max_violation: f64,
+    pub iterations: u32,
+}
