@@ -1,1 +1,372 @@
-//! TODO: plot
+//! Figures as PNG (paper Fig. 2 heat maps, Fig. 3 histogram, trajectories as in the paper's
+//! video). Each function takes plain data, so figures can be redrawn from any artifact; the
+//! font is embedded (DejaVu Sans), so no system font is needed.
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::prelude::*;
+use plotters::style::colors::colormaps::ViridisRGB;
+
+use crate::stats::Histogram;
+
+/// Why a figure could not be drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("cannot draw {path}: {message}")]
+    Draw { path: String, message: String },
+    #[error("figure data is invalid: {0}")]
+    Data(String),
+}
+
+const FONT: &str = "sans-serif";
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The embedded font is valid TTF, so registration cannot fail in practice.
+        let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
+    });
+}
+
+fn draw_err(path: &Path) -> impl Fn(String) -> PlotError + '_ {
+    move |message| PlotError::Draw {
+        path: path.display().to_string(),
+        message,
+    }
+}
+
+macro_rules! tryd {
+    ($e:expr, $path:expr) => {
+        $e.map_err(|e| draw_err($path)(e.to_string()))?
+    };
+}
+
+/// A value on a regular grid, row-major over (x, y): `values[iy * nx + ix]`.
+#[derive(Debug, Clone)]
+pub struct GridField {
+    pub x: (f64, f64),
+    pub y: (f64, f64),
+    pub nx: usize,
+    pub ny: usize,
+    pub values: Vec<f64>,
+}
+
+/// Heat map of a field with marked points (Fig. 2: the GP map with the BO grid cells).
+pub fn heat_map(
+    path: &Path,
+    title: &str,
+    (x_label, y_label): (&str, &str),
+    field: &GridField,
+    points: &[(f64, f64)],
+) -> Result<(), PlotError> {
+    if field.nx < 2 || field.ny < 2 || field.values.len() != field.nx * field.ny {
+        return Err(PlotError::Data(format!(
+            "heat map needs an nx x ny grid with nx, ny >= 2, got {} values for {}x{}",
+            field.values.len(),
+            field.nx,
+            field.ny
+        )));
+    }
+    register_font();
+    let (lo, hi) = field
+        .values
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    let root = BitMapBackend::new(path, (760, 640)).into_drawing_area();
+    tryd!(root.fill(&WHITE), path);
+    let (main, bar) = root.split_horizontally(640);
+    let mut chart = tryd!(
+        ChartBuilder::on(&main)
+            .caption(title, (FONT, 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(52)
+            .build_cartesian_2d(field.x.0..field.x.1, field.y.0..field.y.1),
+        path
+    );
+    tryd!(
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .label_style((FONT, 15))
+            .draw(),
+        path
+    );
+    let dx = (field.x.1 - field.x.0) / (field.nx - 1) as f64;
+    let dy = (field.y.1 - field.y.0) / (field.ny - 1) as f64;
+    let cells = (0..field.ny).flat_map(|iy| (0..field.nx).map(move |ix| (ix, iy)));
+    tryd!(
+        chart.draw_series(cells.map(|(ix, iy)| {
+            let v = field.values[iy * field.nx + ix];
+            let (cx, cy) = (field.x.0 + ix as f64 * dx, field.y.0 + iy as f64 * dy);
+            let color = if v.is_finite() {
+                ViridisRGB::get_color((v - lo) / span)
+            } else {
+                WHITE
+            };
+            Rectangle::new(
+                [
+                    (cx - dx / 2.0, cy - dy / 2.0),
+                    (cx + dx / 2.0, cy + dy / 2.0),
+                ],
+                color.filled(),
+            )
+        })),
+        path
+    );
+    tryd!(
+        chart.draw_series(
+            points
+                .iter()
+                .map(|&p| Circle::new(p, 4, WHITE.stroke_width(2)))
+        ),
+        path
+    );
+    // Colour bar with its scale.
+    let mut cb = tryd!(
+        ChartBuilder::on(&bar)
+            .margin_top(46)
+            .margin_bottom(56)
+            .margin_right(60)
+            .y_label_area_size(0)
+            .right_y_label_area_size(50)
+            .build_cartesian_2d(0.0..1.0, lo..lo + span),
+        path
+    );
+    tryd!(
+        cb.configure_mesh()
+            .disable_mesh()
+            .disable_x_axis()
+            .label_style((FONT, 13))
+            .draw(),
+        path
+    );
+    let steps = 100;
+    tryd!(
+        cb.draw_series((0..steps).map(|i| {
+            let a = lo + span * i as f64 / steps as f64;
+            let b = lo + span * (i + 1) as f64 / steps as f64;
+            Rectangle::new(
+                [(0.0, a), (1.0, b)],
+                ViridisRGB::get_color(i as f64 / steps as f64).filled(),
+            )
+        })),
+        path
+    );
+    tryd!(root.present(), path);
+    Ok(())
+}
+
+/// Bar chart of a histogram (Fig. 3: improvement of BayOpt over SVO per run, in %).
+pub fn histogram(path: &Path, title: &str, x_label: &str, h: &Histogram) -> Result<(), PlotError> {
+    register_font();
+    let top = h.counts.iter().copied().max().unwrap_or(0).max(1) as f64 * 1.08;
+    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
+    tryd!(root.fill(&WHITE), path);
+    let mut chart = tryd!(
+        ChartBuilder::on(&root)
+            .caption(title, (FONT, 22))
+            .margin(14)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(h.lo..h.hi, 0.0..top),
+        path
+    );
+    tryd!(
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_desc(x_label)
+            .y_desc("runs")
+            .label_style((FONT, 15))
+            .draw(),
+        path
+    );
+    tryd!(
+        chart.draw_series(h.counts.iter().enumerate().map(|(i, &c)| {
+            Rectangle::new(
+                [(h.edge(i), 0.0), (h.edge(i + 1), c as f64)],
+                BLUE.mix(0.6).filled(),
+            )
+        })),
+        path
+    );
+    tryd!(root.present(), path);
+    Ok(())
+}
+
+/// A named line of a panel: label, values, colour.
+type Line<'a> = (&'a str, &'a [f64], RGBColor);
+
+/// One closed-loop trajectory to draw.
+#[derive(Debug, Clone, Default)]
+pub struct TrajectoryLines {
+    pub label: String,
+    pub t: Vec<f64>,
+    /// Positions from the entry of each path (m) and speeds (m/s).
+    pub p1: Vec<f64>,
+    pub v1: Vec<f64>,
+    pub p2: Vec<f64>,
+    pub v2: Vec<f64>,
+    /// Separation D (m).
+    pub separation: Vec<f64>,
+}
+
+/// Speeds, positions and separation over time, one column of panels per trajectory, with the
+/// safety radius `r` marked on the separation panel.
+pub fn trajectories(path: &Path, runs: &[TrajectoryLines], r: f64) -> Result<(), PlotError> {
+    if runs.is_empty() || runs.iter().any(|t| t.t.len() < 2) {
+        return Err(PlotError::Data(
+            "each trajectory needs at least two time points".into(),
+        ));
+    }
+    register_font();
+    let root = BitMapBackend::new(path, (520 * runs.len() as u32, 900)).into_drawing_area();
+    tryd!(root.fill(&WHITE), path);
+    for (col, run) in root.split_evenly((1, runs.len())).iter().zip(runs) {
+        let panels = col.split_evenly((3, 1));
+        let t_end = *run.t.last().unwrap_or(&1.0);
+        let series: [(&str, Vec<Line>); 3] = [
+            (
+                "speed (m/s)",
+                vec![("CAV", &run.v1[..], BLUE), ("HDV", &run.v2[..], RED)],
+            ),
+            (
+                "position (m)",
+                vec![("CAV", &run.p1[..], BLUE), ("HDV", &run.p2[..], RED)],
+            ),
+            ("separation (m)", vec![("D", &run.separation[..], BLACK)]),
+        ];
+        for (k, (panel, (y_label, lines))) in panels.iter().zip(series).enumerate() {
+            let (lo, hi) = lines
+                .iter()
+                .flat_map(|l| l.1.iter())
+                .filter(|v| v.is_finite())
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                    (a.min(v), b.max(v))
+                });
+            let (lo, hi) = if k == 2 {
+                (0.0, hi.max(r * 1.2))
+            } else {
+                (lo.min(0.0), hi + 1.0)
+            };
+            let caption = if k == 0 { run.label.as_str() } else { "" };
+            let mut chart = tryd!(
+                ChartBuilder::on(panel)
+                    .caption(caption, (FONT, 20))
+                    .margin(10)
+                    .x_label_area_size(34)
+                    .y_label_area_size(50)
+                    .build_cartesian_2d(0.0..t_end, lo..hi),
+                path
+            );
+            tryd!(
+                chart
+                    .configure_mesh()
+                    .x_desc(if k == 2 { "time (s)" } else { "" })
+                    .y_desc(y_label)
+                    .label_style((FONT, 13))
+                    .draw(),
+                path
+            );
+            for (name, ys, color) in lines {
+                let pts = run.t.iter().copied().zip(ys.iter().copied());
+                tryd!(
+                    chart
+                        .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                        .map(|s| s.label(name).legend(move |(x, y)| {
+                            PathElement::new([(x, y), (x + 16, y)], color.stroke_width(2))
+                        })),
+                    path
+                );
+            }
+            if k == 2 {
+                tryd!(
+                    chart.draw_series(LineSeries::new([(0.0, r), (t_end, r)], RED.mix(0.5))),
+                    path
+                );
+            }
+            tryd!(
+                chart
+                    .configure_series_labels()
+                    .label_font((FONT, 13))
+                    .background_style(WHITE.mix(0.8))
+                    .border_style(BLACK)
+                    .draw(),
+                path
+            );
+        }
+    }
+    tryd!(root.present(), path);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Decodes a PNG and counts the distinct colours: a blank or text-less figure would have
+    /// very few.
+    fn distinct_colours(path: &Path) -> usize {
+        let img = image::open(path).expect("decodable PNG").to_rgb8();
+        let mut seen = std::collections::HashSet::new();
+        for p in img.pixels() {
+            seen.insert(p.0);
+        }
+        seen.len()
+    }
+
+    #[test]
+    fn figures_are_drawn_as_decodable_pngs() {
+        let dir = tempfile::tempdir().unwrap();
+        let field = GridField {
+            x: (-2.0, 2.0),
+            y: (-2.0, 2.0),
+            nx: 9,
+            ny: 9,
+            values: (0..81)
+                .map(|i| (i % 9) as f64 * 0.5 - (i / 9) as f64 * 0.1)
+                .collect(),
+        };
+        let hm = dir.path().join("map.png");
+        heat_map(
+            &hm,
+            "log10 a_u",
+            ("log10 h_u", "log10 h_v"),
+            &field,
+            &[(0.0, 0.0)],
+        )
+        .unwrap();
+        assert!(distinct_colours(&hm) > 30);
+
+        let h = Histogram::new(&[1.0, 2.0, 2.5, 30.0, -5.0], -20.0, 60.0, 16);
+        let hp = dir.path().join("hist.png");
+        histogram(&hp, "improvement", "%", &h).unwrap();
+        assert!(distinct_colours(&hp) > 5);
+
+        let t: Vec<f64> = (0..50).map(|k| k as f64 * 0.2).collect();
+        let run = TrajectoryLines {
+            label: "test".into(),
+            p1: t.iter().map(|t| 10.0 * t).collect(),
+            v1: vec![10.0; 50],
+            p2: t.iter().map(|t| 8.0 * t).collect(),
+            v2: vec![8.0; 50],
+            separation: t.iter().map(|t| (50.0 - 10.0 * t).abs() + 5.0).collect(),
+            t,
+        };
+        let tp = dir.path().join("traj.png");
+        trajectories(&tp, &[run.clone(), run], 10.0).unwrap();
+        assert!(distinct_colours(&tp) > 5);
+        let bad = GridField {
+            values: vec![0.0; 3],
+            ..field
+        };
+        assert!(heat_map(&hm, "", ("", ""), &bad, &[]).is_err());
+    }
+}
