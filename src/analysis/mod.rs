@@ -1,1 +1,4 @@
-//! TODO: analysis
+//! Read-only analysis of stored artifacts: diffs of runs, artifacts and tables; text
+//! rendering of tables. Nothing here writes to the store.
+pub mod diff;
+pub mod format;

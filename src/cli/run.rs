@@ -1,9 +1,415 @@
-//! `mpcbo run` (not implemented yet).
+//! `mpcbo run FILE`: plans a pipeline or experiment, runs its stages in dependency order
+//! (units in parallel), records each run under `<store>/runs/`, prints progress and results.
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde_json::Value;
+
+use super::UserError;
+use crate::pipeline::executor::{
+    self, ExecOptions, Observer, PlanStatus, StageOutcome, StageStatus,
+};
+use crate::pipeline::plan::{self, explain, Plan};
+use crate::pipeline::runs::{self, last_material, RunRecord, RunStatus, StageRun, RUN_SCHEMA};
+use crate::pipeline::spec::{self, resolve_target_path};
+use crate::pipeline::store::{Store, TOOL_VERSION};
+use crate::pipeline::time::now_rfc3339;
 
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Pipeline or experiment YAML (or NAME for pipelines/NAME.yaml or experiments/NAME.yaml).
+    pub target: String,
+    /// Override a value: PATH=VALUE, e.g. stages.bo.params.n_init=5 (VALUE is YAML). Repeatable.
+    #[arg(long = "set", value_name = "PATH=VALUE")]
+    pub set: Vec<String>,
+    /// Artifact store directory.
+    #[arg(long, default_value = "artifacts")]
+    pub store: PathBuf,
+    /// Worker threads for units (default: all cores).
+    #[arg(long, short = 'j')]
+    pub jobs: Option<usize>,
+    /// Print the plan (cached / partial / to run, and why) and exit.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Run only this stage and the stages it depends on.
+    #[arg(long, value_name = "STAGE")]
+    pub until: Option<String>,
+    /// Recompute this stage from scratch even if cached. Repeatable.
+    #[arg(long, value_name = "STAGE")]
+    pub force: Vec<String>,
+    /// Keep computing a stage's other units after one fails.
+    #[arg(long)]
+    pub keep_going: bool,
+    /// No progress bars and no per-stage lines (errors and warnings still go to stderr).
+    #[arg(long, short = 'q')]
+    pub quiet: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`run` is not implemented yet")
+/// One sweep point's plan (or the aggregates).
+struct Part {
+    label: String,
+    labels: BTreeMap<String, Value>,
+    plan: Plan,
+    seed: u64,
+    config: Value,
+}
+
+fn user(e: impl std::fmt::Display) -> anyhow::Error {
+    UserError(e.to_string()).into()
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    // Phase 1: everything the user typed, validated without touching the store.
+    if args.jobs == Some(0) {
+        return Err(user("--jobs: must be at least 1"));
+    }
+    let registry = crate::stages::registry();
+    let path = resolve_target_path(&args.target);
+    let target = spec::load_target(&path, &args.set).map_err(user)?;
+    let mut parts = Vec::new();
+    let mut point_plans = Vec::new();
+    let n_points = target.points.len();
+    for (i, p) in target.points.iter().enumerate() {
+        let plan = plan::plan_pipeline(&p.pipeline, &registry).map_err(user)?;
+        let label = if n_points == 1 {
+            String::new()
+        } else {
+            let l: Vec<String> = p.labels.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            format!("[p{i} {}] ", l.join(" "))
+        };
+        point_plans.push((p.labels.clone(), plan.clone()));
+        parts.push(Part {
+            label,
+            labels: p.labels.clone(),
+            plan,
+            seed: p.pipeline.seed,
+            config: p.pipeline.doc.clone(),
+        });
+    }
+    let agg = plan::plan_aggregates(
+        &target.aggregates,
+        &point_plans,
+        target.base_seed,
+        &registry,
+    )
+    .map_err(user)?;
+    let all_names: Vec<String> = parts[0]
+        .plan
+        .stages
+        .iter()
+        .chain(&agg.stages)
+        .map(|s| s.name.clone())
+        .collect();
+    let mut agg_part = (!agg.stages.is_empty()).then(|| Part {
+        label: "[aggregate] ".into(),
+        labels: BTreeMap::from([("aggregate".to_string(), Value::Bool(true))]),
+        plan: agg,
+        seed: target.base_seed,
+        config: serde_json::json!({"aggregate": target.aggregates.iter().map(|a| (a.name.clone(), serde_json::json!({"kind": a.kind, "params": a.params, "inputs": a.inputs}))).collect::<BTreeMap<_, _>>()}),
+    });
+    if let Some(u) = &args.until {
+        if parts[0].plan.get(u).is_some() {
+            for p in &mut parts {
+                p.plan = p.plan.until(u).expect("stage exists in every point");
+            }
+            agg_part = None;
+        } else if let Some(a) = agg_part.as_mut().filter(|a| a.plan.get(u).is_some()) {
+            a.plan.stages.retain(|s| &s.name == u);
+        } else {
+            return Err(user(format!(
+                "--until {u}: no such stage (stages: {})",
+                all_names.join(", ")
+            )));
+        }
+    }
+    for f in &args.force {
+        if !all_names.contains(f) {
+            return Err(user(format!(
+                "--force {f}: no such stage (stages: {})",
+                all_names.join(", ")
+            )));
+        }
+    }
+    let store = Store::new(&args.store);
+    let (prev_runs, _) = runs::read_runs(&store);
+    if args.dry_run {
+        print_plan(&store, &parts, agg_part.as_ref(), &prev_runs, &args.force);
+        return Ok(ExitCode::SUCCESS);
+    }
+
+    // Phase 2: run.
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let opts = ExecOptions {
+        jobs,
+        keep_going: args.keep_going,
+    };
+    let bars = Arc::new(Bars::new(args.quiet));
+    let obs: Arc<dyn Observer> = bars.clone();
+    let group = runs::new_run_id();
+    let n_parts = parts.len() + usize::from(agg_part.is_some());
+    let mut failed = false;
+    let mut all = parts;
+    all.extend(agg_part);
+    for (i, part) in all.iter().enumerate() {
+        let run_id = if n_parts == 1 {
+            group.clone()
+        } else if part.labels.contains_key("aggregate") {
+            format!("{group}-agg")
+        } else {
+            format!("{group}-p{i}")
+        };
+        let mut rec = RunRecord {
+            schema: RUN_SCHEMA,
+            run_id: run_id.clone(),
+            group: group.clone(),
+            started: now_rfc3339(),
+            finished: None,
+            status: RunStatus::Running,
+            pipeline: target.pipeline_file.display().to_string(),
+            experiment: target
+                .experiment_file
+                .as_ref()
+                .map(|p| p.display().to_string()),
+            overrides: target.overrides.clone(),
+            sweep_point: part.labels.clone(),
+            seed: part.seed,
+            config: part.config.clone(),
+            duration_s: 0.0,
+            stages: part
+                .plan
+                .stages
+                .iter()
+                .map(|s| StageRun {
+                    name: s.name.clone(),
+                    kind: s.material.kind.clone(),
+                    key: s.key.clone(),
+                    material: s.material.clone(),
+                    status: "pending".into(),
+                    duration_s: 0.0,
+                    units_total: 0,
+                    units_computed: 0,
+                    metrics: Default::default(),
+                })
+                .collect(),
+            error: None,
+            tool_version: TOOL_VERSION.into(),
+            pid: std::process::id(),
+        };
+        if failed {
+            // An earlier point failed: aggregates cannot run.
+            break;
+        }
+        runs::write_run(&store, &rec).context("recording the run")?;
+        let t0 = Instant::now();
+        for (j, ps) in part.plan.stages.iter().enumerate() {
+            if failed {
+                rec.stages[j].status = "skipped".into();
+                continue;
+            }
+            bars.set_prefix(&format!("{}{}", part.label, ps.name));
+            let out = executor::run_stage(&store, ps, args.force.contains(&ps.name), &opts, &obs);
+            let sr = &mut rec.stages[j];
+            sr.status = out.status.as_str().into();
+            sr.duration_s = out.duration_s;
+            sr.units_total = out.units_total as u64;
+            sr.units_computed = out.units_computed as u64;
+            sr.metrics = out.metrics.clone();
+            if !args.quiet {
+                println!("{}", stage_line(&part.label, ps, &out));
+            }
+            if out.status == StageStatus::Failed {
+                failed = true;
+                rec.error = out.error.clone();
+                eprintln!(
+                    "error: {}{}: {}",
+                    part.label,
+                    ps.name,
+                    out.error.as_deref().unwrap_or("failed")
+                );
+            }
+        }
+        rec.duration_s = t0.elapsed().as_secs_f64();
+        rec.finished = Some(now_rfc3339());
+        rec.status = if failed {
+            RunStatus::Failed
+        } else {
+            RunStatus::Ok
+        };
+        let file = runs::write_run(&store, &rec).context("recording the run")?;
+        if !args.quiet {
+            let count = |s: &str| rec.stages.iter().filter(|x| x.status == s).count();
+            println!(
+                "{}run {run_id} {}: {} computed, {} cached, {} failed, {} skipped in {:.2} s; record {}",
+                part.label,
+                rec.status.as_str(),
+                count("computed"),
+                count("cached"),
+                count("failed"),
+                count("skipped"),
+                rec.duration_s,
+                file.display()
+            );
+        }
+    }
+    Ok(if failed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn stage_line(label: &str, ps: &plan::PlannedStage, out: &StageOutcome) -> String {
+    let mut s = format!(
+        "{label}{} ({} {}): ",
+        ps.name,
+        ps.material.kind,
+        ps.key.short()
+    );
+    match out.status {
+        StageStatus::Cached => s.push_str("cached"),
+        StageStatus::Computed => s.push_str(&format!(
+            "computed {} of {} units ({} reused) in {:.2} s",
+            out.units_computed, out.units_total, out.units_reused, out.duration_s
+        )),
+        StageStatus::Failed => s.push_str(&format!(
+            "FAILED after computing {} of {} units",
+            out.units_computed, out.units_total
+        )),
+    }
+    if !out.repaired.is_empty() {
+        s.push_str(&format!(" (repaired: {})", out.repaired.join("; ")));
+    }
+    for (k, v) in &out.metrics {
+        s.push_str(&format!("\n{label}    {k} = {v}"));
+    }
+    s
+}
+
+fn print_plan(
+    store: &Store,
+    parts: &[Part],
+    agg: Option<&Part>,
+    prev: &[RunRecord],
+    force: &[String],
+) {
+    println!("plan (store {}):", store.root().display());
+    for part in parts.iter().chain(agg) {
+        for ps in &part.plan.stages {
+            let st = executor::plan_status(store, ps);
+            let why = || {
+                let r = explain(last_material(prev, &ps.name), &ps.material);
+                if r.is_empty() {
+                    "not in the store (same config as the last run of this stage)".to_string()
+                } else {
+                    r.join("; ")
+                }
+            };
+            let status = if force.contains(&ps.name) {
+                "to run: forced".to_string()
+            } else {
+                match st {
+                    PlanStatus::Cached => "cached".into(),
+                    PlanStatus::Partial { done, total } => format!(
+                        "partial ({done} of {} units): {}",
+                        total.map_or("?".into(), |t| t.to_string()),
+                        why()
+                    ),
+                    PlanStatus::ToRun => format!("to run: {}", why()),
+                    PlanStatus::Corrupt(r) => format!("corrupt, will recompute: {r}"),
+                }
+            };
+            println!(
+                "  {}{} ({} {}): {status}",
+                part.label,
+                ps.name,
+                ps.material.kind,
+                ps.key.short()
+            );
+        }
+    }
+}
+
+/// Progress bars on stderr (hidden when stderr is not a terminal or with --quiet).
+struct Bars {
+    quiet: bool,
+    prefix: Mutex<String>,
+    bar: Mutex<Option<ProgressBar>>,
+    ticks: AtomicU64,
+}
+
+impl Bars {
+    fn new(quiet: bool) -> Self {
+        Bars {
+            quiet,
+            prefix: Mutex::new(String::new()),
+            bar: Mutex::new(None),
+            ticks: AtomicU64::new(0),
+        }
+    }
+    fn set_prefix(&self, p: &str) {
+        *self.prefix.lock().expect("prefix") = p.to_string();
+    }
+    fn bar(&self) -> Option<ProgressBar> {
+        self.bar.lock().expect("bar").clone()
+    }
+}
+
+impl Observer for Bars {
+    fn stage_start(&self, _stage: &str, total: usize, done: usize) {
+        if self.quiet || !std::io::stderr().is_terminal() {
+            return;
+        }
+        let pb = ProgressBar::with_draw_target(Some(total as u64), ProgressDrawTarget::stderr());
+        pb.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} units {msg} ETA {eta}")
+                .expect("template")
+                .progress_chars("=> "),
+        );
+        pb.set_prefix(self.prefix.lock().expect("prefix").clone());
+        pb.set_position(done as u64);
+        pb.reset_eta();
+        self.ticks.store(0, Ordering::Relaxed);
+        *self.bar.lock().expect("bar") = Some(pb);
+    }
+    fn unit_done(&self, _stage: &str, _unit: usize) {
+        if let Some(b) = self.bar() {
+            b.inc(1);
+        }
+    }
+    fn tick(&self, _stage: &str, n: u64) {
+        let t = self.ticks.fetch_add(n, Ordering::Relaxed) + n;
+        if let Some(b) = self.bar() {
+            if t % 64 < n {
+                b.set_message(format!("({t} steps)"));
+            }
+        }
+    }
+    fn waiting(&self, _stage: &str, n: usize) {
+        if let Some(b) = self.bar() {
+            b.set_message(format!(
+                "(waiting for {n} units another process is computing)"
+            ));
+        }
+    }
+    fn warn(&self, stage: &str, message: &str) {
+        let line = format!("warning: {stage}: {message}");
+        match self.bar() {
+            Some(b) => b.println(line),
+            None => eprintln!("{line}"),
+        }
+    }
+    fn stage_end(&self, _stage: &str, _outcome: &StageOutcome) {
+        if let Some(b) = self.bar.lock().expect("bar").take() {
+            b.finish_and_clear();
+        }
+    }
 }

@@ -1,1 +1,32 @@
-//! TODO: pipeline
+//! The generic pipeline engine: YAML pipelines of typed stages, content-addressed Parquet
+//! artifacts, work units with exact resume, run records. It knows nothing of vehicles: it runs
+//! [`Stage`] implementations registered in a [`Registry`].
+//!
+//! - [`spec`]: pipelines and experiments in YAML (overrides, sweeps, aggregate stages);
+//! - [`plan`]: the pure planner (validation, keys, dependency order, change reasons);
+//! - [`hash`]: canonical JSON, keys, per-unit seeds;
+//! - [`stage`]: the [`Stage`] trait, its context and the registry;
+//! - [`table`]: named Arrow tables and builders;
+//! - [`store`]: the on-disk store (atomic writes, checksums, manifests, units);
+//! - [`claim`]: unit claims between processes;
+//! - [`executor`]: parallel execution, resume, finalisation, the `work` primitive;
+//! - [`runs`]: run records;
+//! - [`toy`]: toy stage kinds for tests.
+pub mod claim;
+pub mod executor;
+pub mod hash;
+pub mod plan;
+pub mod runs;
+pub mod spec;
+pub mod stage;
+pub mod store;
+pub mod table;
+pub mod time;
+pub mod toy;
+
+pub use hash::{unit_rng, unit_seed, Key};
+pub use stage::{
+    check_finite_range, check_range, InputArtifact, Metrics, ParamError, Registry, Stage, StageCtx,
+    StageError,
+};
+pub use table::{TableBuilder, TableSpec, Tables};

@@ -1,0 +1,681 @@
+//! Executes planned stages: work units in parallel (rayon), each persisted as soon as it is
+//! done, then merged in unit order. Interrupted stages resume with only the missing units.
+//!
+//! [`compute_units`] ("compute units A..B of a planned stage into the store") is the primitive
+//! that a Slurm array task calls through [`work`]; [`run_stage`] adds the cache check, waits for
+//! units other processes hold, and finalises.
+use std::collections::BTreeMap;
+use std::ops::Range;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use rayon::prelude::*;
+
+use super::claim::{Claim, Claims};
+use super::hash::{canonical_json, unit_rng, Key, KEY_SCHEMA};
+use super::plan::PlannedStage;
+use super::stage::{InputArtifact, Metrics, Registry, StageCtx};
+use super::store::{
+    self, claim_path, inspect_entry, unit_dir, unit_state, EntryState, Manifest, StageRecord,
+    Store, StoreError, UnitState, STORE_SCHEMA, TOOL_VERSION,
+};
+use super::time::now_rfc3339;
+
+/// Execution settings.
+#[derive(Clone, Debug)]
+pub struct ExecOptions {
+    /// Worker threads for units (>= 1).
+    pub jobs: usize,
+    /// Keep computing the other units after one fails (default: stop starting new ones).
+    pub keep_going: bool,
+}
+
+impl Default for ExecOptions {
+    fn default() -> Self {
+        ExecOptions {
+            jobs: 1,
+            keep_going: false,
+        }
+    }
+}
+
+/// Receives progress events (the CLI draws bars from them; the engine never prints).
+pub trait Observer: Send + Sync {
+    /// A stage starts computing: `done` of `total` units are already stored.
+    fn stage_start(&self, _stage: &str, _total: usize, _done: usize) {}
+    /// A unit finished (computed here).
+    fn unit_done(&self, _stage: &str, _unit: usize) {}
+    /// Sub-unit progress reported by the stage through [`StageCtx::tick`].
+    fn tick(&self, _stage: &str, _n: u64) {}
+    /// Waiting for `n` units that another process is computing.
+    fn waiting(&self, _stage: &str, _n: usize) {}
+    /// Something was found wrong and repaired (corrupt entry or unit).
+    fn warn(&self, _stage: &str, _message: &str) {}
+    /// The stage ended.
+    fn stage_end(&self, _stage: &str, _outcome: &StageOutcome) {}
+}
+
+/// An observer that ignores everything.
+#[derive(Debug, Default)]
+pub struct Silent;
+impl Observer for Silent {}
+
+/// How a stage ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StageStatus {
+    /// Found complete in the store.
+    Cached,
+    /// Computed (wholly or in part) and finalised now.
+    Computed,
+    /// A unit or the finalisation failed; finished units are kept.
+    Failed,
+}
+
+impl StageStatus {
+    /// Lowercase name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StageStatus::Cached => "cached",
+            StageStatus::Computed => "computed",
+            StageStatus::Failed => "failed",
+        }
+    }
+}
+
+/// The result of [`run_stage`].
+#[derive(Clone, Debug)]
+pub struct StageOutcome {
+    /// How it ended.
+    pub status: StageStatus,
+    /// Total units (0 if unknown).
+    pub units_total: usize,
+    /// Units computed by this process.
+    pub units_computed: usize,
+    /// Units found stored (by an earlier run or another process).
+    pub units_reused: usize,
+    /// Wall time, seconds.
+    pub duration_s: f64,
+    /// Metrics (from the manifest).
+    pub metrics: Metrics,
+    /// The error, if failed.
+    pub error: Option<String>,
+    /// Problems found and repaired (corrupt files).
+    pub repaired: Vec<String>,
+}
+
+/// What [`compute_units`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct UnitsReport {
+    /// Units computed by this call.
+    pub computed: usize,
+    /// Units already stored.
+    pub reused: usize,
+    /// Units that failed: (unit, error).
+    pub failed: Vec<(usize, String)>,
+    /// Units not attempted because another failed first.
+    pub skipped: usize,
+    /// Corrupt units found (and removed for recomputation).
+    pub repaired: Vec<String>,
+}
+
+/// Engine errors.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecError {
+    /// Store failure.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The stage failed.
+    #[error("stage `{stage}`: {message}")]
+    Stage {
+        /// Stage name.
+        stage: String,
+        /// What failed.
+        message: String,
+    },
+    /// `work`: no planned stage with that key.
+    #[error(
+        "no planned stage with key {0} in the store (`mpcbo run` plans a stage when it starts it)"
+    )]
+    NotPlanned(String),
+}
+
+/// Status of a stage before running (for `--dry-run`).
+#[derive(Clone, Debug, PartialEq)]
+pub enum PlanStatus {
+    /// Complete in the store and verified.
+    Cached,
+    /// Some units stored.
+    Partial {
+        /// Units stored.
+        done: usize,
+        /// Total, if known.
+        total: Option<usize>,
+    },
+    /// Nothing stored.
+    ToRun,
+    /// Stored but failing its checks (will be recomputed).
+    Corrupt(String),
+}
+
+/// The store status of a planned stage (verifies checksums of complete entries).
+pub fn plan_status(store: &Store, ps: &PlannedStage) -> PlanStatus {
+    match inspect_entry(&store.entry_dir(&ps.name, &ps.key), true) {
+        EntryState::Missing => PlanStatus::ToRun,
+        EntryState::Partial { units_done: 0, .. } => PlanStatus::ToRun,
+        EntryState::Partial {
+            units_done,
+            num_units,
+        } => PlanStatus::Partial {
+            done: units_done,
+            total: num_units,
+        },
+        EntryState::Complete(_) => PlanStatus::Cached,
+        EntryState::Corrupt(r) => PlanStatus::Corrupt(r),
+    }
+}
+
+/// Provenance written into every Parquet file of an entry.
+fn provenance(ps: &PlannedStage) -> BTreeMap<String, String> {
+    let m = &ps.material;
+    BTreeMap::from([
+        ("mpcbo.schema".to_string(), STORE_SCHEMA.to_string()),
+        ("mpcbo.key".to_string(), ps.key.to_string()),
+        ("mpcbo.stage".to_string(), ps.name.clone()),
+        ("mpcbo.kind".to_string(), m.kind.clone()),
+        ("mpcbo.version".to_string(), m.version.to_string()),
+        ("mpcbo.params".to_string(), canonical_json(&m.params)),
+        (
+            "mpcbo.inputs".to_string(),
+            serde_json::to_string(&m.inputs).expect("json"),
+        ),
+        (
+            "mpcbo.seed".to_string(),
+            m.seed.map_or("null".into(), |s| s.to_string()),
+        ),
+        ("mpcbo.tool_version".to_string(), TOOL_VERSION.to_string()),
+    ])
+}
+
+fn stage_err(ps: &PlannedStage, m: impl std::fmt::Display) -> ExecError {
+    ExecError::Stage {
+        stage: ps.name.clone(),
+        message: m.to_string(),
+    }
+}
+
+/// Builds the context of a stage: its input artifacts must be complete in the store.
+pub fn build_ctx(
+    store: &Store,
+    ps: &PlannedStage,
+    obs: &Arc<dyn Observer>,
+) -> Result<StageCtx, ExecError> {
+    let mut inputs = BTreeMap::new();
+    for (role, locs) in &ps.inputs {
+        let mut arts = Vec::new();
+        for l in locs {
+            let dir = store.entry_dir(&l.stage, &l.key);
+            match inspect_entry(&dir, false) {
+                EntryState::Complete(m) => arts.push(InputArtifact::new(
+                    l.stage.clone(),
+                    dir,
+                    *m,
+                    l.sweep_point.clone(),
+                )),
+                _ => {
+                    return Err(stage_err(
+                        ps,
+                        format!(
+                            "input `{role}` (stage `{}`, key {}) is not complete in the store",
+                            l.stage,
+                            l.key.short()
+                        ),
+                    ))
+                }
+            }
+        }
+        inputs.insert(role.clone(), arts);
+    }
+    let (o, name) = (obs.clone(), ps.name.clone());
+    Ok(StageCtx {
+        name: ps.name.clone(),
+        key: ps.key.clone(),
+        run_seed: ps.run_seed,
+        inputs,
+        ticker: Arc::new(move |n| o.tick(&name, n)),
+    })
+}
+
+fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "panic".into())
+}
+
+/// Computes the units in `units` of a planned stage into its entry directory, in parallel,
+/// skipping units already stored and units another live process has claimed (those are
+/// returned as busy). Corrupt units are removed and recomputed.
+fn compute_pass(
+    dir: &Path,
+    ps: &PlannedStage,
+    ctx: &StageCtx,
+    units: &[usize],
+    pool: &rayon::ThreadPool,
+    claims: &Claims,
+    opts: &ExecOptions,
+    obs: &Arc<dyn Observer>,
+    report: &Mutex<UnitsReport>,
+) -> Vec<usize> {
+    let busy = Mutex::new(Vec::new());
+    let abort = AtomicBool::new(false);
+    let specs = ps.stage.tables();
+    let kv = provenance(ps);
+    pool.install(|| {
+        units.par_iter().with_max_len(1).for_each(|&u| {
+            if abort.load(Ordering::Relaxed) {
+                report.lock().expect("report").skipped += 1;
+                return;
+            }
+            match unit_state(dir, u) {
+                UnitState::Done(_) => {
+                    report.lock().expect("report").reused += 1;
+                    return;
+                }
+                UnitState::Corrupt(r) => {
+                    obs.warn(&ps.name, &format!("{r}; recomputing it"));
+                    report.lock().expect("report").repaired.push(r);
+                    let _ = store::remove_tree(&unit_dir(dir, u));
+                }
+                UnitState::Missing => {}
+            }
+            let cp = claim_path(dir, u);
+            match claims.try_claim(&cp) {
+                Ok(Claim::Acquired) => {}
+                Ok(Claim::Busy) => {
+                    busy.lock().expect("busy").push(u);
+                    return;
+                }
+                Err(e) => {
+                    report
+                        .lock()
+                        .expect("report")
+                        .failed
+                        .push((u, format!("claim {}: {e}", cp.display())));
+                    return;
+                }
+            }
+            // Someone may have finished it between our check and our claim.
+            if let UnitState::Done(_) = unit_state(dir, u) {
+                claims.release(&cp);
+                report.lock().expect("report").reused += 1;
+                return;
+            }
+            let t0 = Instant::now();
+            let mut rng = unit_rng(ps.run_seed, &ps.key, u);
+            let res = catch_unwind(AssertUnwindSafe(|| ps.stage.run_unit(ctx, u, &mut rng)));
+            let res = match res {
+                Ok(Ok(t)) => store::write_unit(dir, u, &t, &specs, &kv, t0.elapsed().as_secs_f64())
+                    .map(|_| ())
+                    .map_err(|e| e.to_string()),
+                Ok(Err(e)) => Err(e.to_string()),
+                Err(p) => Err(format!("panicked: {}", panic_message(p))),
+            };
+            claims.release(&cp);
+            match res {
+                Ok(()) => {
+                    report.lock().expect("report").computed += 1;
+                    obs.unit_done(&ps.name, u);
+                }
+                Err(e) => {
+                    if !opts.keep_going {
+                        abort.store(true, Ordering::Relaxed);
+                    }
+                    report.lock().expect("report").failed.push((u, e));
+                }
+            }
+        })
+    });
+    let mut b = busy.into_inner().expect("busy");
+    b.sort_unstable();
+    b
+}
+
+/// Computes `units` (clipped to the stage's unit count) of a planned stage whose context is
+/// `ctx`; waits for units other live processes hold (taking them over if they die).
+pub fn compute_units(
+    store: &Store,
+    ps: &PlannedStage,
+    ctx: &StageCtx,
+    units: Range<usize>,
+    opts: &ExecOptions,
+    obs: &Arc<dyn Observer>,
+) -> Result<UnitsReport, ExecError> {
+    let dir = store.entry_dir(&ps.name, &ps.key);
+    std::fs::create_dir_all(dir.join("units")).map_err(|source| StoreError::Io {
+        path: dir.join("units"),
+        source,
+    })?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.jobs.max(1))
+        .build()
+        .map_err(|e| stage_err(ps, format!("thread pool: {e}")))?;
+    let claims = Claims::new();
+    let report = Mutex::new(UnitsReport::default());
+    let mut pending: Vec<usize> = units.collect();
+    loop {
+        pending = compute_pass(&dir, ps, ctx, &pending, &pool, &claims, opts, obs, &report);
+        let failed = !report.lock().expect("report").failed.is_empty();
+        if pending.is_empty() || (failed && !opts.keep_going) {
+            break;
+        }
+        obs.waiting(&ps.name, pending.len());
+        std::thread::sleep(Duration::from_millis(150));
+    }
+    Ok(report.into_inner().expect("report"))
+}
+
+/// Runs one planned stage: cached if complete (corrupt entries are repaired), else computes
+/// the missing units and finalises. `force` first deletes the entry.
+pub fn run_stage(
+    store: &Store,
+    ps: &PlannedStage,
+    force: bool,
+    opts: &ExecOptions,
+    obs: &Arc<dyn Observer>,
+) -> StageOutcome {
+    let t0 = Instant::now();
+    let mut out = StageOutcome {
+        status: StageStatus::Failed,
+        units_total: 0,
+        units_computed: 0,
+        units_reused: 0,
+        duration_s: 0.0,
+        metrics: Metrics::new(),
+        error: None,
+        repaired: Vec::new(),
+    };
+    if let Err(e) = run_stage_inner(store, ps, force, opts, obs, &mut out) {
+        out.status = StageStatus::Failed;
+        out.error = Some(e.to_string());
+    }
+    out.duration_s = t0.elapsed().as_secs_f64();
+    obs.stage_end(&ps.name, &out);
+    out
+}
+
+fn run_stage_inner(
+    store: &Store,
+    ps: &PlannedStage,
+    force: bool,
+    opts: &ExecOptions,
+    obs: &Arc<dyn Observer>,
+    out: &mut StageOutcome,
+) -> Result<(), ExecError> {
+    let t0 = Instant::now();
+    let dir = store.entry_dir(&ps.name, &ps.key);
+    if force {
+        store::remove_tree(&dir)?;
+    }
+    match inspect_entry(&dir, true) {
+        EntryState::Complete(m) => {
+            out.status = StageStatus::Cached;
+            out.units_total = m.num_units;
+            out.units_reused = m.num_units;
+            out.metrics = m.metrics.clone();
+            return Ok(());
+        }
+        EntryState::Corrupt(r) => {
+            obs.warn(
+                &ps.name,
+                &format!("corrupt entry {}: {r}; recomputing", ps.key.short()),
+            );
+            out.repaired.push(r);
+            store::remove_final(&dir)?;
+        }
+        _ => {}
+    }
+    let ctx = build_ctx(store, ps, obs)?;
+    let n = ps.stage.num_units(&ctx).map_err(|e| stage_err(ps, e))?;
+    out.units_total = n;
+    let rec_path = dir.join("stage.json");
+    if store::read_json::<StageRecord>(&rec_path)
+        .map(|r| r.num_units != n)
+        .unwrap_or(true)
+    {
+        let rec = StageRecord {
+            schema: STORE_SCHEMA,
+            stage: ps.name.clone(),
+            key: ps.key.clone(),
+            material: ps.material.clone(),
+            run_seed: ps.run_seed,
+            num_units: n,
+            inputs: ps.inputs.clone(),
+        };
+        store::write_json(&rec_path, &rec)?;
+    }
+    let done = (0..n)
+        .filter(|&u| unit_dir(&dir, u).join("unit.json").exists())
+        .count();
+    obs.stage_start(&ps.name, n, done);
+    // Two passes: the second recomputes anything found missing or corrupt when merging.
+    for _pass in 0..2 {
+        let r = compute_units(store, ps, &ctx, 0..n, opts, obs)?;
+        out.units_computed += r.computed;
+        out.repaired.extend(r.repaired);
+        if !r.failed.is_empty() {
+            let msgs: Vec<String> = r
+                .failed
+                .iter()
+                .map(|(u, e)| format!("unit {u}: {e}"))
+                .collect();
+            return Err(stage_err(
+                ps,
+                format!(
+                    "{} unit(s) failed ({} finished units kept for the next run): {}",
+                    r.failed.len(),
+                    r.computed + r.reused,
+                    msgs.join("; ")
+                ),
+            ));
+        }
+        if let Some(m) = finalize(&dir, ps, &ctx, n, t0, obs, out)? {
+            out.units_reused = n - out.units_computed.min(n);
+            out.metrics = m.metrics;
+            out.status = StageStatus::Computed;
+            return Ok(());
+        }
+    }
+    Err(stage_err(
+        ps,
+        "units kept disappearing or failing their checks while merging",
+    ))
+}
+
+/// Merges stored units into the stage's tables and writes the manifest. `None` if a unit was
+/// missing or corrupt (removed, so that the caller recomputes it).
+fn finalize(
+    dir: &Path,
+    ps: &PlannedStage,
+    ctx: &StageCtx,
+    n: usize,
+    t0: Instant,
+    obs: &Arc<dyn Observer>,
+    out: &mut StageOutcome,
+) -> Result<Option<Manifest>, ExecError> {
+    let mut tables = Vec::with_capacity(n);
+    let mut units_s = 0.0;
+    let mut bad = false;
+    for u in 0..n {
+        match unit_state(dir, u) {
+            UnitState::Done(rec) => {
+                units_s += rec.compute_s;
+                tables.push(store::read_unit(dir, &rec)?);
+            }
+            UnitState::Corrupt(r) => {
+                obs.warn(&ps.name, &format!("{r}; recomputing it"));
+                out.repaired.push(r);
+                store::remove_tree(&unit_dir(dir, u))?;
+                bad = true;
+            }
+            UnitState::Missing => bad = true,
+        }
+    }
+    if bad {
+        return Ok(None);
+    }
+    let tf = Instant::now();
+    let (result, metrics) = ps
+        .stage
+        .finalize(ctx, tables)
+        .map_err(|e| stage_err(ps, format!("finalize: {e}")))?;
+    let specs = ps.stage.tables();
+    for name in result.names() {
+        if !specs.iter().any(|s| s.name == name) {
+            return Err(stage_err(
+                ps,
+                format!("finalize produced undeclared table `{name}`"),
+            ));
+        }
+    }
+    let mut infos = BTreeMap::new();
+    let base = provenance(ps);
+    for spec in &specs {
+        let batch = result.get(spec.name).ok_or_else(|| {
+            stage_err(
+                ps,
+                format!("finalize did not produce table `{}`", spec.name),
+            )
+        })?;
+        let mut kv = base.clone();
+        kv.insert("mpcbo.table".into(), spec.name.into());
+        kv.insert(
+            "mpcbo.key_columns".into(),
+            serde_json::to_string(spec.key_columns).expect("json"),
+        );
+        for c in spec.key_columns {
+            if batch.column_by_name(c).is_none() {
+                return Err(stage_err(
+                    ps,
+                    format!("table `{}` lacks its key column `{c}`", spec.name),
+                ));
+            }
+        }
+        let info = store::write_parquet(
+            &dir.join(format!("{}.parquet", spec.name)),
+            batch,
+            &kv,
+            spec.key_columns,
+        )?;
+        infos.insert(spec.name.to_string(), info);
+    }
+    let m = Manifest {
+        schema: STORE_SCHEMA,
+        key: ps.key.clone(),
+        stage: ps.name.clone(),
+        kind: ps.material.kind.clone(),
+        version: ps.material.version,
+        params: ps.material.params.clone(),
+        inputs: ps.material.inputs.clone(),
+        seed: ps.material.seed,
+        tool_version: TOOL_VERSION.into(),
+        created: now_rfc3339(),
+        num_units: n,
+        durations: store::Durations {
+            wall_s: t0.elapsed().as_secs_f64(),
+            units_s,
+            finalize_s: tf.elapsed().as_secs_f64(),
+        },
+        tables: infos,
+        metrics,
+    };
+    store::write_json(&dir.join("manifest.json"), &m)?;
+    Ok(Some(m))
+}
+
+/// Computes units `units` of the stage with key `key` that an earlier `mpcbo run` planned into
+/// the store (its `stage.json`), e.g. from a Slurm array task. The stage is rebuilt from the
+/// registry and must hash to the same key (else the binary's kind differs from the planner's).
+pub fn work(
+    store: &Store,
+    registry: &Registry,
+    key: &Key,
+    units: Range<usize>,
+    opts: &ExecOptions,
+    obs: &Arc<dyn Observer>,
+) -> Result<UnitsReport, ExecError> {
+    let entry = store
+        .find_key(key.as_str())?
+        .into_iter()
+        .find(|e| e.dir.join("stage.json").exists())
+        .ok_or_else(|| ExecError::NotPlanned(key.to_string()))?;
+    let rec: StageRecord = store::read_json(&entry.dir.join("stage.json"))?;
+    let info = registry
+        .get(&rec.material.kind)
+        .ok_or_else(|| ExecError::Stage {
+            stage: rec.stage.clone(),
+            message: format!("unknown kind `{}`", rec.material.kind),
+        })?;
+    let stage = info
+        .build(&rec.material.params)
+        .map_err(|e| ExecError::Stage {
+            stage: rec.stage.clone(),
+            message: e.to_string(),
+        })?;
+    let mut material = rec.material.clone();
+    material.schema = KEY_SCHEMA;
+    material.version = stage.version();
+    material.params = stage.params();
+    if material.key() != *key {
+        return Err(ExecError::Stage {
+            stage: rec.stage.clone(),
+            message: "this binary's stage kind hashes to another key (version or defaults changed)"
+                .into(),
+        });
+    }
+    let ps = PlannedStage {
+        name: rec.stage.clone(),
+        stage,
+        material,
+        key: key.clone(),
+        run_seed: rec.run_seed,
+        inputs: rec.inputs.clone(),
+    };
+    let ctx = build_ctx(store, &ps, obs)?;
+    let end = units.end.min(rec.num_units);
+    compute_units(store, &ps, &ctx, units.start.min(end)..end, opts, obs)
+}
+
+/// Paths of all files of an entry (for tests and `show`).
+pub fn entry_files(dir: &Path) -> Vec<PathBuf> {
+    fn walk(d: &Path, out: &mut Vec<PathBuf>) {
+        if let Ok(rd) = std::fs::read_dir(d) {
+            for e in rd.filter_map(Result::ok) {
+                let p = e.path();
+                if p.is_dir() {
+                    walk(&p, out)
+                } else {
+                    out.push(p)
+                }
+            }
+        }
+    }
+    let mut v = Vec::new();
+    walk(dir, &mut v);
+    v.sort();
+    v
+}
+
+/// A counter observer, handy in tests: counts computed units.
+#[derive(Debug, Default)]
+pub struct CountingObserver {
+    /// Units computed.
+    pub units: AtomicUsize,
+}
+impl Observer for CountingObserver {
+    fn unit_done(&self, _stage: &str, _unit: usize) {
+        self.units.fetch_add(1, Ordering::Relaxed);
+    }
+}

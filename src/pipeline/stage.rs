@@ -1,0 +1,465 @@
+//! The [`Stage`] trait that every stage kind implements, its context and the kind registry.
+//!
+//! A stage kind is a typed params struct (`#[serde(default, deny_unknown_fields)]`) that
+//! implements [`Stage`]: the engine deserialises the YAML `params` into it, calls
+//! [`Stage::validate`], and re-serialises it to get the resolved params that enter the key.
+//! Work is split into units ([`Stage::num_units`], [`Stage::run_unit`], called in parallel,
+//! each with its own seeded RNG) that are persisted as soon as they finish, then merged by
+//! [`Stage::finalize`] in unit order.
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use arrow_array::RecordBatch;
+use rand_chacha::ChaCha8Rng;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use serde_json::Value;
+
+use super::hash::Key;
+use super::store::{self, Manifest, StoreError};
+use super::table::{TableError, TableSpec, Tables};
+
+/// Headline numbers a stage reports (recorded in the manifest and in the run).
+pub type Metrics = BTreeMap<String, f64>;
+
+/// A bad parameter: `path` is relative to the stage's `params` (e.g. `grid.step`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{path}: {message}")]
+pub struct ParamError {
+    /// Dotted path inside `params`.
+    pub path: String,
+    /// What is wrong and what is allowed.
+    pub message: String,
+}
+
+impl ParamError {
+    /// A parameter error at `path`.
+    pub fn new(path: impl Into<String>, message: impl Into<String>) -> Self {
+        ParamError {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Checks `lo <= value <= hi` for the parameter `path`.
+pub fn check_range<T: PartialOrd + std::fmt::Display>(
+    path: &str,
+    value: T,
+    lo: T,
+    hi: T,
+) -> Result<(), ParamError> {
+    if value >= lo && value <= hi {
+        Ok(())
+    } else {
+        Err(ParamError::new(
+            path,
+            format!("{value} is out of range; allowed: {lo} ..= {hi}"),
+        ))
+    }
+}
+
+/// Checks that a float parameter is finite and within `lo ..= hi`.
+pub fn check_finite_range(path: &str, value: f64, lo: f64, hi: f64) -> Result<(), ParamError> {
+    if !value.is_finite() {
+        return Err(ParamError::new(
+            path,
+            format!("{value} is not finite; allowed: {lo} ..= {hi}"),
+        ));
+    }
+    check_range(path, value, lo, hi)
+}
+
+/// Why a stage's unit or finalisation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// A message from the stage.
+    #[error("{0}")]
+    Msg(String),
+    /// An input role that the stage asked for is absent, or has several artifacts.
+    #[error("input `{0}`: {1}")]
+    Input(String, String),
+    /// Building or reading a table failed.
+    #[error(transparent)]
+    Table(#[from] TableError),
+    /// Arrow refused data.
+    #[error(transparent)]
+    Arrow(#[from] arrow_schema::ArrowError),
+    /// Reading an input artifact failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// Any other error from stage code.
+    #[error(transparent)]
+    Other(Box<dyn std::error::Error + Send + Sync>),
+}
+
+impl StageError {
+    /// A message error.
+    pub fn msg(m: impl Into<String>) -> Self {
+        StageError::Msg(m.into())
+    }
+    /// Wraps any error.
+    pub fn other(e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        StageError::Other(Box::new(e))
+    }
+}
+
+/// A stage kind. Implement it on the kind's params struct:
+/// `#[derive(Default, Serialize, Deserialize)] #[serde(default, deny_unknown_fields)]`.
+///
+/// `run_unit` is called in parallel from several threads (hence `Send + Sync`); it may use
+/// rayon itself. It must depend only on `self`, the inputs and `rng`, so that a unit's tables
+/// are the same whenever and wherever it runs.
+pub trait Stage: Serialize + DeserializeOwned + Send + Sync + 'static {
+    /// Kind name used in YAML (`kind: ...`).
+    const KIND: &'static str;
+    /// Bump when the kind's output changes for the same params (invalidates cached artifacts).
+    const VERSION: u32;
+    /// True if units use their RNG (then the run seed enters the key).
+    const USES_SEED: bool;
+    /// Input roles the stage needs (`inputs: {role: stage}` in YAML); exactly these.
+    const INPUTS: &'static [&'static str] = &[];
+
+    /// Checks the params; name the field and the allowed range in the error.
+    fn validate(&self) -> Result<(), ParamError> {
+        Ok(())
+    }
+    /// The tables the stage produces and their key columns.
+    fn tables(&self) -> Vec<TableSpec>;
+    /// How many work units (may depend on params and inputs; 0 means finalize gets none).
+    fn num_units(&self, ctx: &StageCtx) -> Result<usize, StageError>;
+    /// Computes unit `unit` (0-based). `rng` is seeded from (run seed, stage key, unit).
+    fn run_unit(
+        &self,
+        ctx: &StageCtx,
+        unit: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError>;
+    /// Merges the units' tables (given in unit order) into the stage's tables and metrics.
+    /// Default: concatenate each declared table in unit order; no metrics.
+    fn finalize(
+        &self,
+        ctx: &StageCtx,
+        units: Vec<Tables>,
+    ) -> Result<(Tables, Metrics), StageError> {
+        let _ = ctx;
+        Ok((
+            Tables::concat_units(&self.tables(), &units)?,
+            Metrics::new(),
+        ))
+    }
+}
+
+/// Object-safe view of a [`Stage`] (what the engine holds).
+pub trait DynStage: Send + Sync {
+    /// [`Stage::KIND`].
+    fn kind(&self) -> &'static str;
+    /// [`Stage::VERSION`].
+    fn version(&self) -> u32;
+    /// [`Stage::USES_SEED`].
+    fn uses_seed(&self) -> bool;
+    /// Resolved params, every field filled in.
+    fn params(&self) -> Value;
+    /// [`Stage::tables`].
+    fn tables(&self) -> Vec<TableSpec>;
+    /// [`Stage::num_units`].
+    fn num_units(&self, ctx: &StageCtx) -> Result<usize, StageError>;
+    /// [`Stage::run_unit`].
+    fn run_unit(
+        &self,
+        ctx: &StageCtx,
+        unit: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError>;
+    /// [`Stage::finalize`].
+    fn finalize(&self, ctx: &StageCtx, units: Vec<Tables>)
+        -> Result<(Tables, Metrics), StageError>;
+}
+
+struct Erased<S>(S);
+
+impl<S: Stage> DynStage for Erased<S> {
+    fn kind(&self) -> &'static str {
+        S::KIND
+    }
+    fn version(&self) -> u32 {
+        S::VERSION
+    }
+    fn uses_seed(&self) -> bool {
+        S::USES_SEED
+    }
+    fn params(&self) -> Value {
+        serde_json::to_value(&self.0).expect("stage params serialise to JSON")
+    }
+    fn tables(&self) -> Vec<TableSpec> {
+        self.0.tables()
+    }
+    fn num_units(&self, ctx: &StageCtx) -> Result<usize, StageError> {
+        self.0.num_units(ctx)
+    }
+    fn run_unit(
+        &self,
+        ctx: &StageCtx,
+        unit: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError> {
+        self.0.run_unit(ctx, unit, rng)
+    }
+    fn finalize(
+        &self,
+        ctx: &StageCtx,
+        units: Vec<Tables>,
+    ) -> Result<(Tables, Metrics), StageError> {
+        self.0.finalize(ctx, units)
+    }
+}
+
+/// Parses `params` into `S`; on a type error, names the offending top-level field.
+fn build_erased<S: Stage>(params: &Value) -> Result<Arc<dyn DynStage>, ParamError> {
+    let params = match params {
+        Value::Null => Value::Object(Default::default()),
+        Value::Object(_) => params.clone(),
+        other => {
+            return Err(ParamError::new(
+                "",
+                format!("must be a mapping, got {other}"),
+            ))
+        }
+    };
+    let parsed: S = match serde_json::from_value(params.clone()) {
+        Ok(s) => s,
+        Err(e) => {
+            // Find the field that fails on its own, to name it (the struct is `serde(default)`).
+            if let Value::Object(m) = &params {
+                for (k, v) in m {
+                    let one = Value::Object([(k.clone(), v.clone())].into_iter().collect());
+                    if let Err(e1) = serde_json::from_value::<S>(one) {
+                        return Err(ParamError::new(k.clone(), e1.to_string()));
+                    }
+                }
+            }
+            return Err(ParamError::new("", e.to_string()));
+        }
+    };
+    parsed.validate()?;
+    Ok(Arc::new(Erased(parsed)))
+}
+
+/// What the registry knows of a kind without building it.
+#[derive(Clone, Copy)]
+pub struct KindInfo {
+    /// [`Stage::KIND`].
+    pub kind: &'static str,
+    /// [`Stage::VERSION`].
+    pub version: u32,
+    /// [`Stage::USES_SEED`].
+    pub uses_seed: bool,
+    /// [`Stage::INPUTS`].
+    pub inputs: &'static [&'static str],
+    build: fn(&Value) -> Result<Arc<dyn DynStage>, ParamError>,
+}
+
+impl std::fmt::Debug for KindInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("KindInfo")
+            .field("kind", &self.kind)
+            .field("version", &self.version)
+            .field("uses_seed", &self.uses_seed)
+            .field("inputs", &self.inputs)
+            .finish()
+    }
+}
+
+impl KindInfo {
+    /// Parses and validates `params` (a JSON object or null) into a stage.
+    pub fn build(&self, params: &Value) -> Result<Arc<dyn DynStage>, ParamError> {
+        (self.build)(params)
+    }
+}
+
+/// The stage kinds a binary knows.
+#[derive(Debug, Default, Clone)]
+pub struct Registry {
+    kinds: BTreeMap<&'static str, KindInfo>,
+}
+
+impl Registry {
+    /// No kinds.
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Registers `S` (panics on a duplicate kind name: a programming error).
+    pub fn register<S: Stage>(&mut self) -> &mut Self {
+        let info = KindInfo {
+            kind: S::KIND,
+            version: S::VERSION,
+            uses_seed: S::USES_SEED,
+            inputs: S::INPUTS,
+            build: build_erased::<S>,
+        };
+        assert!(
+            self.kinds.insert(S::KIND, info).is_none(),
+            "stage kind {} registered twice",
+            S::KIND
+        );
+        self
+    }
+    /// The kind `name`.
+    pub fn get(&self, name: &str) -> Option<&KindInfo> {
+        self.kinds.get(name)
+    }
+    /// Kind names, sorted.
+    pub fn names(&self) -> Vec<&'static str> {
+        self.kinds.keys().copied().collect()
+    }
+}
+
+/// One input artifact as a stage sees it: its tables are read on first use and cached.
+#[derive(Debug)]
+pub struct InputArtifact {
+    stage: String,
+    key: Key,
+    dir: PathBuf,
+    manifest: Manifest,
+    sweep_point: BTreeMap<String, Value>,
+    cache: Mutex<BTreeMap<String, RecordBatch>>,
+}
+
+impl InputArtifact {
+    pub(crate) fn new(
+        stage: String,
+        dir: PathBuf,
+        manifest: Manifest,
+        sweep_point: BTreeMap<String, Value>,
+    ) -> Self {
+        InputArtifact {
+            stage,
+            key: manifest.key.clone(),
+            dir,
+            manifest,
+            sweep_point,
+            cache: Mutex::new(BTreeMap::new()),
+        }
+    }
+    /// Name of the stage that produced it.
+    pub fn stage_name(&self) -> &str {
+        &self.stage
+    }
+    /// Its key.
+    pub fn key(&self) -> &Key {
+        &self.key
+    }
+    /// Its resolved params.
+    pub fn params(&self) -> &Value {
+        &self.manifest.params
+    }
+    /// Its headline metrics.
+    pub fn metrics(&self) -> &Metrics {
+        &self.manifest.metrics
+    }
+    /// For aggregate stages: the sweep point (override path -> value) it was computed at.
+    pub fn sweep_point(&self) -> &BTreeMap<String, Value> {
+        &self.sweep_point
+    }
+    /// Names of its tables.
+    pub fn table_names(&self) -> Vec<String> {
+        self.manifest.tables.keys().cloned().collect()
+    }
+    /// The table `name`, as one batch (read once, then cached).
+    pub fn table(&self, name: &str) -> Result<RecordBatch, StageError> {
+        if let Some(b) = self.cache.lock().expect("cache lock").get(name) {
+            return Ok(b.clone());
+        }
+        let info = self.manifest.tables.get(name).ok_or_else(|| {
+            StageError::Input(
+                self.stage.clone(),
+                format!(
+                    "has no table `{name}` (tables: {})",
+                    self.table_names().join(", ")
+                ),
+            )
+        })?;
+        let (batch, _) = store::read_parquet(&self.dir.join(&info.file))?;
+        self.cache
+            .lock()
+            .expect("cache lock")
+            .insert(name.to_string(), batch.clone());
+        Ok(batch)
+    }
+}
+
+/// What a stage sees while it runs.
+pub struct StageCtx {
+    pub(crate) name: String,
+    pub(crate) key: Key,
+    pub(crate) run_seed: u64,
+    pub(crate) inputs: BTreeMap<String, Vec<InputArtifact>>,
+    pub(crate) ticker: Arc<dyn Fn(u64) + Send + Sync>,
+}
+
+impl std::fmt::Debug for StageCtx {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StageCtx")
+            .field("name", &self.name)
+            .field("key", &self.key)
+            .field("run_seed", &self.run_seed)
+            .field("inputs", &self.inputs.keys().collect::<Vec<_>>())
+            .finish()
+    }
+}
+
+impl StageCtx {
+    /// A context without inputs (for unit tests of stage kinds).
+    pub fn for_test(name: &str, key: Key, run_seed: u64) -> Self {
+        StageCtx {
+            name: name.into(),
+            key,
+            run_seed,
+            inputs: BTreeMap::new(),
+            ticker: Arc::new(|_| {}),
+        }
+    }
+    /// The stage's name in the pipeline.
+    pub fn stage_name(&self) -> &str {
+        &self.name
+    }
+    /// The stage's key.
+    pub fn key(&self) -> &Key {
+        &self.key
+    }
+    /// The run seed (0 for kinds that do not use randomness).
+    pub fn run_seed(&self) -> u64 {
+        self.run_seed
+    }
+    /// The single artifact bound to input role `role`.
+    pub fn input(&self, role: &str) -> Result<&InputArtifact, StageError> {
+        match self.inputs(role)? {
+            [one] => Ok(one),
+            many => Err(StageError::Input(
+                role.into(),
+                format!(
+                    "has {} artifacts (an aggregate input); use ctx.inputs()",
+                    many.len()
+                ),
+            )),
+        }
+    }
+    /// All artifacts bound to `role`: one for an ordinary stage, one per sweep point (in sweep
+    /// order) for an aggregate stage.
+    pub fn inputs(&self, role: &str) -> Result<&[InputArtifact], StageError> {
+        self.inputs.get(role).map(Vec::as_slice).ok_or_else(|| {
+            StageError::Input(
+                role.into(),
+                format!(
+                    "no such input (inputs: {})",
+                    self.inputs.keys().cloned().collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })
+    }
+    /// Reports `n` steps of sub-unit progress (e.g. one BO evaluation); shown by the progress bar.
+    pub fn tick(&self, n: u64) {
+        (self.ticker)(n)
+    }
+}

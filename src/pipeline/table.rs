@@ -1,0 +1,385 @@
+//! Named Arrow tables and small helpers to build and read them, so stage code stays short.
+//!
+//! ```
+//! use mpcbo::pipeline::table::{col_f64, TableBuilder};
+//! let batch = TableBuilder::new()
+//!     .column("cell", vec![0u32, 1, 2])
+//!     .column("cost", vec![1.5, 2.5, f64::NAN])
+//!     .column("status", vec!["ok", "ok", "failed"])
+//!     .build()
+//!     .unwrap();
+//! assert_eq!(col_f64(&batch, "cost").unwrap().value(1), 2.5);
+//! ```
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use arrow_array::{
+    Array, ArrayRef, BooleanArray, Float32Array, Float64Array, Int32Array, Int64Array, RecordBatch,
+    RecordBatchOptions, StringArray, UInt32Array, UInt64Array,
+};
+use arrow_schema::{ArrowError, DataType, Field, Schema};
+
+/// Errors reading or assembling tables.
+#[derive(Debug, thiserror::Error)]
+pub enum TableError {
+    /// A column is absent.
+    #[error("table has no column `{name}` (columns: {available})")]
+    NoColumn { name: String, available: String },
+    /// A column has another type than asked for.
+    #[error("column `{name}` has type {actual}, not {wanted}")]
+    WrongType {
+        name: String,
+        actual: DataType,
+        wanted: String,
+    },
+    /// Units produced tables that cannot be concatenated, or a table is missing.
+    #[error("table `{table}`: {message}")]
+    Mismatch { table: String, message: String },
+    /// Arrow refused the data.
+    #[error(transparent)]
+    Arrow(#[from] ArrowError),
+}
+
+/// A table a stage kind produces, with the columns that identify a row (used by `mpcbo diff`
+/// to join two versions of the table; recorded in the manifest and the Parquet metadata).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TableSpec {
+    /// File stem: the table is stored as `<name>.parquet`.
+    pub name: &'static str,
+    /// Columns whose values identify a row (may be empty: rows are then joined by position).
+    pub key_columns: &'static [&'static str],
+}
+
+impl TableSpec {
+    /// A table named `name` with the given key columns.
+    pub const fn new(name: &'static str, key_columns: &'static [&'static str]) -> Self {
+        TableSpec { name, key_columns }
+    }
+}
+
+/// Named record batches: what a unit or a stage produces.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Tables(BTreeMap<String, RecordBatch>);
+
+impl Tables {
+    /// No tables.
+    pub fn new() -> Self {
+        Tables(BTreeMap::new())
+    }
+    /// `self` plus the table `name`.
+    pub fn with(mut self, name: &str, batch: RecordBatch) -> Self {
+        self.insert(name, batch);
+        self
+    }
+    /// Adds or replaces the table `name`.
+    pub fn insert(&mut self, name: &str, batch: RecordBatch) {
+        self.0.insert(name.to_string(), batch);
+    }
+    /// The table `name`, if present.
+    pub fn get(&self, name: &str) -> Option<&RecordBatch> {
+        self.0.get(name)
+    }
+    /// Table names, sorted.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.0.keys().map(String::as_str)
+    }
+    /// (name, batch) pairs, sorted by name.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &RecordBatch)> {
+        self.0.iter().map(|(k, v)| (k.as_str(), v))
+    }
+    /// Number of tables.
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+    /// True if there are no tables.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// Concatenates each declared table over `units`, in unit order (the default finalize).
+    /// Every unit must produce every declared table, with the same schema.
+    pub fn concat_units(specs: &[TableSpec], units: &[Tables]) -> Result<Tables, TableError> {
+        let mut out = Tables::new();
+        for spec in specs {
+            let mut batches = Vec::with_capacity(units.len());
+            for (i, u) in units.iter().enumerate() {
+                let b = u.get(spec.name).ok_or_else(|| TableError::Mismatch {
+                    table: spec.name.into(),
+                    message: format!("unit {i} did not produce it"),
+                })?;
+                batches.push(b.clone());
+            }
+            out.insert(spec.name, concat(spec.name, &batches)?);
+        }
+        Ok(out)
+    }
+}
+
+/// Concatenates batches of one table (they must share a schema); zero batches give an error.
+pub fn concat(table: &str, batches: &[RecordBatch]) -> Result<RecordBatch, TableError> {
+    let first = batches.first().ok_or_else(|| TableError::Mismatch {
+        table: table.into(),
+        message: "no batches to concatenate".into(),
+    })?;
+    let schema = first.schema();
+    for (i, b) in batches.iter().enumerate() {
+        if b.schema().fields() != schema.fields() {
+            return Err(TableError::Mismatch {
+                table: table.into(),
+                message: format!(
+                    "part {i} has schema {:?}, part 0 has {:?}",
+                    field_list(&b.schema()),
+                    field_list(&schema)
+                ),
+            });
+        }
+    }
+    if batches.len() == 1 {
+        return Ok(first.clone());
+    }
+    Ok(arrow_select::concat::concat_batches(&schema, batches)?)
+}
+
+fn field_list(s: &Schema) -> Vec<String> {
+    s.fields()
+        .iter()
+        .map(|f| format!("{}: {}", f.name(), f.data_type()))
+        .collect()
+}
+
+/// Values that become one Arrow column.
+pub trait IntoColumn {
+    /// The column as an Arrow array.
+    fn into_column(self) -> ArrayRef;
+}
+
+macro_rules! into_column {
+    ($t:ty, $arr:ty) => {
+        impl IntoColumn for Vec<$t> {
+            fn into_column(self) -> ArrayRef {
+                Arc::new(<$arr>::from(self))
+            }
+        }
+        impl IntoColumn for Vec<Option<$t>> {
+            fn into_column(self) -> ArrayRef {
+                Arc::new(<$arr>::from(self))
+            }
+        }
+    };
+}
+into_column!(f64, Float64Array);
+into_column!(f32, Float32Array);
+into_column!(i64, Int64Array);
+into_column!(i32, Int32Array);
+into_column!(u64, UInt64Array);
+into_column!(u32, UInt32Array);
+into_column!(bool, BooleanArray);
+into_column!(String, StringArray);
+into_column!(&str, StringArray);
+
+impl IntoColumn for ArrayRef {
+    fn into_column(self) -> ArrayRef {
+        self
+    }
+}
+
+/// Builds a [`RecordBatch`] column by column; nullability follows the data (a column with a
+/// null is nullable). Columns must all have the same length (checked by [`TableBuilder::build`]).
+#[derive(Debug, Default)]
+pub struct TableBuilder {
+    columns: Vec<(String, ArrayRef)>,
+}
+
+impl TableBuilder {
+    /// An empty builder.
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Appends the column `name`.
+    pub fn column(mut self, name: &str, values: impl IntoColumn) -> Self {
+        self.columns.push((name.to_string(), values.into_column()));
+        self
+    }
+    /// The batch; errors on unequal lengths or duplicate names.
+    pub fn build(self) -> Result<RecordBatch, TableError> {
+        let mut seen = std::collections::BTreeSet::new();
+        for (n, _) in &self.columns {
+            if !seen.insert(n.as_str()) {
+                return Err(TableError::Mismatch {
+                    table: "<builder>".into(),
+                    message: format!("duplicate column `{n}`"),
+                });
+            }
+        }
+        let fields: Vec<Field> = self
+            .columns
+            .iter()
+            .map(|(n, a)| Field::new(n, a.data_type().clone(), a.null_count() > 0))
+            .collect();
+        let rows = self.columns.first().map_or(0, |(_, a)| a.len());
+        let arrays = self.columns.into_iter().map(|(_, a)| a).collect();
+        let opts = RecordBatchOptions::new().with_row_count(Some(rows));
+        Ok(RecordBatch::try_new_with_options(
+            Arc::new(Schema::new(fields)),
+            arrays,
+            &opts,
+        )?)
+    }
+}
+
+/// The column `name` of `batch`, downcast to the array type `A`.
+pub fn column<'a, A: Array + 'static>(
+    batch: &'a RecordBatch,
+    name: &str,
+) -> Result<&'a A, TableError> {
+    let col = batch
+        .column_by_name(name)
+        .ok_or_else(|| TableError::NoColumn {
+            name: name.into(),
+            available: batch
+                .schema()
+                .fields()
+                .iter()
+                .map(|f| f.name().as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        })?;
+    col.as_any()
+        .downcast_ref::<A>()
+        .ok_or_else(|| TableError::WrongType {
+            name: name.into(),
+            actual: col.data_type().clone(),
+            wanted: short_type_name(std::any::type_name::<A>()),
+        })
+}
+
+/// `a::b::C<d::E>` -> `C<E>`.
+fn short_type_name(full: &str) -> String {
+    let mut out = String::new();
+    let mut word = String::new();
+    for c in full.chars() {
+        if c.is_alphanumeric() || c == '_' || c == ':' {
+            word.push(c);
+        } else {
+            out.push_str(word.rsplit("::").next().unwrap_or(""));
+            word.clear();
+            out.push(c);
+        }
+    }
+    out.push_str(word.rsplit("::").next().unwrap_or(""));
+    out
+}
+
+/// The `Float64` column `name`.
+pub fn col_f64<'a>(b: &'a RecordBatch, name: &str) -> Result<&'a Float64Array, TableError> {
+    column(b, name)
+}
+/// The `Int64` column `name`.
+pub fn col_i64<'a>(b: &'a RecordBatch, name: &str) -> Result<&'a Int64Array, TableError> {
+    column(b, name)
+}
+/// The `UInt64` column `name`.
+pub fn col_u64<'a>(b: &'a RecordBatch, name: &str) -> Result<&'a UInt64Array, TableError> {
+    column(b, name)
+}
+/// The `UInt32` column `name`.
+pub fn col_u32<'a>(b: &'a RecordBatch, name: &str) -> Result<&'a UInt32Array, TableError> {
+    column(b, name)
+}
+/// The `Boolean` column `name`.
+pub fn col_bool<'a>(b: &'a RecordBatch, name: &str) -> Result<&'a BooleanArray, TableError> {
+    column(b, name)
+}
+/// The `Utf8` column `name`.
+pub fn col_str<'a>(b: &'a RecordBatch, name: &str) -> Result<&'a StringArray, TableError> {
+    column(b, name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit(offset: u32, n: usize) -> Tables {
+        let ids: Vec<u32> = (offset..offset + n as u32).collect();
+        let xs: Vec<f64> = ids.iter().map(|&i| i as f64 * 0.5).collect();
+        Tables::new().with(
+            "t",
+            TableBuilder::new()
+                .column("id", ids)
+                .column("x", xs)
+                .build()
+                .unwrap(),
+        )
+    }
+
+    #[test]
+    fn builder_makes_typed_columns_and_nullability_follows_data() {
+        let b = TableBuilder::new()
+            .column("a", vec![1u64, 2])
+            .column("b", vec![Some(1.0), None])
+            .column("c", vec!["x".to_string(), "y".to_string()])
+            .column("d", vec![true, false])
+            .build()
+            .unwrap();
+        assert_eq!(b.num_rows(), 2);
+        let s = b.schema();
+        assert_eq!(s.field(0).data_type(), &DataType::UInt64);
+        assert!(!s.field(0).is_nullable());
+        assert!(s.field(1).is_nullable());
+        assert_eq!(col_str(&b, "c").unwrap().value(1), "y");
+        assert!(col_bool(&b, "d").unwrap().value(0));
+        assert!(col_f64(&b, "b").unwrap().is_null(1));
+    }
+
+    #[test]
+    fn builder_rejects_unequal_lengths_and_duplicates() {
+        assert!(TableBuilder::new()
+            .column("a", vec![1.0])
+            .column("b", vec![1.0, 2.0])
+            .build()
+            .is_err());
+        assert!(TableBuilder::new()
+            .column("a", vec![1.0])
+            .column("a", vec![1.0])
+            .build()
+            .is_err());
+        assert_eq!(TableBuilder::new().build().unwrap().num_rows(), 0);
+    }
+
+    #[test]
+    fn accessors_name_missing_columns_and_wrong_types() {
+        let b = TableBuilder::new().column("a", vec![1u32]).build().unwrap();
+        let e = col_f64(&b, "a").unwrap_err().to_string();
+        assert!(
+            e.contains("`a`") && e.contains("UInt32") && e.contains("PrimitiveArray<Float64Type>"),
+            "{e}"
+        );
+        let e = col_f64(&b, "zz").unwrap_err().to_string();
+        assert!(e.contains("zz") && e.contains("columns: a"), "{e}");
+    }
+
+    #[test]
+    fn concat_units_keeps_unit_order() {
+        let specs = [TableSpec::new("t", &["id"])];
+        let out = Tables::concat_units(&specs, &[unit(10, 2), unit(0, 3)]).unwrap();
+        let t = out.get("t").unwrap();
+        let ids: Vec<u32> = col_u32(t, "id").unwrap().values().to_vec();
+        assert_eq!(ids, vec![10, 11, 0, 1, 2]);
+    }
+
+    #[test]
+    fn concat_units_reports_missing_tables_and_schema_mismatch() {
+        let specs = [TableSpec::new("t", &[])];
+        let e = Tables::concat_units(&specs, &[unit(0, 1), Tables::new()]).unwrap_err();
+        assert!(e.to_string().contains("unit 1"), "{e}");
+        let other = Tables::new().with(
+            "t",
+            TableBuilder::new()
+                .column("id", vec![1i64])
+                .build()
+                .unwrap(),
+        );
+        let e = Tables::concat_units(&specs, &[unit(0, 1), other]).unwrap_err();
+        assert!(e.to_string().contains("part 1"), "{e}");
+    }
+}
