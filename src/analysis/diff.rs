@@ -514,7 +514,14 @@ pub fn diff_runs(
 }
 
 fn fnum(x: Option<f64>) -> String {
-    x.map_or("-".into(), |v| format!("{v:.6e}"))
+    x.map_or("-".into(), |v| {
+        if v == 0.0 || (1e-3..1e6).contains(&v.abs()) {
+            let s = format!("{v:.6}");
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            format!("{v:.6e}")
+        }
+    })
 }
 
 /// Human-readable text of a table diff.

@@ -2,3 +2,4 @@
 //! rendering of tables. Nothing here writes to the store.
 pub mod diff;
 pub mod format;
+pub mod locate;
