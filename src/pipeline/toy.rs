@@ -4,8 +4,8 @@
 //! - `toy_sample`: `units` units of `rows` random rows each (table `points`: unit, row, x, y).
 //!   `fail_unit: N` makes unit N fail. Env `MPCBO_TOY_UNIT_SLEEP_MS` sleeps in every unit so a
 //!   test can kill the process mid-stage (the env var is not part of the key).
-//! - `toy_map`: `z = scale * x^2 + offset + y` on its `source` input (table `mapped`), no
-//!   randomness, split into `units` chunks of rows.
+//! - `toy_map`: table `points` of its `source` input with `x <- scale * x^2 + offset + y`, no
+//!   randomness, split into `units` chunks of rows (its output is a valid `source` again).
 //! - `toy_aggregate`: mean and count of `column` of table `table` of every artifact bound to
 //!   `each` (one row per sweep point, table `summary`).
 use rand::Rng;
@@ -144,7 +144,7 @@ impl Stage for ToyMap {
         check_range("units", self.units, 1, 10_000)
     }
     fn tables(&self) -> Vec<TableSpec> {
-        vec![TableSpec::new("mapped", &["unit", "row"])]
+        vec![TableSpec::new("points", &["unit", "row"])]
     }
     fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
         Ok(self.units)
@@ -167,9 +167,10 @@ impl Stage for ToyMap {
         let b = TableBuilder::new()
             .column("unit", u.values()[lo..hi].to_vec())
             .column("row", r.values()[lo..hi].to_vec())
-            .column("z", z)
+            .column("x", z)
+            .column("y", y.values()[lo..hi].to_vec())
             .build()?;
-        Ok(Tables::new().with("mapped", b))
+        Ok(Tables::new().with("points", b))
     }
     fn finalize(
         &self,
@@ -177,9 +178,9 @@ impl Stage for ToyMap {
         units: Vec<Tables>,
     ) -> Result<(Tables, Metrics), StageError> {
         let t = Tables::concat_units(&self.tables(), &units)?;
-        let z = col_f64(t.get("mapped").expect("declared"), "z")?;
-        let mean = z.values().iter().sum::<f64>() / z.len().max(1) as f64;
-        Ok((t, Metrics::from([("mean_z".to_string(), mean)])))
+        let x = col_f64(t.get("points").expect("declared"), "x")?;
+        let mean = x.values().iter().sum::<f64>() / x.len().max(1) as f64;
+        Ok((t, Metrics::from([("mean_x".to_string(), mean)])))
     }
 }
 
@@ -187,17 +188,17 @@ impl Stage for ToyMap {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ToyAggregate {
-    /// Table to read from each input (default `mapped`).
+    /// Table to read from each input (default `points`).
     pub table: String,
-    /// Float column to average (default `z`).
+    /// Float column to average (default `x`).
     pub column: String,
 }
 
 impl Default for ToyAggregate {
     fn default() -> Self {
         ToyAggregate {
-            table: "mapped".into(),
-            column: "z".into(),
+            table: "points".into(),
+            column: "x".into(),
         }
     }
 }
