@@ -1,1 +1,17 @@
-//! TODO: sim
+//! The closed loop of SPEC sec. 6: each step update the estimator, pick the weights of the
+//! strategy (SPEC sec. 5), plan with the MPC, apply `u_{1,0}` to the CAV and the human's own
+//! choice to the HDV, advance both; settle the outcome (exit time, fuel, D_min, true costs)
+//! once the CAV has left its zone. Pure and deterministic: no IO, no clocks, no global RNG.
+pub mod closed_loop;
+pub mod map;
+pub mod outcome;
+pub mod planner;
+pub mod settings;
+pub mod strategy;
+
+pub use closed_loop::{simulate, simulate_many, Job, Run, SimError};
+pub use map::{BilinearTable, MapError, WeightMap};
+pub use outcome::{First, Outcome, Trajectory, TrajectoryRow};
+pub use planner::{CruisePlanner, Planner};
+pub use settings::{InitialState, SimSettings};
+pub use strategy::{HdvBelief, Strategy};

@@ -1,0 +1,89 @@
+//! Observed and predicted features of the human (SPEC sec. 4, paper eq. 7-9):
+//! `f = [u2^2, (v2' - v_max)^2, -ln(d1'^2 + d2'^2)]`, unweighted. The prediction replaces the
+//! observed `u2` by the clamped best response under the current estimate, from `x_k`, and
+//! keeps the observed `d1'`.
+use crate::hdv::{self, HumanWeights};
+use crate::model::Scenario;
+use crate::mpc::MpcState;
+
+/// One observed step of the human: state `x`, its applied acceleration `u2`, next state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transition {
+    pub x: MpcState,
+    pub u2: f64,
+    pub next: MpcState,
+}
+
+impl Default for Transition {
+    fn default() -> Self {
+        let x = MpcState {
+            d1: 0.0,
+            v1: 0.0,
+            d2: 0.0,
+            v2: 0.0,
+        };
+        Transition {
+            x,
+            u2: 0.0,
+            next: x,
+        }
+    }
+}
+
+/// Feature vector `[u^2, (v2' - v_max)^2, -ln(d1'^2 + d2'^2)]`.
+pub type Features = [f64; 3];
+
+fn features(sc: &Scenario, u2: f64, v2_next: f64, d1_next: f64, d2_next: f64) -> Features {
+    let dv = v2_next - sc.v_max;
+    [
+        u2 * u2,
+        dv * dv,
+        -(d1_next * d1_next + d2_next * d2_next).ln(),
+    ]
+}
+
+impl Transition {
+    /// Features of what the human did.
+    pub fn observed(&self, sc: &Scenario) -> Features {
+        features(sc, self.u2, self.next.v2, self.next.d1, self.next.d2)
+    }
+
+    /// Features of what a human with weights `w` would have done from `x`.
+    pub fn predicted(&self, sc: &Scenario, w: &HumanWeights) -> Features {
+        let u = hdv::respond(sc, &self.x, w);
+        let t = sc.dt;
+        let v2 = self.x.v2 + t * u;
+        let d2 = self.x.d2 + t * self.x.v2 + 0.5 * t * t * u;
+        features(sc, u, v2, self.next.d1, d2)
+    }
+}
+
+/// Mean observed features over a set of transitions (zeros if empty).
+pub fn mean_observed<'a>(sc: &Scenario, ts: impl Iterator<Item = &'a Transition>) -> Features {
+    mean(ts.map(|t| t.observed(sc)))
+}
+
+/// Mean predicted features under `w`.
+pub fn mean_predicted<'a>(
+    sc: &Scenario,
+    w: &HumanWeights,
+    ts: impl Iterator<Item = &'a Transition>,
+) -> Features {
+    mean(ts.map(|t| t.predicted(sc, w)))
+}
+
+fn mean(fs: impl Iterator<Item = Features>) -> Features {
+    let mut sum = [0.0; 3];
+    let mut n = 0usize;
+    for f in fs {
+        for i in 0..3 {
+            sum[i] += f[i];
+        }
+        n += 1;
+    }
+    if n > 0 {
+        sum.map(|s| s / n as f64)
+    } else {
+        sum
+    }
+}

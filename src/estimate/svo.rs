@@ -1,0 +1,140 @@
+//! The social value orientation estimator of the baseline (SPEC sec. 4, the authors' CDC 2022
+//! paper): the human is modelled with weights `(cot phi, cot phi, s)`,
+//! `phi = pi/2 sigmoid(psi)`. Each step, up to `max_iter` iterations of
+//! `psi <- clamp(psi + eta e . (-sin phi, cos phi) pi/2 sigmoid'(psi), -5, 5)`, where `e` is the
+//! mismatch of the two features `[f_u + f_v, f_d]`; stop when phi moves less than `tol`.
+use serde::{Deserialize, Serialize};
+use std::f64::consts::FRAC_PI_2;
+
+use super::features::{mean_observed, mean_predicted};
+use super::Window;
+use crate::hdv::HumanWeights;
+use crate::model::cost::{sigmoid, RangeError};
+use crate::model::Scenario;
+
+/// SVO settings; defaults are SPEC sec. 4-5's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SvoSettings {
+    /// Step size eta (default 1).
+    pub eta: f64,
+    /// Iterations per step (default 20).
+    pub max_iter: u32,
+    /// Stop when phi moves less than this (rad, default 1e-3).
+    pub tol: f64,
+    /// Initial psi (default 0, i.e. phi = pi/4).
+    pub psi0: f64,
+    /// psi is clamped to [-psi_bound, psi_bound] (default 5).
+    pub psi_bound: f64,
+    /// The CAV's weights are `cav_factor * (tan phi, tan phi)` (default 0.7).
+    pub cav_factor: f64,
+}
+
+impl Default for SvoSettings {
+    fn default() -> Self {
+        SvoSettings {
+            eta: 1.0,
+            max_iter: 20,
+            tol: 1e-3,
+            psi0: 0.0,
+            psi_bound: 5.0,
+            cav_factor: 0.7,
+        }
+    }
+}
+
+impl SvoSettings {
+    pub fn validate(&self) -> Result<(), RangeError> {
+        let pos = |field, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(RangeError {
+                    field,
+                    value,
+                    allowed: "finite and > 0",
+                })
+            }
+        };
+        pos("svo.eta", self.eta)?;
+        pos("svo.tol", self.tol)?;
+        pos("svo.psi_bound", self.psi_bound)?;
+        pos("svo.cav_factor", self.cav_factor)?;
+        if !(self.psi0.is_finite() && self.psi0.abs() <= self.psi_bound) {
+            return Err(RangeError {
+                field: "svo.psi0",
+                value: self.psi0,
+                allowed: "within [-psi_bound, psi_bound]",
+            });
+        }
+        if self.max_iter > 10_000 {
+            return Err(RangeError {
+                field: "svo.max_iter",
+                value: self.max_iter as f64,
+                allowed: "0..=10000",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The SVO estimator's state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Svo {
+    psi: f64,
+    settings: SvoSettings,
+}
+
+impl Svo {
+    pub fn new(settings: SvoSettings) -> Self {
+        Svo {
+            psi: settings.psi0,
+            settings,
+        }
+    }
+
+    /// The SVO angle `phi = pi/2 sigmoid(psi)` in (0, pi/2).
+    pub fn phi(&self) -> f64 {
+        FRAC_PI_2 * sigmoid(self.psi)
+    }
+
+    /// The human's weights under the current angle: `(cot phi, cot phi, s)`.
+    pub fn human_weights(&self, sc: &Scenario) -> HumanWeights {
+        let cot = 1.0 / self.phi().tan();
+        HumanWeights {
+            h_u: cot,
+            h_v: cot,
+            s: sc.s,
+        }
+    }
+
+    /// The CAV's weights under the current angle: `cav_factor (tan phi, tan phi)`.
+    pub fn cav_weights(&self) -> [f64; 2] {
+        let t = self.settings.cav_factor * self.phi().tan();
+        [t, t]
+    }
+
+    /// One step over the window; returns the iterations done.
+    pub fn update(&mut self, sc: &Scenario, window: &Window) -> u32 {
+        if window.is_empty() {
+            return 0;
+        }
+        let st = self.settings;
+        let obs = mean_observed(sc, window.iter());
+        let obs = [obs[0] + obs[1], obs[2]];
+        let mut iters = 0;
+        while iters < st.max_iter {
+            iters += 1;
+            let phi = self.phi();
+            let pred = mean_predicted(sc, &self.human_weights(sc), window.iter());
+            let e = [pred[0] + pred[1] - obs[0], pred[2] - obs[1]];
+            let sig = sigmoid(self.psi);
+            let grad = (-phi.sin() * e[0] + phi.cos() * e[1]) * FRAC_PI_2 * sig * (1.0 - sig);
+            self.psi = (self.psi + st.eta * grad).clamp(-st.psi_bound, st.psi_bound);
+            if (self.phi() - phi).abs() < st.tol {
+                break;
+            }
+        }
+        iters
+    }
+}

@@ -1,0 +1,78 @@
+//! CAV fuel consumption (SPEC sec. 6): the Kamal et al. (2012) polynomial
+//! `b0 + b1 v + b2 v^2 + b3 v^3 + max(a, 0) (c0 + c1 v + c2 v^2)` in ml/s, integrated exactly
+//! along `v(t) = v_k + a t` over a step or part of one.
+
+/// Speed coefficients b0..b3.
+pub const B: [f64; 4] = [0.1569, 2.450e-2, -7.415e-4, 5.975e-5];
+/// Acceleration coefficients c0..c2.
+pub const C: [f64; 3] = [0.07224, 9.681e-2, 1.075e-3];
+
+/// Instantaneous fuel rate (ml/s) at speed `v` and acceleration `a`.
+pub fn rate(v: f64, a: f64) -> f64 {
+    let speed = B[0] + v * (B[1] + v * (B[2] + v * B[3]));
+    speed + a.max(0.0) * (C[0] + v * (C[1] + v * C[2]))
+}
+
+/// Fuel (ml) used over `[0, tau]` with constant acceleration `a` from speed `v0`, in closed
+/// form. The moments `int_0^tau (v0 + a t)^n dt` are expanded in `t`, so the formula has no
+/// `1/a` and stays exact as `a -> 0`.
+pub fn integral(v0: f64, a: f64, tau: f64) -> f64 {
+    let (t1, t2, t3, t4) = (tau, tau * tau, tau * tau * tau, tau * tau * tau * tau);
+    let m0 = t1;
+    let m1 = v0 * t1 + a * t2 / 2.0;
+    let m2 = v0 * v0 * t1 + v0 * a * t2 + a * a * t3 / 3.0;
+    let m3 = v0 * v0 * v0 * t1 + 1.5 * v0 * v0 * a * t2 + v0 * a * a * t3 + a * a * a * t4 / 4.0;
+    let speed = B[0] * m0 + B[1] * m1 + B[2] * m2 + B[3] * m3;
+    let accel = a.max(0.0) * (C[0] * m0 + C[1] * m1 + C[2] * m2);
+    speed + accel
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Composite Simpson quadrature of the rate: an independent computation.
+    fn simpson(v0: f64, a: f64, tau: f64, n: usize) -> f64 {
+        let h = tau / n as f64;
+        let f = |t: f64| rate(v0 + a * t, a);
+        let mut s = f(0.0) + f(tau);
+        for i in 1..n {
+            let w = if i % 2 == 1 { 4.0 } else { 2.0 };
+            s += w * f(i as f64 * h);
+        }
+        s * h / 3.0
+    }
+
+    #[test]
+    fn closed_form_matches_quadrature() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..2000 {
+            let v0 = rng.random_range(0.0..14.0);
+            let a = rng.random_range(-5.0..3.0_f64);
+            let a = a.max(-v0 / 0.2);
+            let tau = rng.random_range(0.0..0.2);
+            let exact = integral(v0, a, tau);
+            let quad = simpson(v0, a, tau, 200);
+            assert!(
+                (exact - quad).abs() <= 1e-12 + 1e-10 * quad.abs(),
+                "{v0} {a} {tau}: {exact} vs {quad}"
+            );
+        }
+    }
+
+    #[test]
+    fn constant_speed_is_rate_times_time_and_splits_additively() {
+        assert!((integral(10.0, 0.0, 0.2) - 0.2 * rate(10.0, 0.0)).abs() < 1e-15);
+        // Integrating [0, 0.2] equals [0, 0.07] + [0.07, 0.2] from the speed reached at 0.07.
+        let (v0, a) = (4.0, 2.5);
+        let whole = integral(v0, a, 0.2);
+        let parts = integral(v0, a, 0.07) + integral(v0 + a * 0.07, a, 0.13);
+        assert!((whole - parts).abs() < 1e-14);
+        // Braking costs only the speed part.
+        let braking = integral(8.0, -3.0, 0.2);
+        assert!(braking < integral(8.0, 0.0, 0.2));
+        assert!(integral(8.0, 1.0, 0.0) == 0.0);
+    }
+}

@@ -1,0 +1,76 @@
+//! What the closed loop asks of the CAV's planner: a plan (the MPC's solution) from the
+//! measured state under the weights of the step, warm-started from the previous call, and a
+//! reset between runs. The game-theoretic MPC implements it; [`CruisePlanner`] is a simple
+//! reference planner for tests and for measuring the loop without the MPC.
+use crate::model::Scenario;
+use crate::mpc::{MpcSolution, MpcState, MpcStatus, MpcWeights, NU};
+
+/// A receding-horizon planner for the CAV.
+pub trait Planner {
+    /// Plans from `x` under weights `w`; only `u[0]` (the CAV's first input) is applied.
+    fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution;
+    /// Forgets any warm start, so that the next run does not depend on the previous one.
+    fn reset(&mut self);
+}
+
+impl<P: Planner + ?Sized> Planner for &mut P {
+    fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
+        (**self).plan(x, w)
+    }
+    fn reset(&mut self) {
+        (**self).reset()
+    }
+}
+
+/// Not the experiment's controller: a speed tracker (`u = gain (v_ref - v1)`, clamped) that
+/// brakes as hard as allowed when a constant-speed prediction of both vehicles comes closer
+/// than `r` within `lookahead` steps while the CAV is still before the conflict. Stateless,
+/// deterministic, a few ns per call: used to test the loop and to measure its own cost.
+#[derive(Debug, Clone)]
+pub struct CruisePlanner {
+    pub sc: Scenario,
+    pub v_ref: f64,
+    pub gain: f64,
+    pub lookahead: usize,
+}
+
+impl CruisePlanner {
+    pub fn new(sc: Scenario) -> Self {
+        CruisePlanner {
+            sc,
+            v_ref: sc.v_max,
+            gain: 1.0,
+            lookahead: 10,
+        }
+    }
+}
+
+impl Planner for CruisePlanner {
+    fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
+        let sc = &self.sc;
+        // A low speed weight tracks a lower speed, so the weights matter to the outcome.
+        let v_ref = self.v_ref * (w.a_v / (w.a_v + w.a_u)).clamp(0.2, 1.0);
+        let mut u1 = (self.gain * (v_ref - x.v1)).clamp(sc.a_min, sc.a_max);
+        let conflict_ahead = x.d1 < 0.0;
+        let close = (1..=self.lookahead).any(|k| {
+            let t = k as f64 * sc.dt;
+            (x.d1 + t * x.v1).hypot(x.d2 + t * x.v2) < sc.r
+        });
+        if conflict_ahead && close && x.d2 < 0.0 {
+            u1 = sc.a_min;
+        }
+        // Never plan above v_max (the MPC's speed constraint).
+        u1 = u1.min((sc.v_max - x.v1) / sc.dt);
+        let mut u = [0.0; NU];
+        u[0] = u1;
+        MpcSolution {
+            u,
+            objective: 0.0,
+            status: MpcStatus::Solved,
+            max_violation: 0.0,
+            iterations: 1,
+        }
+    }
+
+    fn reset(&mut self) {}
+}

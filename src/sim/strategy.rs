@@ -1,0 +1,154 @@
+//! Weight strategies (SPEC sec. 5): which CAV weights omega_1 and which HDV weights the MPC
+//! uses at each step, and which estimator runs for them.
+use serde::{Deserialize, Serialize};
+
+use super::map::WeightMap;
+use super::settings::SimSettings;
+use crate::estimate::{Irl, Svo, Window};
+use crate::hdv::HumanWeights;
+use crate::model::cost::RangeError;
+use crate::model::Scenario;
+use crate::mpc::MpcWeights;
+
+/// Which HDV weights a `fixed` strategy gives the MPC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HdvBelief {
+    /// The moving-horizon IRL estimate.
+    Irl,
+    /// The true weights.
+    True,
+}
+
+/// A weight strategy. Weights are linear (not log10), `(u, v)` pairs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Strategy {
+    /// BO stage: the candidate omega_1, the true omega_2.
+    Known { omega1: [f64; 2] },
+    /// The paper's: omega_1 = 10^map(clamp(log10 omega_2_hat)), re-read every step; the IRL
+    /// estimate as omega_2.
+    Bayopt,
+    /// Baseline: omega_1 = 0.7 (tan phi, tan phi), omega_2 = (cot phi, cot phi).
+    Svo,
+    /// A constant omega_1 with the IRL estimate or the true omega_2.
+    Fixed { omega1: [f64; 2], hdv: HdvBelief },
+}
+
+impl Strategy {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Strategy::Known { .. } => "known",
+            Strategy::Bayopt => "bayopt",
+            Strategy::Svo => "svo",
+            Strategy::Fixed { .. } => "fixed",
+        }
+    }
+
+    pub fn needs_map(&self) -> bool {
+        matches!(self, Strategy::Bayopt)
+    }
+
+    /// Constant weights must be finite and > 0.
+    pub fn validate(&self) -> Result<(), RangeError> {
+        if let Strategy::Known { omega1 } | Strategy::Fixed { omega1, .. } = self {
+            for (field, value) in [("omega1[0]", omega1[0]), ("omega1[1]", omega1[1])] {
+                if !(value.is_finite() && value > 0.0) {
+                    return Err(RangeError {
+                        field,
+                        value,
+                        allowed: "finite and > 0",
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The estimator a strategy runs.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Estimator {
+    None,
+    Irl(Irl),
+    Svo(Svo),
+}
+
+impl Estimator {
+    pub(crate) fn for_strategy(sc: &Scenario, strategy: &Strategy, settings: &SimSettings) -> Self {
+        match strategy {
+            Strategy::Known { .. }
+            | Strategy::Fixed {
+                hdv: HdvBelief::True,
+                ..
+            } => Estimator::None,
+            Strategy::Bayopt
+            | Strategy::Fixed {
+                hdv: HdvBelief::Irl,
+                ..
+            } => Estimator::Irl(Irl::new(sc, settings.irl)),
+            Strategy::Svo => Estimator::Svo(Svo::new(settings.svo)),
+        }
+    }
+
+    /// One update over the window; returns the estimator's iterations.
+    pub(crate) fn update(&mut self, sc: &Scenario, window: &Window) -> u32 {
+        match self {
+            Estimator::None => 0,
+            Estimator::Irl(irl) => irl.update(sc, window),
+            Estimator::Svo(svo) => svo.update(sc, window),
+        }
+    }
+
+    /// The estimate of the human's weights `(h_u, h_v)`, or `truth` without an estimator.
+    pub(crate) fn human(&self, sc: &Scenario, truth: [f64; 2]) -> [f64; 2] {
+        match self {
+            Estimator::None => truth,
+            Estimator::Irl(irl) => {
+                let HumanWeights { h_u, h_v, .. } = irl.weights();
+                [h_u, h_v]
+            }
+            Estimator::Svo(svo) => {
+                let w = svo.human_weights(sc);
+                [w.h_u, w.h_v]
+            }
+        }
+    }
+
+    pub(crate) fn phi(&self) -> Option<f64> {
+        match self {
+            Estimator::Svo(svo) => Some(svo.phi()),
+            _ => None,
+        }
+    }
+}
+
+/// The MPC's weights at this step (SPEC sec. 5).
+pub(crate) fn weights(
+    sc: &Scenario,
+    strategy: &Strategy,
+    est: &Estimator,
+    map: Option<&dyn WeightMap>,
+    truth: [f64; 2],
+    settings: &SimSettings,
+) -> MpcWeights {
+    let [h_u, h_v] = est.human(sc, truth);
+    let [a_u, a_v] = match (strategy, est) {
+        (Strategy::Known { omega1 } | Strategy::Fixed { omega1, .. }, _) => *omega1,
+        (Strategy::Svo, Estimator::Svo(svo)) => svo.cav_weights(),
+        (Strategy::Bayopt, _) => {
+            let [lo, hi] = settings.map_input_range;
+            let x = [h_u.log10().clamp(lo, hi), h_v.log10().clamp(lo, hi)];
+            let map = map.expect("simulate checks that bayopt has a map");
+            map.log10_cav_weights(x).map(|l| 10f64.powf(l))
+        }
+        (Strategy::Svo, _) => unreachable!("svo runs the SVO estimator"),
+    };
+    MpcWeights {
+        a_u,
+        a_v,
+        h_u,
+        h_v,
+        s: sc.s,
+    }
+}
