@@ -145,3 +145,162 @@ impl Irl {
         iters
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::Transition;
+    use crate::hdv;
+    use crate::model::{Pair, Vehicle};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Data the human model generates: the HDV answers a CAV that drives at constant speed.
+    /// Returns the transitions in order.
+    fn human_data(sc: &Scenario, truth: &HumanWeights, x0: Pair, steps: usize) -> Vec<Transition> {
+        let mut pair = x0;
+        let mut out = Vec::new();
+        for _ in 0..steps {
+            let x = pair.relative(sc);
+            let a2 = hdv::respond(sc, &x, truth);
+            let next = Pair {
+                cav: pair.cav.advance(sc, 0.0),
+                hdv: pair.hdv.advance(sc, a2),
+            };
+            out.push(Transition {
+                x,
+                u2: a2,
+                next: next.relative(sc),
+            });
+            pair = next;
+        }
+        out
+    }
+
+    fn random_start(rng: &mut ChaCha8Rng) -> Pair {
+        Pair {
+            cav: Vehicle {
+                p: rng.random_range(0.0..10.0),
+                v: rng.random_range(5.0..12.0),
+            },
+            hdv: Vehicle {
+                p: rng.random_range(-10.0..10.0),
+                v: rng.random_range(5.0..12.0),
+            },
+        }
+    }
+
+    /// Runs IRL as the closed loop does (from the third step, last `g` transitions).
+    fn run_irl(sc: &Scenario, settings: IrlSettings, data: &[Transition], g: usize) -> Irl {
+        let mut irl = Irl::new(sc, settings);
+        let mut window = Window::new(g);
+        for t in data {
+            if window.len() >= 2 {
+                irl.update(sc, &window);
+            }
+            window.push(*t);
+        }
+        irl
+    }
+
+    fn log_err(irl: &Irl, truth: &HumanWeights) -> f64 {
+        let w = irl.weights();
+        (w.h_u.log10() - truth.h_u.log10())
+            .abs()
+            .max((w.h_v.log10() - truth.h_v.log10()).abs())
+    }
+
+    #[test]
+    fn the_truth_is_a_fixed_point() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for _ in 0..50 {
+            let truth = HumanWeights {
+                h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
+                h_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+                s: sc.s,
+            };
+            let data = human_data(&sc, &truth, random_start(&mut rng), 30);
+            let mut window = Window::new(20);
+            data.iter().for_each(|t| window.push(*t));
+            let mut irl = Irl::new(
+                &sc,
+                IrlSettings {
+                    theta0: [truth.h_u, truth.h_v, truth.s],
+                    ..Default::default()
+                },
+            );
+            let iters = irl.update(&sc, &window);
+            assert_eq!(
+                iters, 1,
+                "predicted features equal the observed ones at the truth"
+            );
+            assert!(log_err(&irl, &truth) < 1e-12);
+        }
+    }
+
+    #[test]
+    fn rescaling_keeps_the_shared_weight() {
+        let sc = Scenario::default();
+        let irl = Irl::new(
+            &sc,
+            IrlSettings {
+                theta0: [2.0, 4.0, 10.0],
+                ..Default::default()
+            },
+        );
+        assert_eq!(
+            irl.weights(),
+            HumanWeights {
+                h_u: 200.0,
+                h_v: 400.0,
+                s: 1e3
+            }
+        );
+    }
+
+    /// Measures how well the SPEC's IRL (eta = 0.01, 20 iterations/step, G = 20) recovers the
+    /// human's weights on data the human model generates; prints the figures for the report
+    /// and asserts the direction (it moves towards the truth) in most draws.
+    #[test]
+    fn irl_moves_towards_the_truth_on_model_data() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let draws = 100;
+        let start = Irl::new(&sc, IrlSettings::default());
+        let (mut closer, mut within_half_50, mut within_half_150) = (0, 0, 0);
+        let mut err_sum = [0.0; 3];
+        for _ in 0..draws {
+            let truth = HumanWeights {
+                h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
+                h_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+                s: sc.s,
+            };
+            let data = human_data(&sc, &truth, random_start(&mut rng), 150);
+            let e0 = log_err(&start, &truth);
+            let e50 = log_err(
+                &run_irl(&sc, IrlSettings::default(), &data[..50], 20),
+                &truth,
+            );
+            let e150 = log_err(&run_irl(&sc, IrlSettings::default(), &data, 20), &truth);
+            closer += usize::from(e150 < e0);
+            within_half_50 += usize::from(e50 < 0.5);
+            within_half_150 += usize::from(e150 < 0.5);
+            err_sum[0] += e0;
+            err_sum[1] += e50;
+            err_sum[2] += e150;
+        }
+        let n = draws as f64;
+        eprintln!(
+            "IRL on model data ({draws} draws): closer after 150 steps in {closer}; max|log10 err| < 0.5 after 50 steps in {within_half_50}, after 150 in {within_half_150}; mean max|log10 err| start {:.3}, 50 steps {:.3}, 150 steps {:.3}",
+            err_sum[0] / n,
+            err_sum[1] / n,
+            err_sum[2] / n
+        );
+        assert!(
+            closer as f64 >= 0.7 * n,
+            "IRL moved towards the truth in only {closer} of {draws}"
+        );
+        assert!(err_sum[2] < err_sum[0]);
+    }
+}

@@ -300,3 +300,376 @@ pub fn simulate_many<P: Planner + Clone + Send + Sync>(
         )
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mpc::{MpcSolution, MpcState, MpcWeights, NU};
+    use crate::sim::planner::CruisePlanner;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn linear_map(x: [f64; 2]) -> [f64; 2] {
+        [0.2 * x[0] - 0.1 * x[1], 0.5 + 0.1 * x[1]]
+    }
+
+    fn random_job(rng: &mut ChaCha8Rng, i: usize) -> Job {
+        let lw = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-2.0..2.0));
+        let strategy = match i % 4 {
+            0 => Strategy::Known {
+                omega1: [lw(rng), lw(rng)],
+            },
+            1 => Strategy::Bayopt,
+            2 => Strategy::Svo,
+            _ => Strategy::Fixed {
+                omega1: [lw(rng), lw(rng)],
+                hdv: crate::sim::HdvBelief::Irl,
+            },
+        };
+        let x0 = if i % 2 == 0 {
+            InitialState {
+                p1: rng.random_range(0.0..10.0),
+                v1: rng.random_range(0.0..10.0),
+                p2: rng.random_range(0.0..10.0),
+                v2: rng.random_range(0.0..10.0),
+            }
+        } else {
+            InitialState {
+                p1: 0.0,
+                v1: 10.0,
+                p2: rng.random_range(-10.0..10.0),
+                v2: rng.random_range(5.0..12.0),
+            }
+        };
+        let settings = SimSettings {
+            steps_max: if i % 3 == 0 { 40 } else { 300 },
+            ..SimSettings::default()
+        };
+        Job {
+            strategy,
+            x0,
+            omega2_true: [lw(rng), lw(rng)],
+            settings,
+        }
+    }
+
+    /// Checks one run against its own trajectory, recomputing everything independently:
+    /// dynamics, bounds, D_min, exit time, fuel by quadrature.
+    fn check_invariants(sc: &Scenario, job: &Job, run: &Run) {
+        let o = &run.outcome;
+        let tr = run.trajectory.as_ref().unwrap();
+        let rows = &tr.rows;
+        let dt = sc.dt;
+        assert!(o.steps >= 1 && o.steps <= job.settings.steps_max);
+        assert!(
+            rows.len() > o.steps,
+            "rows for every step plus the final state"
+        );
+        for w in rows.windows(2) {
+            let (r, n) = (&w[0], &w[1]);
+            assert!(
+                r.a1 >= sc.a_min - 1e-12 && r.a1 <= sc.a_max + 1e-12,
+                "a1 {}",
+                r.a1
+            );
+            assert!(
+                r.a2 >= sc.a_min - 1e-12 && r.a2 <= sc.a_max + 1e-12,
+                "a2 {}",
+                r.a2
+            );
+            assert!(n.v1 >= 0.0 && n.v2 >= 0.0);
+            assert!((n.p1 - (r.p1 + dt * r.v1 + 0.5 * dt * dt * r.a1)).abs() < 1e-9);
+            assert!((n.v2 - (r.v2 + dt * r.a2)).abs() < 1e-9);
+            assert!((n.t - r.t - dt).abs() < 1e-9);
+        }
+        // D_min over the states up to the settling step.
+        let d_min = rows[..=o.steps]
+            .iter()
+            .map(|r| r.separation)
+            .fold(f64::INFINITY, f64::min);
+        assert!((d_min - o.d_min).abs() < 1e-12);
+        assert_eq!(o.safe, o.d_min >= sc.r);
+        // Exit: strictly past the end at the settling step and not before.
+        let exit_row = &rows[o.steps];
+        assert_eq!(o.exited, exit_row.p1 > sc.length1);
+        assert!(rows[..o.steps].iter().all(|r| r.p1 <= sc.length1));
+        let mut fuel = 0.0;
+        let n_quad = 400;
+        for r in &rows[..o.steps] {
+            let until = if o.exited && r.step + 1 == o.steps {
+                o.t_f - r.t
+            } else {
+                dt
+            };
+            let h = until / n_quad as f64;
+            let f = |t: f64| crate::model::fuel::rate(r.v1 + r.a1 * t, r.a1);
+            let mut s = f(0.0) + f(until);
+            for i in 1..n_quad {
+                s += if i % 2 == 1 { 4.0 } else { 2.0 } * f(i as f64 * h);
+            }
+            fuel += s * h / 3.0;
+        }
+        assert!(
+            (fuel - o.energy).abs() < 1e-9 * (1.0 + fuel),
+            "fuel {fuel} vs {}",
+            o.energy
+        );
+        if o.exited {
+            let last = &rows[o.steps - 1];
+            let tau = o.t_f - last.t;
+            assert!(
+                (-1e-12..=dt + 1e-12).contains(&tau),
+                "t_f inside the exit step"
+            );
+            // The exact position at t_f is at the zone's end, up to the interpolation error.
+            let p_at = last.p1 + last.v1 * tau + 0.5 * last.a1 * tau * tau;
+            assert!(
+                (p_at - sc.length1).abs() <= 0.5 * last.a1.abs() * dt * dt + 1e-9,
+                "p(t_f) = {p_at}"
+            );
+        } else {
+            assert_eq!(o.t_f, dt * job.settings.steps_max as f64);
+            assert_eq!(o.steps, job.settings.steps_max);
+        }
+        let w = job.settings.cost;
+        assert_eq!(
+            o.cost,
+            o.t_f + o.energy + if o.safe { 0.0 } else { w.lambda }
+        );
+        // Estimators start at the third step: the first two steps use the initial estimate.
+        if matches!(job.strategy, Strategy::Bayopt | Strategy::Fixed { .. }) {
+            assert_eq!((rows[0].h_u, rows[0].h_v), (1.0, 1.0));
+            assert_eq!((rows[1].h_u, rows[1].h_v), (1.0, 1.0));
+        }
+        if let Strategy::Known { omega1 } = job.strategy {
+            assert!(rows
+                .iter()
+                .all(|r| [r.a_u, r.a_v] == omega1 && [r.h_u, r.h_v] == job.omega2_true));
+        }
+        if job.strategy == Strategy::Svo {
+            assert!(rows
+                .iter()
+                .all(|r| (r.h_u * r.a_u - 0.7).abs() < 1e-9 && r.h_u == r.h_v));
+        }
+    }
+
+    #[test]
+    fn closed_loop_invariants_on_random_runs() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let map = linear_map;
+        let mut planner = CruisePlanner::new(sc);
+        let (mut exited, mut unsafe_runs, mut firsts) = (0, 0, [0; 3]);
+        for i in 0..400 {
+            let mut job = random_job(&mut rng, i);
+            job.settings.record_trajectory = true;
+            let run = simulate(
+                &sc,
+                &mut planner,
+                &job.strategy,
+                Some(&map),
+                &job.x0,
+                job.omega2_true,
+                &job.settings,
+            )
+            .unwrap();
+            check_invariants(&sc, &job, &run);
+            // Recording (and simulating on until the HDV leaves) changes no outcome.
+            let plain = SimSettings {
+                record_trajectory: false,
+                ..job.settings
+            };
+            let again = simulate(
+                &sc,
+                &mut planner,
+                &job.strategy,
+                Some(&map),
+                &job.x0,
+                job.omega2_true,
+                &plain,
+            )
+            .unwrap();
+            assert_eq!(again.outcome, run.outcome);
+            assert!(again.trajectory.is_none());
+            exited += usize::from(run.outcome.exited);
+            unsafe_runs += usize::from(!run.outcome.safe);
+            firsts[run.outcome.first as usize] += 1;
+        }
+        // The sample exercises both exits and timeouts, both crossing orders.
+        assert!(exited > 100 && exited < 400, "{exited}");
+        assert!(firsts[0] > 0 && firsts[1] > 0, "{firsts:?} {unsafe_runs}");
+    }
+
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let jobs: Vec<Job> = (0..64).map(|i| random_job(&mut rng, i)).collect();
+        let map = linear_map;
+        let planner = CruisePlanner::new(sc);
+        let run_in = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| simulate_many(&sc, &planner, Some(&map), &jobs))
+        };
+        let one = run_in(1);
+        let two = run_in(2);
+        assert_eq!(one, two);
+        // And the batch equals the runs one by one.
+        let mut p = planner.clone();
+        for (job, r) in jobs.iter().zip(&one) {
+            let single = simulate(
+                &sc,
+                &mut p,
+                &job.strategy,
+                Some(&map),
+                &job.x0,
+                job.omega2_true,
+                &job.settings,
+            );
+            assert_eq!(&single, r);
+        }
+    }
+
+    /// A planner with memory: its answer drifts with the number of calls since `reset`.
+    #[derive(Clone)]
+    struct Drifting(u32);
+    impl Planner for Drifting {
+        fn plan(&mut self, _x: &MpcState, _w: &MpcWeights) -> MpcSolution {
+            self.0 += 1;
+            let mut u = [0.0; NU];
+            u[0] = (self.0 as f64 * 0.01).min(2.0);
+            let status = if self.0 % 7 == 0 {
+                MpcStatus::Elastic
+            } else if self.0 % 11 == 0 {
+                MpcStatus::MaxIterations
+            } else {
+                MpcStatus::Solved
+            };
+            MpcSolution {
+                u,
+                objective: 0.0,
+                status,
+                max_violation: 0.0,
+                iterations: 2,
+            }
+        }
+        fn reset(&mut self) {
+            self.0 = 0;
+        }
+    }
+
+    #[test]
+    fn runs_reset_the_planner_and_count_solver_statuses() {
+        let sc = Scenario::default();
+        let x0 = InitialState {
+            p1: 0.0,
+            v1: 10.0,
+            p2: -40.0,
+            v2: 5.0,
+        };
+        let s = SimSettings::default();
+        let strategy = Strategy::Known { omega1: [1.0, 1.0] };
+        let mut p = Drifting(0);
+        let a = simulate(&sc, &mut p, &strategy, None, &x0, [1.0, 1.0], &s).unwrap();
+        let b = simulate(&sc, &mut p, &strategy, None, &x0, [1.0, 1.0], &s).unwrap();
+        assert_eq!(a, b);
+        let o = a.outcome;
+        assert!(o.exited);
+        assert_eq!(o.elastic_solves as usize, o.steps / 7);
+        assert_eq!(
+            o.failed_solves as usize,
+            (1..=o.steps).filter(|k| k % 11 == 0 && k % 7 != 0).count()
+        );
+        assert_eq!(o.solver_iterations, 2 * o.steps as u64);
+        assert_eq!(o.first, First::Cav);
+    }
+
+    #[test]
+    fn a_known_crossing_by_hand() {
+        // CAV at 10 m/s never brakes (stopped HDV far away): exits at (98.6 - 0)/10 = 9.86 s
+        // at constant speed, fuel = 9.86 s * rate(10, 0).
+        let sc = Scenario::default();
+        let x0 = InitialState {
+            p1: 0.0,
+            v1: 10.0,
+            p2: -500.0,
+            v2: 0.0,
+        };
+        struct Coast;
+        impl Planner for Coast {
+            fn plan(&mut self, _: &MpcState, _: &MpcWeights) -> MpcSolution {
+                MpcSolution {
+                    u: [0.0; NU],
+                    objective: 0.0,
+                    status: MpcStatus::Solved,
+                    max_violation: 0.0,
+                    iterations: 1,
+                }
+            }
+            fn reset(&mut self) {}
+        }
+        // A human that prefers standing still (huge u weight, no speed weight): stays at 0.
+        let run = simulate(
+            &sc,
+            &mut Coast,
+            &Strategy::Known { omega1: [1.0, 1.0] },
+            None,
+            &x0,
+            [1e6, 1e-6],
+            &SimSettings::default(),
+        )
+        .unwrap();
+        let o = run.outcome;
+        assert!((o.t_f - 9.86).abs() < 1e-9, "{}", o.t_f);
+        assert_eq!(o.steps, 50);
+        assert!((o.energy - 9.86 * crate::model::fuel::rate(10.0, 0.0)).abs() < 1e-9);
+        assert_eq!(o.first, First::Cav);
+        let d0 = (50.0f64).hypot(554.8);
+        assert!(o.d_min < d0 && o.d_min > 500.0);
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let sc = Scenario::default();
+        let mut p = CruisePlanner::new(sc);
+        let x0 = InitialState {
+            p1: 0.0,
+            v1: 10.0,
+            p2: 0.0,
+            v2: 5.0,
+        };
+        let s = SimSettings::default();
+        assert_eq!(
+            simulate(&sc, &mut p, &Strategy::Bayopt, None, &x0, [1.0, 1.0], &s).unwrap_err(),
+            SimError::MissingMap("bayopt")
+        );
+        let neg = InitialState { v2: -1.0, ..x0 };
+        let e = simulate(&sc, &mut p, &Strategy::Svo, None, &neg, [1.0, 1.0], &s).unwrap_err();
+        assert!(e.to_string().contains("v2"), "{e}");
+        let e = simulate(
+            &sc,
+            &mut p,
+            &Strategy::Known { omega1: [0.0, 1.0] },
+            None,
+            &x0,
+            [1.0, 1.0],
+            &s,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("omega1[0]"), "{e}");
+        let e = simulate(
+            &sc,
+            &mut p,
+            &Strategy::Svo,
+            None,
+            &x0,
+            [1.0, 1.0],
+            &SimSettings { window: 0, ..s },
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("window"), "{e}");
+    }
+}
