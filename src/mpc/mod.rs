@@ -1,5 +1,144 @@
 //! The CAV's game-theoretic MPC (SPEC sec. 2): condensed problem, solvers, status.
-//! Pure: no IO. (Interface types are fixed in `types`; the solvers are being written.)
+//! Pure: no IO.
+//!
+//! - `problem`: the condensed model (20 accelerations), objective, constraints and their
+//!   derivatives in closed form, KKT residuals.
+//! - `ipm`: the default dense primal-dual interior-point solver (stack-allocated).
+//! - `sqp_clarabel`: SQP with Clarabel QPs (cross-check and fallback).
+//! - `elastic`: what "elastic" means and how the status of a solve is decided.
+//! - [`Mpc`]: the facade with warm starts along a closed loop.
+pub mod elastic;
+mod ipm;
+pub mod problem;
+pub mod settings;
+mod sqp_clarabel;
 pub mod types;
 
+pub use problem::{KktResidual, Multipliers, Problem};
+pub use settings::{MpcConfigError, MpcSettings};
 pub use types::*;
+
+use crate::model::Scenario;
+use ipm::{IpmOutcome, IpmResult};
+use problem::{H, NC};
+
+/// The MPC of one vehicle pair: settings, warm-start memory, the Clarabel workspace.
+/// `Send + Clone`: use one per thread in closed loops (a clone starts with an empty Clarabel
+/// workspace and keeps the warm-start memory).
+#[derive(Debug, Clone)]
+pub struct Mpc {
+    scenario: Scenario,
+    settings: MpcSettings,
+    /// Previous solution (primal, multipliers) for `step`, if it can be trusted.
+    previous: Option<([f64; NU], Multipliers)>,
+    /// Multipliers of the last solve (scaled problem).
+    last_multipliers: Multipliers,
+    qp: sqp_clarabel::QpCache,
+}
+
+impl Mpc {
+    /// Settings are used as given; call [`MpcSettings::validate`] on user input first.
+    pub fn new(scenario: Scenario, settings: MpcSettings) -> Self {
+        Mpc {
+            scenario,
+            settings,
+            previous: None,
+            last_multipliers: Multipliers::default(),
+            qp: sqp_clarabel::QpCache::default(),
+        }
+    }
+
+    pub fn settings(&self) -> &MpcSettings {
+        &self.settings
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// The condensed problem this MPC solves for a state and weights (for checks and tests).
+    pub fn problem(&self, x: &MpcState, w: &MpcWeights) -> Problem {
+        Problem::new(&self.scenario, *x, *w)
+    }
+
+    /// Multipliers of the last solve, for [`Problem::kkt_residual`] with
+    /// `settings().elastic_penalty`.
+    pub fn last_multipliers(&self) -> &Multipliers {
+        &self.last_multipliers
+    }
+
+    /// Solve from the given primal start (no dual warm start). Used by the CLI and cross-checks.
+    pub fn solve_from(&mut self, x: &MpcState, w: &MpcWeights, u0: &[f64; NU]) -> MpcSolution {
+        self.solve_internal(x, w, u0, None)
+    }
+
+    /// Closed-loop use: warm start from the previous solution shifted by one step (primal +
+    /// dual, last input 0); cold (zeros) on the first call or after reset.
+    pub fn step(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
+        match self.previous {
+            Some((u, m)) => {
+                let (u0, m0) = shift(&u, &m);
+                self.solve_internal(x, w, &u0, Some(&m0))
+            }
+            None => self.solve_internal(x, w, &[0.0; NU], None),
+        }
+    }
+
+    /// Forget the warm-start memory.
+    pub fn reset(&mut self) {
+        self.previous = None;
+    }
+
+    fn solve_internal(&mut self, x: &MpcState, w: &MpcWeights, u0: &[f64; NU], warm: Option<&Multipliers>) -> MpcSolution {
+        let p = self.problem(x, w);
+        if self.scenario.horizon != H || !p.inputs_finite() {
+            self.previous = None;
+            self.last_multipliers = Multipliers::default();
+            return elastic::fallback_solution(&p);
+        }
+        let set = &self.settings;
+        let mut res: IpmResult = match set.solver {
+            SolverKind::Dense => ipm::solve(&p, set, u0, warm),
+            SolverKind::ClarabelSqp => sqp_clarabel::solve(&mut self.qp, &p, set, u0, warm),
+        };
+        if res.outcome != IpmOutcome::Converged && set.fallback && set.solver == SolverKind::Dense {
+            let first = res.iterations;
+            let alt = sqp_clarabel::solve(&mut self.qp, &p, set, u0, warm);
+            if alt.outcome == IpmOutcome::Converged || res.outcome == IpmOutcome::NumericalError {
+                res = alt;
+            }
+            res.iterations += first;
+        }
+        let sol = elastic::classify(&p, set, &res);
+        if sol.status == MpcStatus::NumericalError {
+            self.previous = None;
+            self.last_multipliers = Multipliers::default();
+        } else {
+            self.previous = Some((sol.u, res.mult));
+            self.last_multipliers = res.mult;
+        }
+        sol
+    }
+}
+
+/// Warm start for the next step: inputs and multipliers shifted by one step (the new last
+/// input is 0, the new last row keeps the old last multiplier; the box multipliers of the new
+/// last input are 0, the solver floors them).
+pub fn shift(u: &[f64; NU], m: &Multipliers) -> ([f64; NU], Multipliers) {
+    let mut u0 = [0.0; NU];
+    let mut m0 = Multipliers::default();
+    for veh in 0..2 {
+        for k in 0..H - 1 {
+            u0[veh * H + k] = u[veh * H + k + 1];
+            m0.lower[veh * H + k] = m.lower[veh * H + k + 1];
+            m0.upper[veh * H + k] = m.upper[veh * H + k + 1];
+        }
+    }
+    for kind in 0..NC / H {
+        for k in 0..H - 1 {
+            m0.rows[kind * H + k] = m.rows[kind * H + k + 1];
+        }
+        m0.rows[kind * H + H - 1] = m.rows[kind * H + H - 1];
+    }
+    (u0, m0)
+}

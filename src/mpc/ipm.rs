@@ -1,0 +1,454 @@
+//! Dense primal-dual interior-point method for the condensed MPC (SPEC sec. 2), written for
+//! this size: 20 variables in a box, 40 general rows (speed and safety), all on the stack.
+//!
+//! It always solves the *elastic* problem
+//! `min f(u) + rho sum e  s.t.  c(u) + e - s = 0,  s, e >= 0,  a_min <= u <= a_max`,
+//! whose solution is the hard problem's when that is feasible (exact L1 penalty, `rho` above
+//! every multiplier) and otherwise the least-violating compromise: infeasibility costs no
+//! extra iterations and no detection heuristic.
+//!
+//! Per iteration: the Newton system is condensed to 20x20,
+//! `W = Hess_L + J^T Sigma J + Sigma_box` with `Sigma_i = 1 / (s_i / y_i + e_i / w_i)`,
+//! `w = rho - y` (structured assembly in `Problem::condensed_matrix`), factored by Cholesky
+//! with inertia correction `W + delta I` (the Lagrangian is nonconvex). The barrier parameter
+//! follows Mehrotra's probing rule (one affine solve, `sigma = (mu_aff / mu)^3`); the direction
+//! is affine in `mu`, so both solves reuse one factorisation. Globalisation: backtracking on an
+//! L1 merit function of the barrier problem; fraction-to-boundary on primal and dual steps.
+use nalgebra::Cholesky;
+
+use super::problem::{Eval, Mat20, Multipliers, Problem, Vec20, NC};
+use super::settings::MpcSettings;
+use super::types::NU;
+
+/// How the interior-point iteration ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum IpmOutcome {
+    Converged,
+    MaxIterations,
+    NumericalError,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct IpmResult {
+    pub u: [f64; NU],
+    pub mult: Multipliers,
+    pub iterations: u32,
+    pub outcome: IpmOutcome,
+}
+
+const KAPPA_SIGMA: f64 = 1e10;
+const ARMIJO: f64 = 1e-4;
+
+/// Largest step in (0, 1] keeping `v + a dv >= (1 - tau) v` componentwise.
+#[inline]
+fn max_step(v: &[f64], dv: &[f64], tau: f64, mut a: f64) -> f64 {
+    for (x, d) in v.iter().zip(dv) {
+        if *d < 0.0 {
+            let lim = -tau * x / d;
+            if lim < a {
+                a = lim;
+            }
+        }
+    }
+    a
+}
+
+/// Primal-dual iterate (scaled problem).
+#[derive(Debug, Clone, Copy)]
+struct Iterate {
+    x: Vec20,
+    s: [f64; NC],
+    e: [f64; NC],
+    y: [f64; NC],
+    zl: [f64; NU],
+    zu: [f64; NU],
+}
+
+/// Solves the elastic problem from primal start `u0` (projected into the box interior) and,
+/// when given, a dual warm start.
+pub(crate) fn solve(p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option<&Multipliers>) -> IpmResult {
+    let rho = set.elastic_penalty;
+    let (lo, hi) = (p.a_min, p.a_max);
+    let push = set.bound_push * (hi - lo);
+    let mu0 = if warm.is_some() { set.mu_warm } else { set.mu_init };
+    let fail = |iterations| IpmResult {
+        u: [lo; NU],
+        mult: Multipliers::default(),
+        iterations,
+        outcome: IpmOutcome::NumericalError,
+    };
+    if !(hi - lo > 0.0) || !p.inputs_finite() {
+        return fail(0);
+    }
+
+    // ---- initial point ----
+    let mut x = Vec20::from_fn(|i, _| {
+        let v = if u0[i].is_finite() { u0[i] } else { 0.0 };
+        v.clamp(lo + push, hi - push)
+    });
+    let mut ev = p.eval(&x);
+    if !eval_finite(&ev) {
+        // D = 0 somewhere along the start: braking changes the timing of both vehicles
+        x = Vec20::from_element(lo + push);
+        ev = p.eval(&x);
+        if !eval_finite(&ev) {
+            return fail(0);
+        }
+    }
+    let mut it = Iterate { x, s: [0.0; NC], e: [0.0; NC], y: [0.0; NC], zl: [0.0; NU], zu: [0.0; NU] };
+    let s_floor = mu0.sqrt().min(1e-1);
+    for i in 0..NC {
+        let c = ev.c[i];
+        it.s[i] = c.max(s_floor);
+        it.e[i] = (-c).max(0.0) + mu0 / rho;
+        let y = match warm {
+            Some(m) => m.rows[i].max(set.warm_dual_floor),
+            None => mu0 / it.s[i],
+        };
+        it.y[i] = y.min(0.5 * rho);
+    }
+    for i in 0..NU {
+        let (dl, du) = (x[i] - lo, hi - x[i]);
+        match warm {
+            Some(m) => {
+                it.zl[i] = m.lower[i].max(set.warm_dual_floor);
+                it.zu[i] = m.upper[i].max(set.warm_dual_floor);
+            }
+            None => {
+                it.zl[i] = mu0 / dl;
+                it.zu[i] = mu0 / du;
+            }
+        }
+    }
+
+    let n_comp = (2 * NC + 2 * NU) as f64;
+    let mu_min = set.tol / 10.0;
+    let mut nu: f64 = 1.0; // merit penalty on the slack equations
+    let mut delta_last: f64 = 0.0;
+    let mut mu_prev = mu0;
+    let mut ls_fail = 0;
+
+    for iter in 0..set.max_iter {
+        // ---- residuals and convergence ----
+        let jty = p.jt_mul(&ev.traj, &it.y);
+        let rd = ev.grad - jty - Vec20::from_column_slice(&it.zl) + Vec20::from_column_slice(&it.zu);
+        let mut err = rd.amax();
+        let mut comp_sum = 0.0;
+        let mut rp = [0.0; NC];
+        for i in 0..NC {
+            rp[i] = ev.c[i] + it.e[i] - it.s[i];
+            let w = rho - it.y[i];
+            let (c1, c2) = (it.s[i] * it.y[i], it.e[i] * w);
+            comp_sum += c1 + c2;
+            err = err.max(rp[i].abs()).max(c1).max(c2);
+        }
+        let mut dl = [0.0; NU];
+        let mut du = [0.0; NU];
+        for i in 0..NU {
+            dl[i] = it.x[i] - lo;
+            du[i] = hi - it.x[i];
+            let (c1, c2) = (dl[i] * it.zl[i], du[i] * it.zu[i]);
+            comp_sum += c1 + c2;
+            err = err.max(c1).max(c2);
+        }
+        if !err.is_finite() {
+            return fail(iter);
+        }
+        if err <= set.tol {
+            return finish(&it, iter, IpmOutcome::Converged);
+        }
+        let mu_avg = comp_sum / n_comp;
+
+        // ---- condensed Newton matrix with inertia correction ----
+        let mut sigma = [0.0; NC];
+        for i in 0..NC {
+            let w = rho - it.y[i];
+            sigma[i] = 1.0 / (it.s[i] / it.y[i] + it.e[i] / w);
+        }
+        let mut sbox = [0.0; NU];
+        for i in 0..NU {
+            sbox[i] = it.zl[i] / dl[i] + it.zu[i] / du[i];
+        }
+        let w0 = p.condensed_matrix(&ev, &it.y, &sigma, &sbox);
+        let Some((chol, wmat, delta)) = factor(&w0, delta_last) else {
+            return fail(iter);
+        };
+        if delta > 0.0 {
+            delta_last = delta;
+        }
+
+        // ---- directions, affine in mu: dx = dx0 + mu dx1 ----
+        let mut v0 = [0.0; NC];
+        let mut v1 = [0.0; NC];
+        for i in 0..NC {
+            let w = rho - it.y[i];
+            v0[i] = it.y[i] - sigma[i] * ev.c[i];
+            v1[i] = sigma[i] * (1.0 / it.y[i] - 1.0 / w);
+        }
+        let rhs0 = -ev.grad + p.jt_mul(&ev.traj, &v0);
+        let mut rhs1 = p.jt_mul(&ev.traj, &v1);
+        for i in 0..NU {
+            rhs1[i] += 1.0 / dl[i] - 1.0 / du[i];
+        }
+        let dx0 = chol.solve(&rhs0);
+        let dx1 = chol.solve(&rhs1);
+        let jdx0 = p.j_mul(&ev.traj, &dx0);
+        let jdx1 = p.j_mul(&ev.traj, &dx1);
+
+        // probing: affine-scaling step (mu = 0) and the complementarity it would reach
+        let aff = direction(p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, rho);
+        let (ap, ad) = step_lengths(&it, &aff, &dl, &du, 1.0, rho);
+        let mut comp_aff = 0.0;
+        for i in 0..NC {
+            let w = rho - it.y[i];
+            comp_aff += (it.s[i] + ap * aff.ds[i]) * (it.y[i] + ad * aff.dy[i])
+                + (it.e[i] + ap * aff.de[i]) * (w - ad * aff.dy[i]);
+        }
+        for i in 0..NU {
+            comp_aff += (dl[i] + ap * aff.dx[i]) * (it.zl[i] + ad * aff.dzl[i])
+                + (du[i] - ap * aff.dx[i]) * (it.zu[i] + ad * aff.dzu[i]);
+        }
+        let mu_aff = (comp_aff / n_comp).max(0.0);
+        let sigma_c = (mu_aff / mu_avg).powi(3).min(10.0);
+        let mu = (sigma_c * mu_avg).max(mu_min).min(1e3);
+        let _ = mu_prev;
+        mu_prev = mu;
+
+        let d = direction(p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, rho);
+        let tau = (1.0 - mu).max(0.99);
+        let (ap_max, ad_max) = step_lengths(&it, &d, &dl, &du, tau, rho);
+
+        // ---- merit line search on (x, s, e) ----
+        let mut rp1 = 0.0;
+        for v in rp.iter() {
+            rp1 += v.abs();
+        }
+        let mut dphi_b = ev.grad.dot(&d.dx);
+        for i in 0..NC {
+            dphi_b += rho * d.de[i] - mu * (d.ds[i] / it.s[i] + d.de[i] / it.e[i]);
+        }
+        for i in 0..NU {
+            dphi_b -= mu * (d.dx[i] / dl[i] - d.dx[i] / du[i]);
+        }
+        if rp1 > 0.0 {
+            let curv = 0.5 * d.dx.dot(&(wmat * d.dx)).max(0.0);
+            let need = (dphi_b + curv) / (0.9 * rp1);
+            if nu < need {
+                nu = need + 1.0;
+            }
+        }
+        let dphi = dphi_b - nu * rp1;
+        let phi0 = merit(p, &ev, &it.x, &it.s, &it.e, mu, nu, rho, lo, hi);
+        let mut alpha = ap_max;
+        let mut accepted = None;
+        for _ in 0..40 {
+            let xt = it.x + d.dx * alpha;
+            let mut st = it.s;
+            let mut et = it.e;
+            for i in 0..NC {
+                st[i] += alpha * d.ds[i];
+                et[i] += alpha * d.de[i];
+            }
+            let evt = p.eval(&xt);
+            let phit = merit(p, &evt, &xt, &st, &et, mu, nu, rho, lo, hi);
+            if phit.is_finite() && (phit <= phi0 + ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && phit <= phi0) {
+                accepted = Some((xt, st, et, evt));
+                break;
+            }
+            alpha *= 0.5;
+        }
+        let (xt, st, et, evt) = match accepted {
+            Some(a) => {
+                ls_fail = 0;
+                a
+            }
+            None => {
+                // no sufficient decrease: take a short step anyway to escape, give up if it repeats
+                ls_fail += 1;
+                if ls_fail > 3 {
+                    return finish(&it, iter + 1, IpmOutcome::NumericalError);
+                }
+                alpha = ap_max.min(1e-2);
+                let xt = it.x + d.dx * alpha;
+                let mut st = it.s;
+                let mut et = it.e;
+                for i in 0..NC {
+                    st[i] += alpha * d.ds[i];
+                    et[i] += alpha * d.de[i];
+                }
+                let evt = p.eval(&xt);
+                if !eval_finite(&evt) {
+                    return finish(&it, iter + 1, IpmOutcome::NumericalError);
+                }
+                (xt, st, et, evt)
+            }
+        };
+        it.x = xt;
+        it.s = st;
+        it.e = et;
+        ev = evt;
+        for i in 0..NC {
+            it.y[i] += ad_max * d.dy[i];
+        }
+        for i in 0..NU {
+            it.zl[i] += ad_max * d.dzl[i];
+            it.zu[i] += ad_max * d.dzu[i];
+        }
+        // keep the duals within a factor KAPPA_SIGMA of the primal-dual central values
+        for i in 0..NC {
+            let (s, e) = (it.s[i], it.e[i]);
+            let lo_y = (mu / (KAPPA_SIGMA * s)).max(rho - KAPPA_SIGMA * mu / e);
+            let hi_y = (KAPPA_SIGMA * mu / s).min(rho - mu / (KAPPA_SIGMA * e));
+            if lo_y <= hi_y {
+                it.y[i] = it.y[i].clamp(lo_y, hi_y);
+            }
+        }
+        for i in 0..NU {
+            let (a, b) = (it.x[i] - lo, hi - it.x[i]);
+            it.zl[i] = it.zl[i].clamp(mu / (KAPPA_SIGMA * a), KAPPA_SIGMA * mu / a);
+            it.zu[i] = it.zu[i].clamp(mu / (KAPPA_SIGMA * b), KAPPA_SIGMA * mu / b);
+        }
+    }
+    finish(&it, set.max_iter, IpmOutcome::MaxIterations)
+}
+
+fn finish(it: &Iterate, iterations: u32, outcome: IpmOutcome) -> IpmResult {
+    let mut u = [0.0; NU];
+    u.copy_from_slice(it.x.as_slice());
+    IpmResult { u, mult: Multipliers { rows: it.y, lower: it.zl, upper: it.zu }, iterations, outcome }
+}
+
+fn eval_finite(ev: &Eval) -> bool {
+    ev.f.is_finite() && ev.grad.iter().all(|g| g.is_finite())
+}
+
+/// Cholesky of `W + delta I`, increasing `delta` until it succeeds (inertia correction: the
+/// condensed matrix must be positive definite for a descent direction).
+fn factor(w: &Mat20, delta_last: f64) -> Option<(Cholesky<f64, nalgebra::Const<NU>>, Mat20, f64)> {
+    if let Some(c) = Cholesky::new(*w) {
+        return Some((c, *w, 0.0));
+    }
+    let scale = (w.trace().abs() / NU as f64).max(1e-8);
+    let mut delta = if delta_last > 0.0 { (delta_last / 3.0).max(1e-12 * scale) } else { 1e-6 * scale };
+    for _ in 0..40 {
+        let mut wd = *w;
+        for i in 0..NU {
+            wd[(i, i)] += delta;
+        }
+        if let Some(c) = Cholesky::new(wd) {
+            return Some((c, wd, delta));
+        }
+        delta *= if delta_last > 0.0 { 8.0 } else { 100.0 };
+        if !delta.is_finite() {
+            return None;
+        }
+    }
+    None
+}
+
+/// Full primal-dual direction for barrier parameter `mu`.
+#[derive(Debug, Clone, Copy)]
+struct Direction {
+    dx: Vec20,
+    ds: [f64; NC],
+    de: [f64; NC],
+    dy: [f64; NC],
+    dzl: [f64; NU],
+    dzu: [f64; NU],
+}
+
+#[allow(clippy::too_many_arguments)]
+fn direction(
+    _p: &Problem,
+    it: &Iterate,
+    ev: &Eval,
+    sigma: &[f64; NC],
+    dl: &[f64; NU],
+    du: &[f64; NU],
+    dx0: &Vec20,
+    jdx0: &[f64; NC],
+    dx1: &Vec20,
+    jdx1: &[f64; NC],
+    mu: f64,
+    rho: f64,
+) -> Direction {
+    let dx = dx0 + dx1 * mu;
+    let mut d = Direction { dx, ds: [0.0; NC], de: [0.0; NC], dy: [0.0; NC], dzl: [0.0; NU], dzu: [0.0; NU] };
+    for i in 0..NC {
+        let (s, e, y) = (it.s[i], it.e[i], it.y[i]);
+        let w = rho - y;
+        let jdx = jdx0[i] + mu * jdx1[i];
+        let r = mu / y - mu / w - ev.c[i];
+        let dy = sigma[i] * (r - jdx);
+        d.dy[i] = dy;
+        d.ds[i] = mu / y - s - (s / y) * dy;
+        d.de[i] = mu / w - e + (e / w) * dy;
+    }
+    for i in 0..NU {
+        d.dzl[i] = mu / dl[i] - it.zl[i] - it.zl[i] / dl[i] * dx[i];
+        d.dzu[i] = mu / du[i] - it.zu[i] + it.zu[i] / du[i] * dx[i];
+    }
+    d
+}
+
+/// Fraction-to-boundary step lengths (primal: s, e, box distances; dual: y, rho - y, z).
+fn step_lengths(it: &Iterate, d: &Direction, dl: &[f64; NU], du: &[f64; NU], tau: f64, rho: f64) -> (f64, f64) {
+    let mut ap = max_step(&it.s, &d.ds, tau, 1.0);
+    ap = max_step(&it.e, &d.de, tau, ap);
+    let dxs: &[f64] = d.dx.as_slice();
+    ap = max_step(dl, dxs, tau, ap);
+    let mut ndx = [0.0; NU];
+    for i in 0..NU {
+        ndx[i] = -dxs[i];
+    }
+    ap = max_step(du, &ndx, tau, ap);
+    let mut ad = max_step(&it.y, &d.dy, tau, 1.0);
+    let mut w = [0.0; NC];
+    let mut ndy = [0.0; NC];
+    for i in 0..NC {
+        w[i] = rho - it.y[i];
+        ndy[i] = -d.dy[i];
+    }
+    ad = max_step(&w, &ndy, tau, ad);
+    ad = max_step(&it.zl, &d.dzl, tau, ad);
+    ad = max_step(&it.zu, &d.dzu, tau, ad);
+    (ap, ad)
+}
+
+/// L1 merit of the barrier problem: `f + rho sum e - mu sum ln(slacks) + nu |c + e - s|_1`.
+#[allow(clippy::too_many_arguments)]
+fn merit(
+    _p: &Problem,
+    ev: &Eval,
+    x: &Vec20,
+    s: &[f64; NC],
+    e: &[f64; NC],
+    mu: f64,
+    nu: f64,
+    rho: f64,
+    lo: f64,
+    hi: f64,
+) -> f64 {
+    let mut phi = ev.f;
+    let mut logs = 0.0;
+    for i in 0..NC {
+        if s[i] <= 0.0 || e[i] <= 0.0 {
+            return f64::INFINITY;
+        }
+        phi += rho * e[i] + nu * (ev.c[i] + e[i] - s[i]).abs();
+        logs += s[i].ln() + e[i].ln();
+    }
+    for i in 0..NU {
+        let (a, b) = (x[i] - lo, hi - x[i]);
+        if a <= 0.0 || b <= 0.0 {
+            return f64::INFINITY;
+        }
+        logs += a.ln() + b.ln();
+    }
+    let v = phi - mu * logs;
+    if v.is_nan() {
+        f64::INFINITY
+    } else {
+        v
+    }
+}

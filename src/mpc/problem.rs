@@ -1,0 +1,736 @@
+//! The condensed MPC problem of SPEC sec. 2: the 20 accelerations are the only variables,
+//! speeds and distances are affine in them, so objective, constraints and all derivatives
+//! have closed forms.
+//!
+//! Predicted states (SPEC sec. 1 dynamics, condensed):
+//! `v_{k+1} = v_0 + T sum_{j<=k} u_j`,
+//! `d_{k+1} = d_0 + (k+1) T v_0 + T^2 sum_{j<=k} (k - j + 1/2) u_j`.
+//!
+//! Two views of the same problem live here:
+//! - dense, straightforward evaluations (`gradient`, `hessian`, `constraint_jacobian`, ...)
+//!   that tests and the Clarabel SQP use;
+//! - structured O(H) / O(H^2) kernels (`Eval`, `jt_mul`, `j_mul`, `condensed_matrix`) that the
+//!   dense interior-point method uses in its hot path. Tests check the second against the first.
+//!
+//! Scaling (what the solvers see): the objective is multiplied by `obj_scale = 1 / max(weights)`;
+//! constraint rows are dimensionless: speed rows divided by `v_max`, safety rows
+//! `(d1^2 + d2^2 - r^2) / r^2`. Every row reads `c_i(u) >= 0`.
+use nalgebra::{SMatrix, SVector};
+
+use super::types::{MpcState, MpcWeights, NU};
+use crate::model::Scenario;
+
+/// Horizon H (steps): half of [`NU`].
+pub const H: usize = NU / 2;
+/// Number of general constraint rows (the acceleration bounds are handled as a box).
+pub const NC: usize = 4 * H;
+
+/// 20-vector of decision variables (u1_0..u1_9, u2_0..u2_9).
+pub type Vec20 = SVector<f64, NU>;
+/// 20x20 matrix.
+pub type Mat20 = SMatrix<f64, NU, NU>;
+/// Constraint Jacobian (rows x variables).
+pub type Jacobian = SMatrix<f64, NC, NU>;
+
+/// Which constraint a row is (rows are grouped by kind, each kind has H rows, k = 0..H-1
+/// constrains the state at step k+1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RowKind {
+    /// `v1_{k+1} >= 0`
+    CavSpeedMin,
+    /// `v1_{k+1} <= v_max`
+    CavSpeedMax,
+    /// `v2_{k+1} >= 0`
+    HdvSpeedMin,
+    /// `d1_{k+1}^2 + d2_{k+1}^2 >= r^2`
+    Safety,
+}
+
+impl RowKind {
+    /// Kind and step index of constraint row `i`.
+    pub fn of_row(i: usize) -> (RowKind, usize) {
+        let kind = match i / H {
+            0 => RowKind::CavSpeedMin,
+            1 => RowKind::CavSpeedMax,
+            2 => RowKind::HdvSpeedMin,
+            _ => RowKind::Safety,
+        };
+        (kind, i % H)
+    }
+}
+
+const V1MIN: usize = 0;
+const V1MAX: usize = H;
+const V2MIN: usize = 2 * H;
+const SAFE: usize = 3 * H;
+
+/// Lagrange multipliers of the scaled problem: `rows` for `c_i >= 0` (nonnegative, at most the
+/// elastic penalty), `lower`/`upper` for the acceleration box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Multipliers {
+    pub rows: [f64; NC],
+    pub lower: [f64; NU],
+    pub upper: [f64; NU],
+}
+
+impl Default for Multipliers {
+    fn default() -> Self {
+        Multipliers { rows: [0.0; NC], lower: [0.0; NU], upper: [0.0; NU] }
+    }
+}
+
+/// First-order optimality measures of a point and multipliers for the (elastic) scaled problem.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KktResidual {
+    /// `|grad f - J^T y - z_l + z_u|_inf` (scaled objective).
+    pub stationarity: f64,
+    /// Largest violation of the box (m/s^2); rows may be violated in the elastic problem and
+    /// are measured through the elastic slack instead.
+    pub box_violation: f64,
+    /// Largest complementarity product: `y_i (c_i + e_i)`, `(rho - y_i) e_i`, box products,
+    /// with the optimal elastic slack `e_i = max(0, -c_i)`.
+    pub complementarity: f64,
+    /// Largest violation of the multiplier signs (`0 <= y <= rho`, `z >= 0`).
+    pub dual_sign: f64,
+}
+
+impl KktResidual {
+    pub fn max(&self) -> f64 {
+        self.stationarity.max(self.box_violation).max(self.complementarity).max(self.dual_sign)
+    }
+}
+
+/// Predicted states at steps 1..=H.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trajectory {
+    pub v1: [f64; H],
+    pub d1: [f64; H],
+    pub v2: [f64; H],
+    pub d2: [f64; H],
+}
+
+/// Everything the interior-point method needs at one point, computed in O(H).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Eval {
+    pub traj: Trajectory,
+    /// `d1^2 + d2^2` at steps 1..=H.
+    pub q: [f64; H],
+    /// Scaled objective.
+    pub f: f64,
+    /// Gradient of the scaled objective.
+    pub grad: Vec20,
+    /// Scaled constraint rows.
+    pub c: [f64; NC],
+}
+
+/// One MPC instance: scenario constants, measured state and weights.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Problem {
+    pub state: MpcState,
+    pub weights: MpcWeights,
+    pub dt: f64,
+    pub a_min: f64,
+    pub a_max: f64,
+    pub v_max: f64,
+    pub r: f64,
+    pub gamma: f64,
+    /// Objective scale used by the solvers: `1 / max(a_u, a_v, h_u, h_v, s)`.
+    pub obj_scale: f64,
+}
+
+impl Problem {
+    pub fn new(scenario: &Scenario, state: MpcState, weights: MpcWeights) -> Self {
+        let wmax = weights.a_u.max(weights.a_v).max(weights.h_u).max(weights.h_v).max(weights.s);
+        let obj_scale = if wmax.is_finite() && wmax > 0.0 { 1.0 / wmax } else { 1.0 };
+        Problem {
+            state,
+            weights,
+            dt: scenario.dt,
+            a_min: scenario.a_min,
+            a_max: scenario.a_max,
+            v_max: scenario.v_max,
+            r: scenario.r,
+            gamma: scenario.gamma,
+            obj_scale,
+        }
+    }
+
+    /// True when every input number is finite and the weights are usable.
+    pub fn inputs_finite(&self) -> bool {
+        let x = &self.state;
+        let w = &self.weights;
+        [x.d1, x.v1, x.d2, x.v2, w.a_u, w.a_v, w.h_u, w.h_v, w.s].iter().all(|v| v.is_finite())
+            && [w.a_u, w.a_v, w.h_u, w.h_v, w.s].iter().all(|v| *v >= 0.0)
+    }
+
+    /// Coefficient of `u_j` in `d_{k+1}`: `T^2 (k - j + 1/2)` for `j <= k`, else 0.
+    #[inline]
+    pub fn bd(&self, k: usize, j: usize) -> f64 {
+        if j <= k {
+            self.dt * self.dt * ((k - j) as f64 + 0.5)
+        } else {
+            0.0
+        }
+    }
+
+    /// Predicted speeds and distances to the conflict, by the dynamics recursion.
+    pub fn trajectory(&self, u: &[f64; NU]) -> Trajectory {
+        let t = self.dt;
+        let (mut d1, mut v1, mut d2, mut v2) = (self.state.d1, self.state.v1, self.state.d2, self.state.v2);
+        let mut tr = Trajectory { v1: [0.0; H], d1: [0.0; H], v2: [0.0; H], d2: [0.0; H] };
+        for k in 0..H {
+            d1 += t * v1 + 0.5 * t * t * u[k];
+            v1 += t * u[k];
+            d2 += t * v2 + 0.5 * t * t * u[H + k];
+            v2 += t * u[H + k];
+            tr.v1[k] = v1;
+            tr.d1[k] = d1;
+            tr.v2[k] = v2;
+            tr.d2[k] = d2;
+        }
+        tr
+    }
+
+    /// Objective J of SPEC sec. 2 (unscaled).
+    pub fn objective(&self, u: &[f64; NU]) -> f64 {
+        let tr = self.trajectory(u);
+        self.objective_of(u, &tr)
+    }
+
+    fn objective_of(&self, u: &[f64; NU], tr: &Trajectory) -> f64 {
+        let w = &self.weights;
+        let vm = self.v_max;
+        let mut j = 0.0;
+        for k in 0..H {
+            let q = tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k];
+            j += w.a_u * u[k] * u[k]
+                + w.h_u * u[H + k] * u[H + k]
+                + w.a_v * (tr.v1[k] - vm).powi(2)
+                + w.h_v * (tr.v2[k] - vm).powi(2)
+                - w.s * (self.gamma * q).ln();
+        }
+        j
+    }
+
+    /// Gradient of J (unscaled), dense evaluation from the condensed maps.
+    pub fn gradient(&self, u: &[f64; NU]) -> [f64; NU] {
+        let w = &self.weights;
+        let tr = self.trajectory(u);
+        let mut g = [0.0; NU];
+        for j in 0..H {
+            g[j] = 2.0 * w.a_u * u[j];
+            g[H + j] = 2.0 * w.h_u * u[H + j];
+            for k in j..H {
+                let q = tr.d1[k].powi(2) + tr.d2[k].powi(2);
+                g[j] += 2.0 * w.a_v * (tr.v1[k] - self.v_max) * self.dt
+                    - w.s * 2.0 * tr.d1[k] * self.bd(k, j) / q;
+                g[H + j] += 2.0 * w.h_v * (tr.v2[k] - self.v_max) * self.dt
+                    - w.s * 2.0 * tr.d2[k] * self.bd(k, j) / q;
+            }
+        }
+        g
+    }
+
+    /// Hessian of J (unscaled), dense evaluation.
+    pub fn hessian(&self, u: &[f64; NU]) -> Mat20 {
+        let w = &self.weights;
+        let tr = self.trajectory(u);
+        let t2 = self.dt * self.dt;
+        let mut hm = Mat20::zeros();
+        for i in 0..H {
+            hm[(i, i)] += 2.0 * w.a_u;
+            hm[(H + i, H + i)] += 2.0 * w.h_u;
+        }
+        for k in 0..H {
+            let q = tr.d1[k].powi(2) + tr.d2[k].powi(2);
+            let (d1, d2) = (tr.d1[k], tr.d2[k]);
+            let c11 = w.s * (-2.0 / q + 4.0 * d1 * d1 / (q * q));
+            let c22 = w.s * (-2.0 / q + 4.0 * d2 * d2 / (q * q));
+            let c12 = w.s * 4.0 * d1 * d2 / (q * q);
+            for i in 0..=k {
+                for j in 0..=k {
+                    let bb = self.bd(k, i) * self.bd(k, j);
+                    hm[(i, j)] += 2.0 * w.a_v * t2 + c11 * bb;
+                    hm[(H + i, H + j)] += 2.0 * w.h_v * t2 + c22 * bb;
+                    hm[(i, H + j)] += c12 * bb;
+                    hm[(H + j, i)] += c12 * bb;
+                }
+            }
+        }
+        hm
+    }
+
+    /// Scaled constraint rows `c_i(u) >= 0` (see module docs for the order and scaling).
+    pub fn constraints(&self, u: &[f64; NU]) -> [f64; NC] {
+        let tr = self.trajectory(u);
+        self.constraints_of(&tr)
+    }
+
+    fn constraints_of(&self, tr: &Trajectory) -> [f64; NC] {
+        let mut c = [0.0; NC];
+        let r2 = self.r * self.r;
+        for k in 0..H {
+            c[V1MIN + k] = tr.v1[k] / self.v_max;
+            c[V1MAX + k] = (self.v_max - tr.v1[k]) / self.v_max;
+            c[V2MIN + k] = tr.v2[k] / self.v_max;
+            c[SAFE + k] = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k] - r2) / r2;
+        }
+        c
+    }
+
+    /// Jacobian of the scaled rows, dense.
+    pub fn constraint_jacobian(&self, u: &[f64; NU]) -> Jacobian {
+        let tr = self.trajectory(u);
+        let mut jm = Jacobian::zeros();
+        let r2 = self.r * self.r;
+        let tv = self.dt / self.v_max;
+        for k in 0..H {
+            for j in 0..=k {
+                jm[(V1MIN + k, j)] = tv;
+                jm[(V1MAX + k, j)] = -tv;
+                jm[(V2MIN + k, H + j)] = tv;
+                jm[(SAFE + k, j)] = 2.0 * tr.d1[k] * self.bd(k, j) / r2;
+                jm[(SAFE + k, H + j)] = 2.0 * tr.d2[k] * self.bd(k, j) / r2;
+            }
+        }
+        jm
+    }
+
+    /// Hessian of scaled safety row k (constant: `2/r^2 B_k B_k^T` in both diagonal blocks).
+    pub fn safety_hessian(&self, k: usize) -> Mat20 {
+        let r2 = self.r * self.r;
+        let mut hm = Mat20::zeros();
+        for i in 0..=k {
+            for j in 0..=k {
+                let v = 2.0 * self.bd(k, i) * self.bd(k, j) / r2;
+                hm[(i, j)] = v;
+                hm[(H + i, H + j)] = v;
+            }
+        }
+        hm
+    }
+
+    /// Hessian of the scaled Lagrangian `obj_scale J - sum_i y_i c_i`, dense.
+    pub fn lagrangian_hessian(&self, u: &[f64; NU], y: &[f64; NC]) -> Mat20 {
+        let mut hm = self.hessian(u) * self.obj_scale;
+        for k in 0..H {
+            if y[SAFE + k] != 0.0 {
+                hm -= self.safety_hessian(k) * y[SAFE + k];
+            }
+        }
+        hm
+    }
+
+    /// Largest violation of the hard constraints, in physical units: acceleration bounds
+    /// (m/s^2), speed bounds (m/s), safety `r - D` (m). 0 when feasible.
+    pub fn max_violation(&self, u: &[f64; NU]) -> f64 {
+        let tr = self.trajectory(u);
+        let mut v: f64 = 0.0;
+        for &a in u.iter() {
+            v = v.max(self.a_min - a).max(a - self.a_max);
+        }
+        for k in 0..H {
+            v = v.max(-tr.v1[k]).max(tr.v1[k] - self.v_max).max(-tr.v2[k]);
+            let dist = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k]).sqrt();
+            v = v.max(self.r - dist);
+        }
+        if v.is_nan() {
+            f64::INFINITY
+        } else {
+            v.max(0.0)
+        }
+    }
+
+    /// Sum of the violations of the scaled rows, `sum_i max(0, -c_i)`: what the elastic
+    /// problem penalises.
+    pub fn l1_violation(&self, u: &[f64; NU]) -> f64 {
+        self.constraints(u).iter().map(|c| (-c).max(0.0)).sum()
+    }
+
+    /// KKT residual of the scaled elastic problem
+    /// `min obj_scale J + rho sum e  s.t. c(u) + e >= 0, e >= 0, a_min <= u <= a_max`
+    /// at `u` with multipliers `m` (the optimal slack `e = max(0, -c)` is implied). For a
+    /// feasible `u` with `y < rho` this is the KKT residual of the hard problem.
+    pub fn kkt_residual(&self, u: &[f64; NU], m: &Multipliers, rho: f64) -> KktResidual {
+        let g = self.gradient(u);
+        let c = self.constraints(u);
+        let jm = self.constraint_jacobian(u);
+        let y = SVector::<f64, NC>::from_column_slice(&m.rows);
+        let jty = jm.transpose() * y;
+        let mut stat: f64 = 0.0;
+        let mut boxv: f64 = 0.0;
+        let mut comp: f64 = 0.0;
+        let mut sign: f64 = 0.0;
+        for i in 0..NU {
+            let r = self.obj_scale * g[i] - jty[i] - m.lower[i] + m.upper[i];
+            stat = stat.max(r.abs());
+            boxv = boxv.max(self.a_min - u[i]).max(u[i] - self.a_max);
+            comp = comp.max((m.lower[i] * (u[i] - self.a_min)).abs());
+            comp = comp.max((m.upper[i] * (self.a_max - u[i])).abs());
+            sign = sign.max(-m.lower[i]).max(-m.upper[i]);
+        }
+        for i in 0..NC {
+            let e = (-c[i]).max(0.0);
+            comp = comp.max((m.rows[i] * (c[i] + e)).abs());
+            comp = comp.max(((rho - m.rows[i]) * e).abs());
+            sign = sign.max(-m.rows[i]).max(m.rows[i] - rho);
+        }
+        let nan_to_inf = |v: f64| if v.is_nan() { f64::INFINITY } else { v };
+        KktResidual {
+            stationarity: nan_to_inf(stat),
+            box_violation: nan_to_inf(boxv.max(0.0)),
+            complementarity: nan_to_inf(comp),
+            dual_sign: nan_to_inf(sign.max(0.0)),
+        }
+    }
+
+    // ---- structured kernels for the interior-point method (hot path) ----
+
+    /// Scaled objective, its gradient and the scaled rows at `u`, in O(H).
+    pub(crate) fn eval(&self, u: &Vec20) -> Eval {
+        let mut ua = [0.0; NU];
+        ua.copy_from_slice(u.as_slice());
+        let uu = &ua;
+        let traj = self.trajectory(uu);
+        let w = &self.weights;
+        let sc = self.obj_scale;
+        let t = self.dt;
+        let t2 = t * t;
+        let mut q = [0.0; H];
+        let mut f = 0.0;
+        for k in 0..H {
+            q[k] = traj.d1[k] * traj.d1[k] + traj.d2[k] * traj.d2[k];
+            f += w.a_u * uu[k] * uu[k]
+                + w.h_u * uu[H + k] * uu[H + k]
+                + w.a_v * (traj.v1[k] - self.v_max).powi(2)
+                + w.h_v * (traj.v2[k] - self.v_max).powi(2)
+                - w.s * (self.gamma * q[k]).ln();
+        }
+        // gradient by suffix sums: sum_{k>=j} g_k (k - j + 1/2) = S1_j - (j - 1/2) S0_j
+        let mut grad = Vec20::zeros();
+        let (mut sv1, mut sv2) = (0.0, 0.0);
+        let (mut s01, mut s11, mut s02, mut s12) = (0.0, 0.0, 0.0, 0.0);
+        for j in (0..H).rev() {
+            sv1 += traj.v1[j] - self.v_max;
+            sv2 += traj.v2[j] - self.v_max;
+            let g1 = -2.0 * w.s * traj.d1[j] / q[j];
+            let g2 = -2.0 * w.s * traj.d2[j] / q[j];
+            let kj = j as f64;
+            s01 += g1;
+            s11 += g1 * kj;
+            s02 += g2;
+            s12 += g2 * kj;
+            let off = kj - 0.5;
+            grad[j] = sc * (2.0 * w.a_u * uu[j] + 2.0 * w.a_v * t * sv1 + t2 * (s11 - off * s01));
+            grad[H + j] = sc * (2.0 * w.h_u * uu[H + j] + 2.0 * w.h_v * t * sv2 + t2 * (s12 - off * s02));
+        }
+        let c = self.constraints_of(&traj);
+        Eval { traj, q, f: sc * f, grad, c }
+    }
+
+    /// `J^T v` for the scaled rows, in O(H).
+    pub(crate) fn jt_mul(&self, tr: &Trajectory, v: &[f64; NC]) -> Vec20 {
+        let t = self.dt;
+        let tv = t / self.v_max;
+        let ks = 2.0 * t * t / (self.r * self.r);
+        let mut out = Vec20::zeros();
+        let (mut a1, mut a2) = (0.0, 0.0);
+        let (mut s01, mut s11, mut s02, mut s12) = (0.0, 0.0, 0.0, 0.0);
+        for j in (0..H).rev() {
+            a1 += v[V1MIN + j] - v[V1MAX + j];
+            a2 += v[V2MIN + j];
+            let g1 = v[SAFE + j] * tr.d1[j];
+            let g2 = v[SAFE + j] * tr.d2[j];
+            let kj = j as f64;
+            s01 += g1;
+            s11 += g1 * kj;
+            s02 += g2;
+            s12 += g2 * kj;
+            let off = kj - 0.5;
+            out[j] = tv * a1 + ks * (s11 - off * s01);
+            out[H + j] = tv * a2 + ks * (s12 - off * s02);
+        }
+        out
+    }
+
+    /// `J dx` for the scaled rows, in O(H).
+    pub(crate) fn j_mul(&self, tr: &Trajectory, dx: &Vec20) -> [f64; NC] {
+        let t = self.dt;
+        let r2 = self.r * self.r;
+        let mut out = [0.0; NC];
+        let (mut dv1, mut dd1, mut dv2, mut dd2) = (0.0, 0.0, 0.0, 0.0);
+        for k in 0..H {
+            dd1 += t * dv1 + 0.5 * t * t * dx[k];
+            dv1 += t * dx[k];
+            dd2 += t * dv2 + 0.5 * t * t * dx[H + k];
+            dv2 += t * dx[H + k];
+            out[V1MIN + k] = dv1 / self.v_max;
+            out[V1MAX + k] = -dv1 / self.v_max;
+            out[V2MIN + k] = dv2 / self.v_max;
+            out[SAFE + k] = 2.0 * (tr.d1[k] * dd1 + tr.d2[k] * dd2) / r2;
+        }
+        out
+    }
+
+    /// The condensed Newton matrix `W = Hess_L(u, y) + J^T diag(sigma) J + diag(sigma_box)`,
+    /// assembled in O(H^2) from suffix sums (every block is a sum of `B_k B_k^T` terms of the
+    /// Toeplitz maps above, see module docs).
+    pub(crate) fn condensed_matrix(
+        &self,
+        ev: &Eval,
+        y: &[f64; NC],
+        sigma: &[f64; NC],
+        sigma_box: &[f64; NU],
+    ) -> Mat20 {
+        let w = &self.weights;
+        let sc = self.obj_scale;
+        let t2 = self.dt * self.dt;
+        let t4 = t2 * t2;
+        let r2 = self.r * self.r;
+        let vm2 = self.v_max * self.v_max;
+        // per-step coefficients of B_k B_k^T (alpha) and of 1 1^T (beta)
+        let mut a11 = [0.0; H];
+        let mut a12 = [0.0; H];
+        let mut a22 = [0.0; H];
+        let mut b1 = [0.0; H];
+        let mut b2 = [0.0; H];
+        for k in 0..H {
+            let (d1, d2, q) = (ev.traj.d1[k], ev.traj.d2[k], ev.q[k]);
+            let iq = 1.0 / q;
+            let iq2 = iq * iq;
+            let ys = 2.0 * y[SAFE + k] / r2;
+            let sg = sigma[SAFE + k] * 4.0 / (r2 * r2);
+            a11[k] = sc * w.s * (-2.0 * iq + 4.0 * d1 * d1 * iq2) - ys + sg * d1 * d1;
+            a22[k] = sc * w.s * (-2.0 * iq + 4.0 * d2 * d2 * iq2) - ys + sg * d2 * d2;
+            a12[k] = sc * w.s * 4.0 * d1 * d2 * iq2 + sg * d1 * d2;
+            b1[k] = 2.0 * sc * w.a_v + (sigma[V1MIN + k] + sigma[V1MAX + k]) / vm2;
+            b2[k] = 2.0 * sc * w.h_v + sigma[V2MIN + k] / vm2;
+        }
+        // suffix sums S_p[m] = sum_{k>=m} alpha_k k^p
+        let suffix = |a: &[f64; H]| {
+            let mut s0 = [0.0; H];
+            let mut s1 = [0.0; H];
+            let mut s2 = [0.0; H];
+            let (mut x0, mut x1, mut x2) = (0.0, 0.0, 0.0);
+            for k in (0..H).rev() {
+                let kf = k as f64;
+                x0 += a[k];
+                x1 += a[k] * kf;
+                x2 += a[k] * kf * kf;
+                s0[k] = x0;
+                s1[k] = x1;
+                s2[k] = x2;
+            }
+            (s0, s1, s2)
+        };
+        let (p0, p1, p2) = suffix(&a11);
+        let (m0, m1, m2) = suffix(&a12);
+        let (n0, n1, n2) = suffix(&a22);
+        let (bb1, _, _) = suffix(&b1);
+        let (bb2, _, _) = suffix(&b2);
+        let mut wm = Mat20::zeros();
+        for j in 0..H {
+            for i in 0..H {
+                let m = i.max(j);
+                let (fi, fj) = (i as f64, j as f64);
+                let lin = fi + fj - 1.0;
+                let cst = (fi - 0.5) * (fj - 0.5);
+                wm[(i, j)] = t4 * (p2[m] - lin * p1[m] + cst * p0[m]) + t2 * bb1[m];
+                wm[(H + i, H + j)] = t4 * (n2[m] - lin * n1[m] + cst * n0[m]) + t2 * bb2[m];
+                let off = t4 * (m2[m] - lin * m1[m] + cst * m0[m]);
+                wm[(i, H + j)] = off;
+                wm[(H + j, i)] = off;
+            }
+        }
+        for i in 0..H {
+            wm[(i, i)] += 2.0 * sc * w.a_u + sigma_box[i];
+            wm[(H + i, H + i)] += 2.0 * sc * w.h_u + sigma_box[H + i];
+        }
+        wm
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Random state, weights (log10 in [-2, 2], s = 1000) and input inside the box.
+    pub(crate) fn random_instance(rng: &mut ChaCha8Rng) -> (Problem, [f64; NU]) {
+        let sc = Scenario::default();
+        let x = MpcState {
+            d1: rng.random_range(-50.0..10.0),
+            v1: rng.random_range(0.0..12.0),
+            d2: rng.random_range(-65.0..10.0),
+            v2: rng.random_range(0.0..12.0),
+        };
+        let w = MpcWeights {
+            a_u: 10f64.powf(rng.random_range(-2.0..2.0)),
+            a_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+            h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
+            h_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+            s: 1000.0,
+        };
+        let mut u = [0.0; NU];
+        for v in u.iter_mut() {
+            *v = rng.random_range(sc.a_min..sc.a_max);
+        }
+        (Problem::new(&sc, x, w), u)
+    }
+
+    fn rel_err(a: f64, b: f64) -> f64 {
+        (a - b).abs() / (1.0 + a.abs().max(b.abs()))
+    }
+
+    #[test]
+    fn trajectory_matches_condensed_affine_maps() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..50 {
+            let (p, u) = random_instance(&mut rng);
+            let tr = p.trajectory(&u);
+            let t = p.dt;
+            for k in 0..H {
+                let mut v1 = p.state.v1;
+                let mut d1 = p.state.d1 + (k as f64 + 1.0) * t * p.state.v1;
+                let mut d2 = p.state.d2 + (k as f64 + 1.0) * t * p.state.v2;
+                for j in 0..=k {
+                    v1 += t * u[j];
+                    d1 += p.bd(k, j) * u[j];
+                    d2 += p.bd(k, j) * u[H + j];
+                }
+                assert!(rel_err(tr.v1[k], v1) < 1e-12);
+                assert!(rel_err(tr.d1[k], d1) < 1e-12);
+                assert!(rel_err(tr.d2[k], d2) < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn gradient_and_hessian_match_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut checked = 0;
+        for _ in 0..200 {
+            let (p, u) = random_instance(&mut rng);
+            let tr = p.trajectory(&u);
+            // keep away from D ~ 0 where the log term's derivatives explode
+            if (0..H).any(|k| tr.d1[k].hypot(tr.d2[k]) < 2.0) {
+                continue;
+            }
+            checked += 1;
+            let g = p.gradient(&u);
+            let hm = p.hessian(&u);
+            let scale = g.iter().fold(1.0f64, |a, b| a.max(b.abs()));
+            for i in 0..NU {
+                let h = 1e-5;
+                let mut up = u;
+                let mut um = u;
+                up[i] += h;
+                um[i] -= h;
+                let fd = (p.objective(&up) - p.objective(&um)) / (2.0 * h);
+                assert!((fd - g[i]).abs() < 1e-6 * scale.max(fd.abs()), "grad {i}: {fd} vs {}", g[i]);
+                let gp = p.gradient(&up);
+                let gm = p.gradient(&um);
+                let hscale = hm.iter().fold(1.0f64, |a, b| a.max(b.abs()));
+                for j in 0..NU {
+                    let fdh = (gp[j] - gm[j]) / (2.0 * h);
+                    assert!((fdh - hm[(j, i)]).abs() < 1e-6 * hscale, "hess {j},{i}: {fdh} vs {}", hm[(j, i)]);
+                }
+            }
+        }
+        assert!(checked > 100, "only {checked} instances checked");
+    }
+
+    #[test]
+    fn constraint_jacobian_and_hessian_match_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..100 {
+            let (p, u) = random_instance(&mut rng);
+            let jm = p.constraint_jacobian(&u);
+            for i in 0..NU {
+                let h = 1e-5;
+                let mut up = u;
+                let mut um = u;
+                up[i] += h;
+                um[i] -= h;
+                let cp = p.constraints(&up);
+                let cm = p.constraints(&um);
+                let jp = p.constraint_jacobian(&up);
+                let jmm = p.constraint_jacobian(&um);
+                for r in 0..NC {
+                    let fd = (cp[r] - cm[r]) / (2.0 * h);
+                    assert!((fd - jm[(r, i)]).abs() < 1e-7 * (1.0 + fd.abs()), "jac {r},{i}");
+                }
+                for k in 0..H {
+                    let hk = p.safety_hessian(k);
+                    for j in 0..NU {
+                        let fd = (jp[(SAFE + k, j)] - jmm[(SAFE + k, j)]) / (2.0 * h);
+                        assert!((fd - hk[(j, i)]).abs() < 1e-7, "safety hessian");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn structured_kernels_match_dense_evaluations() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for _ in 0..200 {
+            let (p, u) = random_instance(&mut rng);
+            let uv = Vec20::from_column_slice(&u);
+            let ev = p.eval(&uv);
+            assert!(rel_err(ev.f, p.obj_scale * p.objective(&u)) < 1e-12);
+            let g = p.gradient(&u);
+            for i in 0..NU {
+                assert!((ev.grad[i] - p.obj_scale * g[i]).abs() < 1e-10 * (1.0 + g[i].abs() * p.obj_scale));
+            }
+            let jm = p.constraint_jacobian(&u);
+            let mut v = [0.0; NC];
+            let mut y = [0.0; NC];
+            let mut sigma = [0.0; NC];
+            for r in 0..NC {
+                v[r] = rng.random_range(-1.0..1.0);
+                y[r] = rng.random_range(0.0..10.0);
+                sigma[r] = 10f64.powf(rng.random_range(-3.0..3.0));
+            }
+            let mut sbox = [0.0; NU];
+            for s in sbox.iter_mut() {
+                *s = rng.random_range(0.0..5.0);
+            }
+            let jtv = p.jt_mul(&ev.traj, &v);
+            let jtv_dense = jm.transpose() * SVector::<f64, NC>::from_column_slice(&v);
+            assert!((jtv - jtv_dense).amax() < 1e-12 * (1.0 + jtv_dense.amax()));
+            let dx = Vec20::from_fn(|i, _| (i as f64 * 0.37).sin());
+            let jdx = p.j_mul(&ev.traj, &dx);
+            let jdx_dense = jm * dx;
+            for r in 0..NC {
+                assert!((jdx[r] - jdx_dense[r]).abs() < 1e-12 * (1.0 + jdx_dense.amax()));
+            }
+            let wm = p.condensed_matrix(&ev, &y, &sigma, &sbox);
+            let sig = SMatrix::<f64, NC, NC>::from_diagonal(&SVector::<f64, NC>::from_column_slice(&sigma));
+            let dense = p.lagrangian_hessian(&u, &y)
+                + jm.transpose() * sig * jm
+                + Mat20::from_diagonal(&Vec20::from_column_slice(&sbox));
+            let err = (wm - dense).amax();
+            assert!(err < 1e-10 * (1.0 + dense.amax()), "W mismatch {err}");
+        }
+    }
+
+    #[test]
+    fn max_violation_is_zero_exactly_when_feasible() {
+        let sc = Scenario::default();
+        let w = MpcWeights { a_u: 1.0, a_v: 1.0, h_u: 1.0, h_v: 1.0, s: 1000.0 };
+        // far apart, cruising: feasible
+        let p = Problem::new(&sc, MpcState { d1: -40.0, v1: 5.0, d2: -40.0, v2: 5.0 }, w);
+        assert_eq!(p.max_violation(&[0.0; NU]), 0.0);
+        // both 3 m from the conflict and standing: D = 4.24 < 10 at every step
+        let p = Problem::new(&sc, MpcState { d1: -3.0, v1: 0.0, d2: -3.0, v2: 0.0 }, w);
+        let v = p.max_violation(&[0.0; NU]);
+        assert!((v - (10.0 - 18f64.sqrt())).abs() < 1e-12);
+        // out-of-box input is measured in m/s^2
+        let mut u = [0.0; NU];
+        u[3] = 4.0;
+        let p = Problem::new(&sc, MpcState { d1: -40.0, v1: 5.0, d2: -40.0, v2: 5.0 }, w);
+        assert!((p.max_violation(&u) - 1.0).abs() < 1e-12);
+    }
+}

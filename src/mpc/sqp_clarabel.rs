@@ -1,0 +1,330 @@
+//! SQP for the condensed MPC whose QP subproblems are solved by Clarabel: the independent
+//! cross-check of the interior-point method, and its fallback.
+//!
+//! Like the interior-point method it works on the elastic problem (SPEC sec. 2): every QP is
+//! the elastic QP (Fletcher's Sl1QP)
+//! `min 1/2 dx^T B dx + g^T dx + rho sum e  s.t.  c + J dx + e >= 0, e >= 0, box`,
+//! so it is always feasible, and the step is globalised by backtracking on the exact L1
+//! penalty `f + rho sum max(0, -c)`, which is the elastic objective itself.
+//! `B` is the exact Lagrangian Hessian, convexified when needed: first by adding
+//! `gamma J_A^T J_A` over the active rows and bounds (which leaves the reduced Hessian, and so
+//! the fast local convergence, unchanged), then, if that is not enough, by clipping
+//! eigenvalues.
+//!
+//! One Clarabel `DefaultSolver` is created per `Mpc` and reused through its data-update API
+//! (presolve, equilibration and iterative refinement off; fixed sparsity patterns that hold
+//! every entry that can become nonzero).
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use nalgebra::{Cholesky, SymmetricEigen};
+
+use super::ipm::{IpmOutcome, IpmResult};
+use super::problem::{Mat20, Multipliers, Problem, RowKind, Vec20, H, NC};
+use super::settings::MpcSettings;
+use super::types::NU;
+
+/// QP variables: dx (NU) then the elastic slacks e (NC).
+const NV: usize = NU + NC;
+/// QP rows: linearised constraints, e >= 0, upper box, lower box.
+const NR: usize = NC + NC + NU + NU;
+
+/// The reusable Clarabel solver with the fixed sparsity patterns of P and A.
+pub(crate) struct ClarabelQp {
+    solver: DefaultSolver<f64>,
+    /// (row, col) of every stored entry of A, in CSC order.
+    a_entries: Vec<(usize, usize)>,
+    p_vals: Vec<f64>,
+    a_vals: Vec<f64>,
+    q: Vec<f64>,
+    b: Vec<f64>,
+}
+
+/// Lazily built Clarabel solver. Cloning gives an empty cache (a clone builds its own solver on
+/// first use), so `Mpc` stays `Clone`.
+#[derive(Default)]
+pub(crate) struct QpCache(Option<Box<ClarabelQp>>);
+
+impl Clone for QpCache {
+    fn clone(&self) -> Self {
+        QpCache(None)
+    }
+}
+
+impl std::fmt::Debug for QpCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "QpCache({})", if self.0.is_some() { "ready" } else { "empty" })
+    }
+}
+
+fn qp_settings() -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .iterative_refinement_enable(false)
+        .equilibrate_enable(false)
+        .tol_gap_abs(1e-10)
+        .tol_gap_rel(1e-10)
+        .tol_feas(1e-10)
+        .tol_ktratio(1e-8)
+        .max_iter(100)
+        .build()
+        .expect("static Clarabel settings are valid")
+}
+
+/// Columns of the constraint Jacobian that row `i` can touch.
+fn row_touches(i: usize, col: usize) -> bool {
+    let (kind, k) = RowKind::of_row(i);
+    let (veh2, j) = (col >= H, col % H);
+    if j > k {
+        return false;
+    }
+    match kind {
+        RowKind::CavSpeedMin | RowKind::CavSpeedMax => !veh2,
+        RowKind::HdvSpeedMin => veh2,
+        RowKind::Safety => true,
+    }
+}
+
+impl ClarabelQp {
+    fn new() -> Option<Self> {
+        // P: full upper triangle of the dx block
+        let mut colptr = vec![0usize];
+        let mut rowval = Vec::new();
+        for j in 0..NV {
+            if j < NU {
+                rowval.extend(0..=j);
+            }
+            colptr.push(rowval.len());
+        }
+        let p_vals = vec![0.0; rowval.len()];
+        let pm = CscMatrix::new(NV, NV, colptr, rowval, p_vals.clone());
+        // A
+        let mut a_entries = Vec::new();
+        let mut colptr = vec![0usize];
+        let mut rowval = Vec::new();
+        for col in 0..NV {
+            if col < NU {
+                for i in 0..NC {
+                    if row_touches(i, col) {
+                        a_entries.push((i, col));
+                    }
+                }
+                a_entries.push((2 * NC + col, col));
+                a_entries.push((2 * NC + NU + col, col));
+            } else {
+                let i = col - NU;
+                a_entries.push((i, col));
+                a_entries.push((NC + i, col));
+            }
+            let start = *colptr.last().unwrap_or(&0);
+            let n_col = a_entries.len() - start;
+            rowval.extend(a_entries[start..start + n_col].iter().map(|(r, _)| *r));
+            colptr.push(a_entries.len());
+        }
+        let a_vals = vec![0.0; a_entries.len()];
+        let am = CscMatrix::new(NR, NV, colptr, rowval, a_vals.clone());
+        let q = vec![0.0; NV];
+        let b = vec![1.0; NR];
+        let cones = [SupportedConeT::NonnegativeConeT(NR)];
+        let solver = DefaultSolver::new(&pm, &q, &am, &b, &cones, qp_settings()).ok()?;
+        Some(ClarabelQp { solver, a_entries, p_vals, a_vals, q, b })
+    }
+
+    /// Solves the elastic QP; returns (dx, row multipliers, lower, upper box multipliers).
+    #[allow(clippy::too_many_arguments)]
+    fn solve(
+        &mut self,
+        bm: &Mat20,
+        g: &Vec20,
+        c: &[f64; NC],
+        jm: &super::problem::Jacobian,
+        x: &[f64; NU],
+        lo: f64,
+        hi: f64,
+        rho: f64,
+    ) -> Option<(Vec20, Multipliers)> {
+        let mut n = 0;
+        for j in 0..NU {
+            for i in 0..=j {
+                self.p_vals[n] = bm[(i, j)];
+                n += 1;
+            }
+        }
+        for (v, &(r, col)) in self.a_vals.iter_mut().zip(&self.a_entries) {
+            *v = if r < NC {
+                if col < NU {
+                    -jm[(r, col)]
+                } else {
+                    -1.0
+                }
+            } else if r < 2 * NC {
+                -1.0
+            } else if r < 2 * NC + NU {
+                1.0
+            } else {
+                -1.0
+            };
+        }
+        for i in 0..NU {
+            self.q[i] = g[i];
+            self.b[2 * NC + i] = hi - x[i];
+            self.b[2 * NC + NU + i] = x[i] - lo;
+        }
+        for i in 0..NC {
+            self.q[NU + i] = rho;
+            self.b[i] = c[i];
+            self.b[NC + i] = 0.0;
+        }
+        self.solver.update_P(&self.p_vals).ok()?;
+        self.solver.update_A(&self.a_vals).ok()?;
+        self.solver.update_q(&self.q).ok()?;
+        self.solver.update_b(&self.b).ok()?;
+        self.solver.solve();
+        let sol = &self.solver.solution;
+        if !matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+            return None;
+        }
+        let dx = Vec20::from_column_slice(&sol.x[..NU]);
+        let mut m = Multipliers::default();
+        m.rows.copy_from_slice(&sol.z[..NC]);
+        m.upper.copy_from_slice(&sol.z[2 * NC..2 * NC + NU]);
+        m.lower.copy_from_slice(&sol.z[2 * NC + NU..]);
+        if dx.iter().any(|v| !v.is_finite()) {
+            return None;
+        }
+        Some((dx, m))
+    }
+}
+
+/// Convex model Hessian: the Lagrangian Hessian, plus `gamma J_A^T J_A` over the active set
+/// when that is needed for positive definiteness, and eigenvalue clipping as a last resort.
+fn convexify(hl: &Mat20, jm: &super::problem::Jacobian, c: &[f64; NC], m: &Multipliers, x: &[f64; NU], lo: f64, hi: f64) -> Mat20 {
+    if Cholesky::new(*hl).is_some() {
+        return *hl;
+    }
+    let mut ja = Mat20::zeros();
+    for i in 0..NC {
+        if m.rows[i] > 1e-9 || c[i] < 1e-6 {
+            let row = jm.row(i);
+            ja += row.transpose() * row;
+        }
+    }
+    for i in 0..NU {
+        if m.lower[i] > 1e-9 || m.upper[i] > 1e-9 || x[i] - lo < 1e-9 || hi - x[i] < 1e-9 {
+            ja[(i, i)] += 1.0;
+        }
+    }
+    let hs = hl.amax().max(1e-12);
+    let js = ja.amax();
+    if js > 0.0 {
+        let mut gamma = hs / js;
+        for _ in 0..4 {
+            let b = hl + ja * gamma;
+            if Cholesky::new(b).is_some() {
+                return b;
+            }
+            gamma *= 100.0;
+        }
+    }
+    let eig = SymmetricEigen::new(*hl);
+    let floor = 1e-8 * hs;
+    let lam = eig.eigenvalues.map(|l| l.max(floor));
+    eig.eigenvectors * Mat20::from_diagonal(&lam) * eig.eigenvectors.transpose()
+}
+
+/// Exact L1 penalty of the elastic problem (scaled): `f + rho sum max(0, -c)`.
+fn penalty(p: &Problem, u: &[f64; NU], rho: f64) -> f64 {
+    let v = p.obj_scale * p.objective(u) + rho * p.l1_violation(u);
+    if v.is_nan() {
+        f64::INFINITY
+    } else {
+        v
+    }
+}
+
+/// SQP from primal start `u0` (clipped into the box) with optional multiplier estimates.
+pub(crate) fn solve(cache: &mut QpCache, p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option<&Multipliers>) -> IpmResult {
+    let rho = set.elastic_penalty;
+    let (lo, hi) = (p.a_min, p.a_max);
+    let fail = |iterations| IpmResult {
+        u: [lo; NU],
+        mult: Multipliers::default(),
+        iterations,
+        outcome: IpmOutcome::NumericalError,
+    };
+    if !p.inputs_finite() {
+        return fail(0);
+    }
+    if cache.0.is_none() {
+        match ClarabelQp::new() {
+            Some(q) => cache.0 = Some(Box::new(q)),
+            None => return fail(0),
+        }
+    }
+    let Some(qp) = cache.0.as_mut() else { return fail(0) };
+    let mut u = [0.0; NU];
+    for i in 0..NU {
+        u[i] = if u0[i].is_finite() { u0[i].clamp(lo, hi) } else { 0.0 };
+    }
+    let mut m = warm.copied().unwrap_or_default();
+    let tol = set.tol.max(1e-9);
+    for iter in 0..set.sqp_max_iter {
+        let kkt = p.kkt_residual(&u, &m, rho);
+        if kkt.max() <= tol {
+            return IpmResult { u, mult: m, iterations: iter, outcome: IpmOutcome::Converged };
+        }
+        let g = p.gradient(&u);
+        let g = Vec20::from_column_slice(&g) * p.obj_scale;
+        let c = p.constraints(&u);
+        let jm = p.constraint_jacobian(&u);
+        let hl = p.lagrangian_hessian(&u, &m.rows);
+        if !g.iter().all(|v| v.is_finite()) || !hl.iter().all(|v| v.is_finite()) {
+            return fail(iter);
+        }
+        let bm = convexify(&hl, &jm, &c, &m, &u, lo, hi);
+        let Some((dx, mq)) = qp.solve(&bm, &g, &c, &jm, &u, lo, hi, rho) else {
+            return fail(iter + 1);
+        };
+        // predicted decrease of the L1 penalty by the QP model
+        let jdx = jm * dx;
+        let mut v_now = 0.0;
+        let mut v_lin = 0.0;
+        for i in 0..NC {
+            v_now += (-c[i]).max(0.0);
+            v_lin += (-(c[i] + jdx[i])).max(0.0);
+        }
+        let pred = -(g.dot(&dx) + 0.5 * dx.dot(&(bm * dx))) + rho * (v_now - v_lin);
+        let phi0 = penalty(p, &u, rho);
+        let mut alpha = 1.0;
+        let mut accepted = false;
+        for _ in 0..30 {
+            let mut ut = u;
+            for i in 0..NU {
+                ut[i] = (u[i] + alpha * dx[i]).clamp(lo, hi);
+            }
+            let phit = penalty(p, &ut, rho);
+            if phit <= phi0 - 1e-4 * alpha * pred.max(0.0) {
+                u = ut;
+                accepted = true;
+                break;
+            }
+            alpha *= 0.5;
+        }
+        // multipliers move with the step (full QP multipliers after a full step)
+        for i in 0..NC {
+            m.rows[i] += alpha * (mq.rows[i] - m.rows[i]);
+        }
+        for i in 0..NU {
+            m.lower[i] += alpha * (mq.lower[i] - m.lower[i]);
+            m.upper[i] += alpha * (mq.upper[i] - m.upper[i]);
+        }
+        if !accepted || dx.amax() < 1e-12 {
+            // no progress possible at this accuracy: converged if the KKT conditions hold loosely
+            let kkt = p.kkt_residual(&u, &m, rho);
+            let outcome = if kkt.max() <= 1e3 * tol { IpmOutcome::Converged } else { IpmOutcome::NumericalError };
+            return IpmResult { u, mult: m, iterations: iter + 1, outcome };
+        }
+    }
+    IpmResult { u, mult: m, iterations: set.sqp_max_iter, outcome: IpmOutcome::MaxIterations }
+}
