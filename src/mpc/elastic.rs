@@ -27,7 +27,13 @@ pub(crate) fn classify(p: &Problem, set: &MpcSettings, res: &IpmResult) -> MpcSo
         IpmOutcome::Converged => MpcStatus::Elastic,
         _ => MpcStatus::MaxIterations,
     };
-    MpcSolution { u: res.u, objective: p.objective(&res.u), status, max_violation, iterations: res.iterations }
+    MpcSolution {
+        u: res.u,
+        objective: p.objective(&res.u),
+        status,
+        max_violation,
+        iterations: res.iterations,
+    }
 }
 
 /// The safe answer when no solve can be trusted (non-finite input, numerical failure): full

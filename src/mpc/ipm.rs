@@ -66,11 +66,20 @@ struct Iterate {
 
 /// Solves the elastic problem from primal start `u0` (projected into the box interior) and,
 /// when given, a dual warm start.
-pub(crate) fn solve(p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option<&Multipliers>) -> IpmResult {
+pub(crate) fn solve(
+    p: &Problem,
+    set: &MpcSettings,
+    u0: &[f64; NU],
+    warm: Option<&Multipliers>,
+) -> IpmResult {
     let rho = set.elastic_penalty;
     let (lo, hi) = (p.a_min, p.a_max);
     let push = set.bound_push * (hi - lo);
-    let mu0 = if warm.is_some() { set.mu_warm } else { set.mu_init };
+    let mu0 = if warm.is_some() {
+        set.mu_warm
+    } else {
+        set.mu_init
+    };
     let fail = |iterations| IpmResult {
         u: [lo; NU],
         mult: Multipliers::default(),
@@ -95,7 +104,14 @@ pub(crate) fn solve(p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option
             return fail(0);
         }
     }
-    let mut it = Iterate { x, s: [0.0; NC], e: [0.0; NC], y: [0.0; NC], zl: [0.0; NU], zu: [0.0; NU] };
+    let mut it = Iterate {
+        x,
+        s: [0.0; NC],
+        e: [0.0; NC],
+        y: [0.0; NC],
+        zl: [0.0; NU],
+        zu: [0.0; NU],
+    };
     let s_floor = mu0.sqrt().min(1e-1);
     for i in 0..NC {
         let c = ev.c[i];
@@ -131,7 +147,8 @@ pub(crate) fn solve(p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option
     for iter in 0..set.max_iter {
         // ---- residuals and convergence ----
         let jty = p.jt_mul(&ev.traj, &it.y);
-        let rd = ev.grad - jty - Vec20::from_column_slice(&it.zl) + Vec20::from_column_slice(&it.zu);
+        let rd =
+            ev.grad - jty - Vec20::from_column_slice(&it.zl) + Vec20::from_column_slice(&it.zu);
         let mut err = rd.amax();
         let mut comp_sum = 0.0;
         let mut rp = [0.0; NC];
@@ -196,7 +213,9 @@ pub(crate) fn solve(p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option
         let jdx1 = p.j_mul(&ev.traj, &dx1);
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
-        let aff = direction(p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, rho);
+        let aff = direction(
+            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, rho,
+        );
         let (ap, ad) = step_lengths(&it, &aff, &dl, &du, 1.0, rho);
         let mut comp_aff = 0.0;
         for i in 0..NC {
@@ -214,7 +233,9 @@ pub(crate) fn solve(p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option
         let _ = mu_prev;
         mu_prev = mu;
 
-        let d = direction(p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, rho);
+        let d = direction(
+            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, rho,
+        );
         let tau = (1.0 - mu).max(0.99);
         let (ap_max, ad_max) = step_lengths(&it, &d, &dl, &du, tau, rho);
 
@@ -251,7 +272,9 @@ pub(crate) fn solve(p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option
             }
             let evt = p.eval(&xt);
             let phit = merit(p, &evt, &xt, &st, &et, mu, nu, rho, lo, hi);
-            if phit.is_finite() && (phit <= phi0 + ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && phit <= phi0) {
+            if phit.is_finite()
+                && (phit <= phi0 + ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && phit <= phi0)
+            {
                 accepted = Some((xt, st, et, evt));
                 break;
             }
@@ -315,7 +338,16 @@ pub(crate) fn solve(p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option
 fn finish(it: &Iterate, iterations: u32, outcome: IpmOutcome) -> IpmResult {
     let mut u = [0.0; NU];
     u.copy_from_slice(it.x.as_slice());
-    IpmResult { u, mult: Multipliers { rows: it.y, lower: it.zl, upper: it.zu }, iterations, outcome }
+    IpmResult {
+        u,
+        mult: Multipliers {
+            rows: it.y,
+            lower: it.zl,
+            upper: it.zu,
+        },
+        iterations,
+        outcome,
+    }
 }
 
 fn eval_finite(ev: &Eval) -> bool {
@@ -329,7 +361,11 @@ fn factor(w: &Mat20, delta_last: f64) -> Option<(Cholesky<f64, nalgebra::Const<N
         return Some((c, *w, 0.0));
     }
     let scale = (w.trace().abs() / NU as f64).max(1e-8);
-    let mut delta = if delta_last > 0.0 { (delta_last / 3.0).max(1e-12 * scale) } else { 1e-6 * scale };
+    let mut delta = if delta_last > 0.0 {
+        (delta_last / 3.0).max(1e-12 * scale)
+    } else {
+        1e-6 * scale
+    };
     for _ in 0..40 {
         let mut wd = *w;
         for i in 0..NU {
@@ -373,7 +409,14 @@ fn direction(
     rho: f64,
 ) -> Direction {
     let dx = dx0 + dx1 * mu;
-    let mut d = Direction { dx, ds: [0.0; NC], de: [0.0; NC], dy: [0.0; NC], dzl: [0.0; NU], dzu: [0.0; NU] };
+    let mut d = Direction {
+        dx,
+        ds: [0.0; NC],
+        de: [0.0; NC],
+        dy: [0.0; NC],
+        dzl: [0.0; NU],
+        dzu: [0.0; NU],
+    };
     for i in 0..NC {
         let (s, e, y) = (it.s[i], it.e[i], it.y[i]);
         let w = rho - y;
@@ -392,7 +435,14 @@ fn direction(
 }
 
 /// Fraction-to-boundary step lengths (primal: s, e, box distances; dual: y, rho - y, z).
-fn step_lengths(it: &Iterate, d: &Direction, dl: &[f64; NU], du: &[f64; NU], tau: f64, rho: f64) -> (f64, f64) {
+fn step_lengths(
+    it: &Iterate,
+    d: &Direction,
+    dl: &[f64; NU],
+    du: &[f64; NU],
+    tau: f64,
+    rho: f64,
+) -> (f64, f64) {
     let mut ap = max_step(&it.s, &d.ds, tau, 1.0);
     ap = max_step(&it.e, &d.de, tau, ap);
     let dxs: &[f64] = d.dx.as_slice();

@@ -89,7 +89,13 @@ impl Mpc {
         self.previous = None;
     }
 
-    fn solve_internal(&mut self, x: &MpcState, w: &MpcWeights, u0: &[f64; NU], warm: Option<&Multipliers>) -> MpcSolution {
+    fn solve_internal(
+        &mut self,
+        x: &MpcState,
+        w: &MpcWeights,
+        u0: &[f64; NU],
+        warm: Option<&Multipliers>,
+    ) -> MpcSolution {
         let p = self.problem(x, w);
         if self.scenario.horizon != H || !p.inputs_finite() {
             self.previous = None;

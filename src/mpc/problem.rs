@@ -75,7 +75,11 @@ pub struct Multipliers {
 
 impl Default for Multipliers {
     fn default() -> Self {
-        Multipliers { rows: [0.0; NC], lower: [0.0; NU], upper: [0.0; NU] }
+        Multipliers {
+            rows: [0.0; NC],
+            lower: [0.0; NU],
+            upper: [0.0; NU],
+        }
     }
 }
 
@@ -96,7 +100,10 @@ pub struct KktResidual {
 
 impl KktResidual {
     pub fn max(&self) -> f64 {
-        self.stationarity.max(self.box_violation).max(self.complementarity).max(self.dual_sign)
+        self.stationarity
+            .max(self.box_violation)
+            .max(self.complementarity)
+            .max(self.dual_sign)
     }
 }
 
@@ -140,8 +147,17 @@ pub struct Problem {
 
 impl Problem {
     pub fn new(scenario: &Scenario, state: MpcState, weights: MpcWeights) -> Self {
-        let wmax = weights.a_u.max(weights.a_v).max(weights.h_u).max(weights.h_v).max(weights.s);
-        let obj_scale = if wmax.is_finite() && wmax > 0.0 { 1.0 / wmax } else { 1.0 };
+        let wmax = weights
+            .a_u
+            .max(weights.a_v)
+            .max(weights.h_u)
+            .max(weights.h_v)
+            .max(weights.s);
+        let obj_scale = if wmax.is_finite() && wmax > 0.0 {
+            1.0 / wmax
+        } else {
+            1.0
+        };
         Problem {
             state,
             weights,
@@ -159,7 +175,9 @@ impl Problem {
     pub fn inputs_finite(&self) -> bool {
         let x = &self.state;
         let w = &self.weights;
-        [x.d1, x.v1, x.d2, x.v2, w.a_u, w.a_v, w.h_u, w.h_v, w.s].iter().all(|v| v.is_finite())
+        [x.d1, x.v1, x.d2, x.v2, w.a_u, w.a_v, w.h_u, w.h_v, w.s]
+            .iter()
+            .all(|v| v.is_finite())
             && [w.a_u, w.a_v, w.h_u, w.h_v, w.s].iter().all(|v| *v >= 0.0)
     }
 
@@ -176,8 +194,14 @@ impl Problem {
     /// Predicted speeds and distances to the conflict, by the dynamics recursion.
     pub fn trajectory(&self, u: &[f64; NU]) -> Trajectory {
         let t = self.dt;
-        let (mut d1, mut v1, mut d2, mut v2) = (self.state.d1, self.state.v1, self.state.d2, self.state.v2);
-        let mut tr = Trajectory { v1: [0.0; H], d1: [0.0; H], v2: [0.0; H], d2: [0.0; H] };
+        let (mut d1, mut v1, mut d2, mut v2) =
+            (self.state.d1, self.state.v1, self.state.d2, self.state.v2);
+        let mut tr = Trajectory {
+            v1: [0.0; H],
+            d1: [0.0; H],
+            v2: [0.0; H],
+            d2: [0.0; H],
+        };
         for k in 0..H {
             d1 += t * v1 + 0.5 * t * t * u[k];
             v1 += t * u[k];
@@ -422,10 +446,17 @@ impl Problem {
             s12 += g2 * kj;
             let off = kj - 0.5;
             grad[j] = sc * (2.0 * w.a_u * uu[j] + 2.0 * w.a_v * t * sv1 + t2 * (s11 - off * s01));
-            grad[H + j] = sc * (2.0 * w.h_u * uu[H + j] + 2.0 * w.h_v * t * sv2 + t2 * (s12 - off * s02));
+            grad[H + j] =
+                sc * (2.0 * w.h_u * uu[H + j] + 2.0 * w.h_v * t * sv2 + t2 * (s12 - off * s02));
         }
         let c = self.constraints_of(&traj);
-        Eval { traj, q, f: sc * f, grad, c }
+        Eval {
+            traj,
+            q,
+            f: sc * f,
+            grad,
+            c,
+        }
     }
 
     /// `J^T v` for the scaled rows, in O(H).
@@ -628,13 +659,21 @@ mod tests {
                 up[i] += h;
                 um[i] -= h;
                 let fd = (p.objective(&up) - p.objective(&um)) / (2.0 * h);
-                assert!((fd - g[i]).abs() < 1e-6 * scale.max(fd.abs()), "grad {i}: {fd} vs {}", g[i]);
+                assert!(
+                    (fd - g[i]).abs() < 1e-6 * scale.max(fd.abs()),
+                    "grad {i}: {fd} vs {}",
+                    g[i]
+                );
                 let gp = p.gradient(&up);
                 let gm = p.gradient(&um);
                 let hscale = hm.iter().fold(1.0f64, |a, b| a.max(b.abs()));
                 for j in 0..NU {
                     let fdh = (gp[j] - gm[j]) / (2.0 * h);
-                    assert!((fdh - hm[(j, i)]).abs() < 1e-6 * hscale, "hess {j},{i}: {fdh} vs {}", hm[(j, i)]);
+                    assert!(
+                        (fdh - hm[(j, i)]).abs() < 1e-6 * hscale,
+                        "hess {j},{i}: {fdh} vs {}",
+                        hm[(j, i)]
+                    );
                 }
             }
         }
@@ -659,7 +698,10 @@ mod tests {
                 let jmm = p.constraint_jacobian(&um);
                 for r in 0..NC {
                     let fd = (cp[r] - cm[r]) / (2.0 * h);
-                    assert!((fd - jm[(r, i)]).abs() < 1e-7 * (1.0 + fd.abs()), "jac {r},{i}");
+                    assert!(
+                        (fd - jm[(r, i)]).abs() < 1e-7 * (1.0 + fd.abs()),
+                        "jac {r},{i}"
+                    );
                 }
                 for k in 0..H {
                     let hk = p.safety_hessian(k);
@@ -682,7 +724,10 @@ mod tests {
             assert!(rel_err(ev.f, p.obj_scale * p.objective(&u)) < 1e-12);
             let g = p.gradient(&u);
             for i in 0..NU {
-                assert!((ev.grad[i] - p.obj_scale * g[i]).abs() < 1e-10 * (1.0 + g[i].abs() * p.obj_scale));
+                assert!(
+                    (ev.grad[i] - p.obj_scale * g[i]).abs()
+                        < 1e-10 * (1.0 + g[i].abs() * p.obj_scale)
+                );
             }
             let jm = p.constraint_jacobian(&u);
             let mut v = [0.0; NC];
@@ -707,7 +752,9 @@ mod tests {
                 assert!((jdx[r] - jdx_dense[r]).abs() < 1e-12 * (1.0 + jdx_dense.amax()));
             }
             let wm = p.condensed_matrix(&ev, &y, &sigma, &sbox);
-            let sig = SMatrix::<f64, NC, NC>::from_diagonal(&SVector::<f64, NC>::from_column_slice(&sigma));
+            let sig = SMatrix::<f64, NC, NC>::from_diagonal(
+                &SVector::<f64, NC>::from_column_slice(&sigma),
+            );
             let dense = p.lagrangian_hessian(&u, &y)
                 + jm.transpose() * sig * jm
                 + Mat20::from_diagonal(&Vec20::from_column_slice(&sbox));
@@ -719,18 +766,51 @@ mod tests {
     #[test]
     fn max_violation_is_zero_exactly_when_feasible() {
         let sc = Scenario::default();
-        let w = MpcWeights { a_u: 1.0, a_v: 1.0, h_u: 1.0, h_v: 1.0, s: 1000.0 };
+        let w = MpcWeights {
+            a_u: 1.0,
+            a_v: 1.0,
+            h_u: 1.0,
+            h_v: 1.0,
+            s: 1000.0,
+        };
         // far apart, cruising: feasible
-        let p = Problem::new(&sc, MpcState { d1: -40.0, v1: 5.0, d2: -40.0, v2: 5.0 }, w);
+        let p = Problem::new(
+            &sc,
+            MpcState {
+                d1: -40.0,
+                v1: 5.0,
+                d2: -40.0,
+                v2: 5.0,
+            },
+            w,
+        );
         assert_eq!(p.max_violation(&[0.0; NU]), 0.0);
         // both 3 m from the conflict and standing: D = 4.24 < 10 at every step
-        let p = Problem::new(&sc, MpcState { d1: -3.0, v1: 0.0, d2: -3.0, v2: 0.0 }, w);
+        let p = Problem::new(
+            &sc,
+            MpcState {
+                d1: -3.0,
+                v1: 0.0,
+                d2: -3.0,
+                v2: 0.0,
+            },
+            w,
+        );
         let v = p.max_violation(&[0.0; NU]);
         assert!((v - (10.0 - 18f64.sqrt())).abs() < 1e-12);
         // out-of-box input is measured in m/s^2
         let mut u = [0.0; NU];
         u[3] = 4.0;
-        let p = Problem::new(&sc, MpcState { d1: -40.0, v1: 5.0, d2: -40.0, v2: 5.0 }, w);
+        let p = Problem::new(
+            &sc,
+            MpcState {
+                d1: -40.0,
+                v1: 5.0,
+                d2: -40.0,
+                v2: 5.0,
+            },
+            w,
+        );
         assert!((p.max_violation(&u) - 1.0).abs() < 1e-12);
     }
 }

@@ -70,33 +70,67 @@ impl MpcSettings {
             if ok && value.is_finite() {
                 Ok(())
             } else {
-                Err(MpcConfigError { field, value, allowed })
+                Err(MpcConfigError {
+                    field,
+                    value,
+                    allowed,
+                })
             }
         };
-        check("tol", self.tol, self.tol >= 1e-14 && self.tol <= 1e-3, "[1e-14, 1e-3]")?;
+        check(
+            "tol",
+            self.tol,
+            self.tol >= 1e-14 && self.tol <= 1e-3,
+            "[1e-14, 1e-3]",
+        )?;
         check(
             "feasibility_tol",
             self.feasibility_tol,
             self.feasibility_tol >= 1e-12 && self.feasibility_tol <= 1e-1,
             "[1e-12, 0.1]",
         )?;
-        check("max_iter", self.max_iter as f64, (1..=10_000).contains(&self.max_iter), "1..=10000")?;
-        check("sqp_max_iter", self.sqp_max_iter as f64, (1..=10_000).contains(&self.sqp_max_iter), "1..=10000")?;
+        check(
+            "max_iter",
+            self.max_iter as f64,
+            (1..=10_000).contains(&self.max_iter),
+            "1..=10000",
+        )?;
+        check(
+            "sqp_max_iter",
+            self.sqp_max_iter as f64,
+            (1..=10_000).contains(&self.sqp_max_iter),
+            "1..=10000",
+        )?;
         check(
             "elastic_penalty",
             self.elastic_penalty,
             self.elastic_penalty >= 1.0 && self.elastic_penalty <= 1e10,
             "[1, 1e10]",
         )?;
-        check("mu_init", self.mu_init, self.mu_init >= 1e-10 && self.mu_init <= 1e3, "[1e-10, 1e3]")?;
-        check("mu_warm", self.mu_warm, self.mu_warm >= 1e-12 && self.mu_warm <= 1e3, "[1e-12, 1e3]")?;
+        check(
+            "mu_init",
+            self.mu_init,
+            self.mu_init >= 1e-10 && self.mu_init <= 1e3,
+            "[1e-10, 1e3]",
+        )?;
+        check(
+            "mu_warm",
+            self.mu_warm,
+            self.mu_warm >= 1e-12 && self.mu_warm <= 1e3,
+            "[1e-12, 1e3]",
+        )?;
         check(
             "warm_dual_floor",
             self.warm_dual_floor,
             self.warm_dual_floor >= 0.0 && self.warm_dual_floor <= 1.0,
             "[0, 1]",
         )?;
-        check("bound_push", self.bound_push, self.bound_push > 0.0 && self.bound_push <= 0.25, "(0, 0.25]")?;
+        check(
+            "bound_push",
+            self.bound_push,
+            self.bound_push > 0.0 && self.bound_push <= 0.25,
+            "(0, 0.25]",
+        )?;
         Ok(())
     }
 }
@@ -108,13 +142,22 @@ mod tests {
     #[test]
     fn defaults_are_valid_and_bad_values_name_the_field() {
         MpcSettings::default().validate().unwrap();
-        let s = MpcSettings { tol: 0.5, ..Default::default() };
+        let s = MpcSettings {
+            tol: 0.5,
+            ..Default::default()
+        };
         let e = s.validate().unwrap_err();
         assert_eq!(e.field, "tol");
         assert!(e.to_string().contains("tol") && e.to_string().contains("[1e-14, 1e-3]"));
-        let s = MpcSettings { elastic_penalty: f64::NAN, ..Default::default() };
+        let s = MpcSettings {
+            elastic_penalty: f64::NAN,
+            ..Default::default()
+        };
         assert_eq!(s.validate().unwrap_err().field, "elastic_penalty");
-        let s = MpcSettings { max_iter: 0, ..Default::default() };
+        let s = MpcSettings {
+            max_iter: 0,
+            ..Default::default()
+        };
         assert_eq!(s.validate().unwrap_err().field, "max_iter");
     }
 

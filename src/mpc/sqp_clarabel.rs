@@ -3,7 +3,8 @@
 //!
 //! Like the interior-point method it works on the elastic problem (SPEC sec. 2): every QP is
 //! the elastic QP (Fletcher's Sl1QP)
-//! `min 1/2 dx^T B dx + g^T dx + rho sum e  s.t.  c + J dx + e >= 0, e >= 0, box`,
+//! `min 1/2 dx^T B dx + g^T dx + rho sum e  s.t.  c + J dx + e >= 0, e >= 0, box`
+//! (written in the shifted slack `e - max(0, -c)`),
 //! so it is always feasible, and the step is globalised by backtracking on the exact L1
 //! penalty `f + rho sum max(0, -c)`, which is the elastic objective itself.
 //! `B` is the exact Lagrangian Hessian, convexified when needed: first by adding
@@ -15,7 +16,9 @@
 //! (presolve, equilibration and iterative refinement off; fixed sparsity patterns that hold
 //! every entry that can become nonzero).
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
 use nalgebra::{Cholesky, SymmetricEigen};
 
 use super::ipm::{IpmOutcome, IpmResult};
@@ -52,7 +55,11 @@ impl Clone for QpCache {
 
 impl std::fmt::Debug for QpCache {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "QpCache({})", if self.0.is_some() { "ready" } else { "empty" })
+        write!(
+            f,
+            "QpCache({})",
+            if self.0.is_some() { "ready" } else { "empty" }
+        )
     }
 }
 
@@ -128,7 +135,14 @@ impl ClarabelQp {
         let b = vec![1.0; NR];
         let cones = [SupportedConeT::NonnegativeConeT(NR)];
         let solver = DefaultSolver::new(&pm, &q, &am, &b, &cones, qp_settings()).ok()?;
-        Some(ClarabelQp { solver, a_entries, p_vals, a_vals, q, b })
+        Some(ClarabelQp {
+            solver,
+            a_entries,
+            p_vals,
+            a_vals,
+            q,
+            b,
+        })
     }
 
     /// Solves the elastic QP; returns (dx, row multipliers, lower, upper box multipliers).
@@ -171,10 +185,13 @@ impl ClarabelQp {
             self.b[2 * NC + i] = hi - x[i];
             self.b[2 * NC + NU + i] = x[i] - lo;
         }
+        // slacks measured from the current violation e0 = max(0, -c), so the QP objective has
+        // no large constant rho sum e0 (Clarabel's relative gap tolerance would see it)
         for i in 0..NC {
+            let e0 = (-c[i]).max(0.0);
             self.q[NU + i] = rho;
-            self.b[i] = c[i];
-            self.b[NC + i] = 0.0;
+            self.b[i] = c[i] + e0;
+            self.b[NC + i] = e0;
         }
         self.solver.update_P(&self.p_vals).ok()?;
         self.solver.update_A(&self.a_vals).ok()?;
@@ -182,7 +199,10 @@ impl ClarabelQp {
         self.solver.update_b(&self.b).ok()?;
         self.solver.solve();
         let sol = &self.solver.solution;
-        if !matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+        if !matches!(
+            sol.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) {
             return None;
         }
         let dx = Vec20::from_column_slice(&sol.x[..NU]);
@@ -199,7 +219,15 @@ impl ClarabelQp {
 
 /// Convex model Hessian: the Lagrangian Hessian, plus `gamma J_A^T J_A` over the active set
 /// when that is needed for positive definiteness, and eigenvalue clipping as a last resort.
-fn convexify(hl: &Mat20, jm: &super::problem::Jacobian, c: &[f64; NC], m: &Multipliers, x: &[f64; NU], lo: f64, hi: f64) -> Mat20 {
+fn convexify(
+    hl: &Mat20,
+    jm: &super::problem::Jacobian,
+    c: &[f64; NC],
+    m: &Multipliers,
+    x: &[f64; NU],
+    lo: f64,
+    hi: f64,
+) -> Mat20 {
     if Cholesky::new(*hl).is_some() {
         return *hl;
     }
@@ -243,8 +271,33 @@ fn penalty(p: &Problem, u: &[f64; NU], rho: f64) -> f64 {
     }
 }
 
+/// When the QP can make no more progress, the point counts as converged if its KKT residual
+/// is small relative to the multipliers' size (Ipopt's scaling `s_d = max(1, |y|_inf / 100)`):
+/// with the large elastic penalty the QP's accuracy limits the stationarity to about
+/// `|B| * 1e-10`.
+fn stalled_kkt_ok(p: &Problem, u: &[f64; NU], m: &Multipliers, rho: f64) -> bool {
+    let kkt = p.kkt_residual(u, m, rho);
+    let ymax = m
+        .rows
+        .iter()
+        .chain(&m.lower)
+        .chain(&m.upper)
+        .fold(1.0f64, |a, b| a.max(b.abs()));
+    let sd = (ymax / 100.0).max(1.0);
+    kkt.stationarity / sd <= 1e-6
+        && kkt.complementarity <= 1e-6
+        && kkt.box_violation <= 1e-9
+        && kkt.dual_sign <= 1e-6
+}
+
 /// SQP from primal start `u0` (clipped into the box) with optional multiplier estimates.
-pub(crate) fn solve(cache: &mut QpCache, p: &Problem, set: &MpcSettings, u0: &[f64; NU], warm: Option<&Multipliers>) -> IpmResult {
+pub(crate) fn solve(
+    cache: &mut QpCache,
+    p: &Problem,
+    set: &MpcSettings,
+    u0: &[f64; NU],
+    warm: Option<&Multipliers>,
+) -> IpmResult {
     let rho = set.elastic_penalty;
     let (lo, hi) = (p.a_min, p.a_max);
     let fail = |iterations| IpmResult {
@@ -262,17 +315,29 @@ pub(crate) fn solve(cache: &mut QpCache, p: &Problem, set: &MpcSettings, u0: &[f
             None => return fail(0),
         }
     }
-    let Some(qp) = cache.0.as_mut() else { return fail(0) };
+    let Some(qp) = cache.0.as_mut() else {
+        return fail(0);
+    };
     let mut u = [0.0; NU];
     for i in 0..NU {
-        u[i] = if u0[i].is_finite() { u0[i].clamp(lo, hi) } else { 0.0 };
+        u[i] = if u0[i].is_finite() {
+            u0[i].clamp(lo, hi)
+        } else {
+            0.0
+        };
     }
     let mut m = warm.copied().unwrap_or_default();
     let tol = set.tol.max(1e-9);
+    let mut stalls = 0;
     for iter in 0..set.sqp_max_iter {
         let kkt = p.kkt_residual(&u, &m, rho);
         if kkt.max() <= tol {
-            return IpmResult { u, mult: m, iterations: iter, outcome: IpmOutcome::Converged };
+            return IpmResult {
+                u,
+                mult: m,
+                iterations: iter,
+                outcome: IpmOutcome::Converged,
+            };
         }
         let g = p.gradient(&u);
         let g = Vec20::from_column_slice(&g) * p.obj_scale;
@@ -286,6 +351,15 @@ pub(crate) fn solve(cache: &mut QpCache, p: &Problem, set: &MpcSettings, u0: &[f
         let Some((dx, mq)) = qp.solve(&bm, &g, &c, &jm, &u, lo, hi, rho) else {
             return fail(iter + 1);
         };
+        // the QP multipliers certify the current point when the step is negligible
+        if p.kkt_residual(&u, &mq, rho).max() <= tol {
+            return IpmResult {
+                u,
+                mult: mq,
+                iterations: iter + 1,
+                outcome: IpmOutcome::Converged,
+            };
+        }
         // predicted decrease of the L1 penalty by the QP model
         let jdx = jm * dx;
         let mut v_now = 0.0;
@@ -296,35 +370,67 @@ pub(crate) fn solve(cache: &mut QpCache, p: &Problem, set: &MpcSettings, u0: &[f
         }
         let pred = -(g.dot(&dx) + 0.5 * dx.dot(&(bm * dx))) + rho * (v_now - v_lin);
         let phi0 = penalty(p, &u, rho);
-        let mut alpha = 1.0;
+        m = mq;
+        // a negligible predicted decrease means a KKT point up to the QP's accuracy: take the
+        // (tiny) full step if it does not make things worse beyond rounding, and re-check
+        let noise = 1e-12 * (1.0 + phi0.abs());
+        if pred <= noise {
+            stalls += 1;
+            let mut ut = u;
+            for i in 0..NU {
+                ut[i] = (u[i] + dx[i]).clamp(lo, hi);
+            }
+            if penalty(p, &ut, rho) <= phi0 + noise {
+                u = ut;
+            }
+            if stalls <= 3 {
+                continue;
+            }
+            let outcome = if stalled_kkt_ok(p, &u, &m, rho) {
+                IpmOutcome::Converged
+            } else {
+                IpmOutcome::NumericalError
+            };
+            return IpmResult {
+                u,
+                mult: m,
+                iterations: iter + 1,
+                outcome,
+            };
+        }
         let mut accepted = false;
+        let mut alpha = 1.0;
         for _ in 0..30 {
             let mut ut = u;
             for i in 0..NU {
                 ut[i] = (u[i] + alpha * dx[i]).clamp(lo, hi);
             }
             let phit = penalty(p, &ut, rho);
-            if phit <= phi0 - 1e-4 * alpha * pred.max(0.0) {
+            if phit <= phi0 - 1e-4 * alpha * pred {
                 u = ut;
                 accepted = true;
                 break;
             }
             alpha *= 0.5;
         }
-        // multipliers move with the step (full QP multipliers after a full step)
-        for i in 0..NC {
-            m.rows[i] += alpha * (mq.rows[i] - m.rows[i]);
-        }
-        for i in 0..NU {
-            m.lower[i] += alpha * (mq.lower[i] - m.lower[i]);
-            m.upper[i] += alpha * (mq.upper[i] - m.upper[i]);
-        }
-        if !accepted || dx.amax() < 1e-12 {
-            // no progress possible at this accuracy: converged if the KKT conditions hold loosely
-            let kkt = p.kkt_residual(&u, &m, rho);
-            let outcome = if kkt.max() <= 1e3 * tol { IpmOutcome::Converged } else { IpmOutcome::NumericalError };
-            return IpmResult { u, mult: m, iterations: iter + 1, outcome };
+        if !accepted {
+            let outcome = if stalled_kkt_ok(p, &u, &m, rho) {
+                IpmOutcome::Converged
+            } else {
+                IpmOutcome::NumericalError
+            };
+            return IpmResult {
+                u,
+                mult: m,
+                iterations: iter + 1,
+                outcome,
+            };
         }
     }
-    IpmResult { u, mult: m, iterations: set.sqp_max_iter, outcome: IpmOutcome::MaxIterations }
+    IpmResult {
+        u,
+        mult: m,
+        iterations: set.sqp_max_iter,
+        outcome: IpmOutcome::MaxIterations,
+    }
 }
