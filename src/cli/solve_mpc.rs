@@ -1,9 +1,185 @@
-//! `mpcbo solve_mpc` (not implemented yet).
+//! `mpcbo solve-mpc`: solves the game-theoretic MPC (SPEC sec. 2) for states read from a JSONL
+//! file, one output line per input line. A malformed line gives an error line naming its line
+//! number; the other lines are still solved, and the exit code is then 2.
+use std::fs::File;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use serde::Deserialize;
+
+use super::{UserError, EXIT_USAGE};
+use crate::model::Scenario;
+use crate::mpc::{Mpc, MpcSettings, MpcState, MpcWeights, SolverKind, NU};
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum SolverArg {
+    /// Dense interior point (default).
+    Dense,
+    /// SQP with Clarabel QPs.
+    ClarabelSqp,
+}
 
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// JSONL file, one state per line: d1, v1, d2, v2, a_u, a_v, h_u, h_v, optional s
+    /// (default 1000) and u0 (20 floats: u1_0..u1_9 then u2_0..u2_9; default zeros).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Which solver to use.
+    #[arg(long, value_enum, default_value = "dense")]
+    pub solver: SolverArg,
+    /// Output JSONL file (stdout if absent).
+    #[arg(long)]
+    pub output: Option<PathBuf>,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`solve_mpc` is not implemented yet")
+/// One input line.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct InputLine {
+    d1: f64,
+    v1: f64,
+    d2: f64,
+    v2: f64,
+    a_u: f64,
+    a_v: f64,
+    h_u: f64,
+    h_v: f64,
+    #[serde(default)]
+    s: Option<f64>,
+    #[serde(default)]
+    u0: Option<Vec<f64>>,
+}
+
+/// Parses and checks one line; the error says what is wrong and the allowed range.
+fn parse_line(text: &str) -> Result<(MpcState, MpcWeights, [f64; NU]), String> {
+    let l: InputLine =
+        serde_json::from_str(text).map_err(|e| format!("invalid JSON state: {e}"))?;
+    let w = MpcWeights {
+        a_u: l.a_u,
+        a_v: l.a_v,
+        h_u: l.h_u,
+        h_v: l.h_v,
+        s: l.s.unwrap_or(1000.0),
+    };
+    for (name, v) in [
+        ("a_u", w.a_u),
+        ("a_v", w.a_v),
+        ("h_u", w.h_u),
+        ("h_v", w.h_v),
+        ("s", w.s),
+    ] {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(format!(
+                "`{name}` = {v} is out of range: allowed a finite number > 0"
+            ));
+        }
+    }
+    let mut u0 = [0.0; NU];
+    if let Some(v) = l.u0 {
+        if v.len() != NU {
+            return Err(format!(
+                "`u0` has {} entries: allowed exactly {NU} (u1_0..u1_9 then u2_0..u2_9)",
+                v.len()
+            ));
+        }
+        u0.copy_from_slice(&v);
+    }
+    Ok((
+        MpcState {
+            d1: l.d1,
+            v1: l.v1,
+            d2: l.d2,
+            v2: l.v2,
+        },
+        w,
+        u0,
+    ))
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let settings = MpcSettings {
+        solver: match args.solver {
+            SolverArg::Dense => SolverKind::Dense,
+            SolverArg::ClarabelSqp => SolverKind::ClarabelSqp,
+        },
+        ..Default::default()
+    };
+    settings.validate().map_err(|e| UserError(e.to_string()))?;
+    let file = File::open(&args.input)
+        .map_err(|e| UserError(format!("cannot open input {}: {e}", args.input.display())))?;
+    let mut out: Box<dyn Write> = match &args.output {
+        Some(p) => Box::new(BufWriter::new(File::create(p).map_err(|e| {
+            UserError(format!("cannot create output {}: {e}", p.display()))
+        })?)),
+        None => Box::new(BufWriter::new(std::io::stdout().lock())),
+    };
+    let mut mpc = Mpc::new(Scenario::default(), settings);
+    let mut n_bad = 0usize;
+    for (idx, line) in BufReader::new(file).lines().enumerate() {
+        let lineno = idx + 1;
+        let text =
+            line.with_context(|| format!("reading {} line {lineno}", args.input.display()))?;
+        if text.trim().is_empty() {
+            continue;
+        }
+        let row = match parse_line(&text) {
+            Ok((x, w, u0)) => {
+                let t = Instant::now();
+                let sol = mpc.solve_from(&x, &w, &u0);
+                let solve_us = t.elapsed().as_secs_f64() * 1e6;
+                serde_json::json!({
+                    "line": lineno,
+                    "objective": sol.objective,
+                    "u": sol.u.to_vec(),
+                    "status": sol.status.as_str(),
+                    "max_violation": sol.max_violation,
+                    "iterations": sol.iterations,
+                    "solve_us": solve_us,
+                })
+            }
+            Err(msg) => {
+                n_bad += 1;
+                serde_json::json!({ "line": lineno, "error": format!("{}:{lineno}: {msg}", args.input.display()) })
+            }
+        };
+        writeln!(out, "{row}").context("writing output")?;
+    }
+    out.flush().context("writing output")?;
+    if n_bad > 0 {
+        eprintln!(
+            "error: {n_bad} malformed line(s) in {} (see the error lines in the output)",
+            args.input.display()
+        );
+        return Ok(ExitCode::from(EXIT_USAGE));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parse_line_defaults_and_errors() {
+        let (x, w, u0) =
+            parse_line(r#"{"d1":-20,"v1":5,"d2":-30,"v2":6,"a_u":1,"a_v":1,"h_u":1,"h_v":1}"#)
+                .unwrap();
+        assert_eq!(x.d1, -20.0);
+        assert_eq!(w.s, 1000.0);
+        assert_eq!(u0, [0.0; NU]);
+        let e = parse_line(
+            r#"{"d1":-20,"v1":5,"d2":-30,"v2":6,"a_u":1,"a_v":1,"h_u":1,"h_v":1,"u0":[1,2]}"#,
+        )
+        .unwrap_err();
+        assert!(e.contains("u0") && e.contains("20"), "{e}");
+        let e = parse_line(r#"{"d1":-20,"v1":5,"d2":-30,"v2":6,"a_u":-1,"a_v":1,"h_u":1,"h_v":1}"#)
+            .unwrap_err();
+        assert!(e.contains("a_u"), "{e}");
+        let e = parse_line(r#"{"d1":-20,"v1":5}"#).unwrap_err();
+        assert!(e.contains("d2"), "{e}");
+    }
 }

@@ -12,6 +12,8 @@ mod ipm;
 pub mod problem;
 pub mod settings;
 mod sqp_clarabel;
+#[cfg(test)]
+mod tests;
 pub mod types;
 
 pub use problem::{KktResidual, Multipliers, Problem};
@@ -70,6 +72,17 @@ impl Mpc {
     /// Solve from the given primal start (no dual warm start). Used by the CLI and cross-checks.
     pub fn solve_from(&mut self, x: &MpcState, w: &MpcWeights, u0: &[f64; NU]) -> MpcSolution {
         self.solve_internal(x, w, u0, None)
+    }
+
+    /// Solve from a primal and dual start (what `step` does with the shifted previous solution).
+    pub fn solve_warm(
+        &mut self,
+        x: &MpcState,
+        w: &MpcWeights,
+        u0: &[f64; NU],
+        duals: &Multipliers,
+    ) -> MpcSolution {
+        self.solve_internal(x, w, u0, Some(duals))
     }
 
     /// Closed-loop use: warm start from the previous solution shifted by one step (primal +

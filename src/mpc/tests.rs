@@ -1,0 +1,362 @@
+//! Checks of the solvers against independent computations: KKT residuals from the closed-form
+//! derivatives, the second solver, brute-force minimisation of the violation, sampling
+//! around returned points.
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::*;
+
+/// The brief's random ranges: d1 in [-50, 10], d2 in [-65, 10], v in [0, 12],
+/// log10 weights in [-2, 2], s = 1000.
+fn random_case(rng: &mut ChaCha8Rng) -> (MpcState, MpcWeights) {
+    let x = MpcState {
+        d1: rng.random_range(-50.0..10.0),
+        v1: rng.random_range(0.0..12.0),
+        d2: rng.random_range(-65.0..10.0),
+        v2: rng.random_range(0.0..12.0),
+    };
+    let mut lw = || 10f64.powf(rng.random_range(-2.0..2.0));
+    let w = MpcWeights {
+        a_u: lw(),
+        a_v: lw(),
+        h_u: lw(),
+        h_v: lw(),
+        s: 1000.0,
+    };
+    (x, w)
+}
+
+fn rel_diff(a: f64, b: f64) -> f64 {
+    (a - b).abs() / a.abs().max(b.abs()).max(1.0)
+}
+
+/// Elastic penalty `obj_scale J + rho sum max(0, -c)` (the function both solvers minimise).
+fn penalty(p: &Problem, u: &[f64; NU], rho: f64) -> f64 {
+    p.obj_scale * p.objective(u) + rho * p.l1_violation(u)
+}
+
+/// KKT residual with Ipopt's multiplier scaling of the stationarity, `s_d = max(1, |y|/100)`.
+fn scaled_kkt(p: &Problem, u: &[f64; NU], m: &Multipliers, rho: f64) -> f64 {
+    let k = p.kkt_residual(u, m, rho);
+    let ymax = m
+        .rows
+        .iter()
+        .chain(&m.lower)
+        .chain(&m.upper)
+        .fold(1.0f64, |a, b| a.max(b.abs()));
+    let sd = (ymax / 100.0).max(1.0);
+    (k.stationarity / sd)
+        .max(k.complementarity)
+        .max(k.box_violation)
+        .max(k.dual_sign)
+}
+
+/// Local optimality by sampling: no point of a small box neighbourhood (clipped to the
+/// acceleration bounds) has a lower elastic penalty.
+fn is_sampled_local_min(p: &Problem, u: &[f64; NU], rho: f64, rng: &mut ChaCha8Rng) -> bool {
+    let f0 = penalty(p, u, rho);
+    for radius in [1e-4, 1e-3, 1e-2] {
+        for _ in 0..200 {
+            let mut v = *u;
+            for a in v.iter_mut() {
+                *a = (*a + rng.random_range(-radius..radius)).clamp(p.a_min, p.a_max);
+            }
+            if penalty(p, &v, rho) < f0 - 1e-9 * (1.0 + f0.abs()) {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+#[test]
+fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
+    let sc = Scenario::default();
+    let mut dense = Mpc::new(sc, MpcSettings::default());
+    let mut sqp = Mpc::new(
+        sc,
+        MpcSettings {
+            solver: SolverKind::ClarabelSqp,
+            ..Default::default()
+        },
+    );
+    let rho = dense.settings().elastic_penalty;
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut check_rng = ChaCha8Rng::seed_from_u64(12);
+    let n = 500;
+    let (mut kkt_ok, mut agree, mut differ_both_local) = (0, 0, 0);
+    let mut worst_kkt: f64 = 0.0;
+    let mut n_elastic = 0;
+    for _ in 0..n {
+        let (x, w) = random_case(&mut rng);
+        let a = dense.solve_from(&x, &w, &[0.0; NU]);
+        let p = dense.problem(&x, &w);
+        assert!(a.u.iter().all(|v| v.is_finite()));
+        let ka = p.kkt_residual(&a.u, dense.last_multipliers(), rho).max();
+        if matches!(a.status, MpcStatus::Solved | MpcStatus::Elastic) && ka <= 1e-6 {
+            kkt_ok += 1;
+        }
+        worst_kkt = worst_kkt.max(ka);
+        if a.status == MpcStatus::Elastic {
+            n_elastic += 1;
+        }
+        let b = sqp.solve_from(&x, &w, &[0.0; NU]);
+        if rel_diff(a.objective, b.objective) <= 1e-6 && a.status == b.status {
+            agree += 1;
+        } else {
+            // both must be verified local optima of the elastic problem
+            let kb = scaled_kkt(&p, &b.u, sqp.last_multipliers(), rho);
+            let local_a = ka <= 1e-6 && is_sampled_local_min(&p, &a.u, rho, &mut check_rng);
+            let local_b = kb <= 1e-6 && is_sampled_local_min(&p, &b.u, rho, &mut check_rng);
+            if local_a && local_b {
+                differ_both_local += 1;
+            }
+        }
+    }
+    assert!(
+        kkt_ok >= n * 99 / 100,
+        "KKT <= 1e-6 on only {kkt_ok}/{n} (worst {worst_kkt:e})"
+    );
+    assert!(agree >= n * 95 / 100, "agreement on only {agree}/{n}");
+    assert!(
+        agree + differ_both_local >= n * 98 / 100,
+        "agree {agree}, differ but both local optima {differ_both_local}, of {n}"
+    );
+    // about 9 % of random states are infeasible (NOTES)
+    assert!(
+        (n / 50..n / 5).contains(&n_elastic),
+        "{n_elastic} elastic of {n}"
+    );
+}
+
+/// Direct minimisation of the L1 violation: a grid over two-piece constant accelerations per
+/// vehicle, refined by projected subgradient descent from the best grid points.
+fn min_violation_brute_force(p: &Problem) -> f64 {
+    let levels: Vec<f64> = (0..9)
+        .map(|i| p.a_min + (p.a_max - p.a_min) * i as f64 / 8.0)
+        .collect();
+    let mut best: Vec<(f64, [f64; NU])> = Vec::new();
+    for &a in &levels {
+        for &b in &levels {
+            for &c in &levels {
+                for &d in &levels {
+                    let mut u = [0.0; NU];
+                    for k in 0..5 {
+                        u[k] = a;
+                        u[5 + k] = b;
+                        u[10 + k] = c;
+                        u[15 + k] = d;
+                    }
+                    best.push((p.l1_violation(&u), u));
+                }
+            }
+        }
+    }
+    best.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let mut overall = best[0].0;
+    for (_, start) in best.iter().take(5) {
+        let mut u = *start;
+        let mut step = 0.5;
+        for _ in 0..3000 {
+            // subgradient of sum max(0, -c_i) is -sum_{violated} grad c_i
+            let c = p.constraints(&u);
+            let jm = p.constraint_jacobian(&u);
+            let mut g = [0.0; NU];
+            for i in 0..problem::NC {
+                if c[i] < 0.0 {
+                    for j in 0..NU {
+                        g[j] -= jm[(i, j)];
+                    }
+                }
+            }
+            let gn = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if gn == 0.0 {
+                break;
+            }
+            let mut trial = u;
+            for j in 0..NU {
+                trial[j] = (u[j] - step * g[j] / gn).clamp(p.a_min, p.a_max);
+            }
+            if p.l1_violation(&trial) < p.l1_violation(&u) {
+                u = trial;
+            } else {
+                step *= 0.7;
+            }
+            if step < 1e-10 {
+                break;
+            }
+        }
+        overall = overall.min(p.l1_violation(&u));
+    }
+    overall
+}
+
+#[test]
+fn elastic_answers_have_the_smallest_attainable_violation() {
+    let sc = Scenario::default();
+    let mut mpc = Mpc::new(sc, MpcSettings::default());
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut checked = 0;
+    while checked < 8 {
+        let (x, w) = random_case(&mut rng);
+        let sol = mpc.solve_from(&x, &w, &[0.0; NU]);
+        if sol.status != MpcStatus::Elastic {
+            continue;
+        }
+        checked += 1;
+        let p = mpc.problem(&x, &w);
+        let ours = p.l1_violation(&sol.u);
+        let direct = min_violation_brute_force(&p);
+        assert!(
+            direct > 0.0,
+            "brute force found a feasible point for an `elastic` answer: {x:?}"
+        );
+        assert!(
+            ours <= direct * (1.0 + 1e-4) + 1e-9,
+            "elastic violation {ours} > direct minimum {direct} at {x:?} {w:?}"
+        );
+        assert!(sol.max_violation > mpc.settings().feasibility_tol);
+    }
+}
+
+#[test]
+fn non_finite_inputs_give_numerical_error_and_full_braking() {
+    let mut mpc = Mpc::new(Scenario::default(), MpcSettings::default());
+    let w = MpcWeights {
+        a_u: 1.0,
+        a_v: 1.0,
+        h_u: 1.0,
+        h_v: 1.0,
+        s: 1000.0,
+    };
+    for x in [
+        MpcState {
+            d1: f64::NAN,
+            v1: 5.0,
+            d2: -30.0,
+            v2: 5.0,
+        },
+        MpcState {
+            d1: -20.0,
+            v1: f64::INFINITY,
+            d2: -30.0,
+            v2: 5.0,
+        },
+    ] {
+        let sol = mpc.step(&x, &w);
+        assert_eq!(sol.status, MpcStatus::NumericalError);
+        assert!(sol.u.iter().all(|v| v.is_finite()));
+        assert_eq!(sol.u[0], Scenario::default().a_min);
+    }
+    let x = MpcState {
+        d1: -20.0,
+        v1: 5.0,
+        d2: -30.0,
+        v2: 5.0,
+    };
+    let bad_w = MpcWeights { a_v: f64::NAN, ..w };
+    let sol = mpc.solve_from(&x, &bad_w, &[0.0; NU]);
+    assert_eq!(sol.status, MpcStatus::NumericalError);
+    // a NaN start is replaced, not propagated
+    let sol = mpc.solve_from(&x, &w, &[f64::NAN; NU]);
+    assert_eq!(sol.status, MpcStatus::Solved);
+}
+
+/// Closed loop of the bench: apply u1_0 and the MPC's own u2_0 to both vehicles.
+fn advance(x: &MpcState, u: &[f64; NU], dt: f64) -> MpcState {
+    let (a1, a2) = (u[0], u[problem::H]);
+    MpcState {
+        d1: x.d1 + dt * x.v1 + 0.5 * dt * dt * a1,
+        v1: x.v1 + dt * a1,
+        d2: x.d2 + dt * x.v2 + 0.5 * dt * dt * a2,
+        v2: x.v2 + dt * a2,
+    }
+}
+
+#[test]
+fn warm_started_steps_converge_to_kkt_points_in_fewer_iterations() {
+    let sc = Scenario::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let (mut warm_its, mut cold_its, mut n) = (0u32, 0u32, 0u32);
+    let mut mpc = Mpc::new(sc, MpcSettings::default());
+    let mut cold = Mpc::new(sc, MpcSettings::default());
+    for _ in 0..10 {
+        let (mut x, w) = random_case(&mut rng);
+        mpc.reset();
+        for k in 0..20 {
+            let sol = mpc.step(&x, &w);
+            let p = mpc.problem(&x, &w);
+            if k > 0 && sol.status == MpcStatus::Solved {
+                let kkt = p.kkt_residual(
+                    &sol.u,
+                    mpc.last_multipliers(),
+                    mpc.settings().elastic_penalty,
+                );
+                assert!(kkt.max() <= 1e-6, "warm KKT {kkt:?}");
+                let c = cold.solve_from(&x, &w, &[0.0; NU]);
+                warm_its += sol.iterations;
+                cold_its += c.iterations;
+                n += 1;
+            }
+            x = advance(&x, &sol.u, sc.dt);
+        }
+    }
+    assert!(n > 100);
+    assert!(
+        warm_its < cold_its,
+        "warm {warm_its} vs cold {cold_its} iterations over {n} solves"
+    );
+}
+
+#[test]
+fn shift_moves_inputs_and_multipliers_one_step() {
+    let mut u = [0.0; NU];
+    let mut m = Multipliers::default();
+    for i in 0..NU {
+        u[i] = i as f64;
+        m.lower[i] = i as f64;
+    }
+    for i in 0..problem::NC {
+        m.rows[i] = i as f64;
+    }
+    let (u0, m0) = shift(&u, &m);
+    assert_eq!(u0[0], 1.0);
+    assert_eq!(u0[8], 9.0);
+    assert_eq!(u0[9], 0.0);
+    assert_eq!(u0[10], 11.0);
+    assert_eq!(u0[19], 0.0);
+    assert_eq!(m0.lower[10], 11.0);
+    assert_eq!(m0.rows[0], 1.0);
+    assert_eq!(m0.rows[9], 9.0);
+    assert_eq!(m0.rows[39], 39.0);
+}
+
+#[test]
+fn mpc_is_send_and_clone() {
+    fn assert_send_clone<T: Send + Clone>() {}
+    assert_send_clone::<Mpc>();
+    let mut a = Mpc::new(
+        Scenario::default(),
+        MpcSettings {
+            solver: SolverKind::ClarabelSqp,
+            ..Default::default()
+        },
+    );
+    let x = MpcState {
+        d1: -20.0,
+        v1: 5.0,
+        d2: -30.0,
+        v2: 5.0,
+    };
+    let w = MpcWeights {
+        a_u: 1.0,
+        a_v: 1.0,
+        h_u: 1.0,
+        h_v: 1.0,
+        s: 1000.0,
+    };
+    let s1 = a.solve_from(&x, &w, &[0.0; NU]);
+    let mut b = a.clone();
+    let s2 = b.solve_from(&x, &w, &[0.0; NU]);
+    assert_eq!(s1.u, s2.u);
+}
