@@ -533,6 +533,67 @@ mod tests {
         }
     }
 
+    #[test]
+    fn closed_loop_invariants_with_the_mpc() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let map = linear_map;
+        let mut mpc = crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
+        let mut exited = 0;
+        for i in 0..24 {
+            let mut job = random_job(&mut rng, i);
+            job.settings.record_trajectory = true;
+            let run = simulate(
+                &sc,
+                &mut mpc,
+                &job.strategy,
+                Some(&map),
+                &job.x0,
+                job.omega2_true,
+                &job.settings,
+            )
+            .unwrap();
+            check_invariants(&sc, &job, &run);
+            // The MPC keeps the CAV's next speed within v_max whenever it solved the hard problem.
+            for w in run.trajectory.as_ref().unwrap().rows.windows(2) {
+                if w[0].status == Some(MpcStatus::Solved) {
+                    assert!(w[1].v1 <= sc.v_max + 1e-6, "v1 = {}", w[1].v1);
+                }
+            }
+            exited += usize::from(run.outcome.exited);
+            let plain = SimSettings {
+                record_trajectory: false,
+                ..job.settings
+            };
+            let again = simulate(
+                &sc,
+                &mut mpc,
+                &job.strategy,
+                Some(&map),
+                &job.x0,
+                job.omega2_true,
+                &plain,
+            )
+            .unwrap();
+            assert_eq!(
+                again.outcome, run.outcome,
+                "a run does not depend on the previous one"
+            );
+        }
+        assert!(exited > 0);
+        // Thread count: a pool of 1 and of 2 give the same results with the MPC too.
+        let jobs: Vec<Job> = (0..12).map(|i| random_job(&mut rng, i)).collect();
+        let proto = crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
+        let run_in = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| simulate_many(&sc, &proto, Some(&map), &jobs))
+        };
+        assert_eq!(run_in(1), run_in(2));
+    }
+
     /// A planner with memory: its answer drifts with the number of calls since `reset`.
     #[derive(Clone)]
     struct Drifting(u32);

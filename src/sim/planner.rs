@@ -74,3 +74,13 @@ impl Planner for CruisePlanner {
 
     fn reset(&mut self) {}
 }
+
+/// The game-theoretic MPC (SPEC sec. 2), warm-started along the run by [`Mpc::step`].
+impl Planner for crate::mpc::Mpc {
+    fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
+        self.step(x, w)
+    }
+    fn reset(&mut self) {
+        crate::mpc::Mpc::reset(self)
+    }
+}
