@@ -58,6 +58,17 @@ impl OneStep {
         self.w.h_u * u * u + self.w.h_v * dv * dv + barrier
     }
 
+    /// 0 where `J2(u)` is finite, else `+inf` (saves the logarithm when there is one
+    /// candidate).
+    fn j2_is_finite(&self, u: f64) -> f64 {
+        let y = self.b + self.c * u;
+        if self.a * self.a + y * y > 0.0 {
+            0.0
+        } else {
+            f64::INFINITY
+        }
+    }
+
     /// Coefficients of `(p y + q)(a^2 + y^2) - 2 s c y`, i.e. `dJ2/du * (a^2 + y^2)`, highest
     /// degree first, where `dJ2/du = alpha u + beta - 2 s c y / (a^2 + y^2)`.
     fn cubic(&self) -> [f64; 4] {
@@ -84,11 +95,28 @@ pub fn best_response(sc: &Scenario, x: &MpcState, w: &HumanWeights) -> Option<f6
         return None;
     }
     let [c3, c2, c1, c0] = prob.cubic();
-    let roots = cubic_real_roots(c3, c2, c1, c0);
+    let mut roots = cubic_roots_unpolished(c3, c2, c1, c0);
+    // With leading coefficient p > 0, dJ2/du has the sign of the cubic: with three roots
+    // y_a < y_b < y_c, J2 falls, rises, falls, rises, so y_b is a local maximum and only the
+    // outer roots compete; a single real root is the unique critical point, hence the minimum.
+    let candidates: &mut [f64] = match roots.n {
+        3 => {
+            roots.r.sort_unstable_by(f64::total_cmp);
+            roots.r[1] = roots.r[2];
+            &mut roots.r[..2]
+        }
+        n => &mut roots.r[..n],
+    };
+    let single = candidates.len() == 1;
     let mut best: Option<(f64, f64)> = None;
-    for &y in roots.as_slice() {
-        let u = (y - prob.b) / prob.c;
-        let j = prob.j2(u);
+    for y in candidates.iter_mut() {
+        *y = polish(c3, c2, c1, c0, *y);
+        let u = (*y - prob.b) / prob.c;
+        let j = if single {
+            prob.j2_is_finite(u)
+        } else {
+            prob.j2(u)
+        };
         if u.is_finite() && j.is_finite() && best.is_none_or(|(_, jb)| j < jb) {
             best = Some((u, j));
         }
@@ -142,6 +170,14 @@ impl Roots {
 /// Falls back to the quadratic or linear case when `c3` is zero or too small to divide by.
 /// A pair of roots that merge numerically (discriminant ~ 0) may be reported as one.
 pub fn cubic_real_roots(c3: f64, c2: f64, c1: f64, c0: f64) -> Roots {
+    let mut out = cubic_roots_unpolished(c3, c2, c1, c0);
+    for i in 0..out.n {
+        out.r[i] = polish(c3, c2, c1, c0, out.r[i]);
+    }
+    out
+}
+
+fn cubic_roots_unpolished(c3: f64, c2: f64, c1: f64, c0: f64) -> Roots {
     let mut out = Roots { r: [0.0; 3], n: 0 };
     let (b, c, d) = (c2 / c3, c1 / c3, c0 / c3);
     if c3 == 0.0 || !(b.is_finite() && c.is_finite() && d.is_finite()) {
@@ -165,9 +201,6 @@ pub fn cubic_real_roots(c3: f64, c2: f64, c1: f64, c0: f64) -> Roots {
                 out.push(m * (theta - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() - shift);
             }
         }
-    }
-    for i in 0..out.n {
-        out.r[i] = polish(c3, c2, c1, c0, out.r[i]);
     }
     out
 }
