@@ -91,7 +91,8 @@ pub fn cost(sc: &Scenario, x: &MpcState, w: &HumanWeights, u: f64) -> f64 {
 /// (`h_u + T^2 h_v <= 0`) or so close to it that the cubic's roots are not finite.
 pub fn best_response(sc: &Scenario, x: &MpcState, w: &HumanWeights) -> Option<f64> {
     let prob = OneStep::new(sc, x, w);
-    if !(w.h_u + sc.dt * sc.dt * w.h_v > 0.0) {
+    let curvature = w.h_u + sc.dt * sc.dt * w.h_v;
+    if curvature.is_nan() || curvature <= 0.0 {
         return None;
     }
     let [c3, c2, c1, c0] = prob.cubic();
@@ -236,7 +237,7 @@ fn polish(c3: f64, c2: f64, c1: f64, c0: f64, mut y: f64) -> f64 {
         }
         let next = y - fy / df;
         let fnext = f(next);
-        if !(fnext.abs() < fy.abs()) {
+        if fnext.is_nan() || fnext.abs() >= fy.abs() {
             break;
         }
         y = next;
