@@ -1,2 +1,4 @@
 //! The single integration-test binary: one module per area, each driving the real `mpcbo`.
 mod engine;
+mod mpc;
+mod sim;

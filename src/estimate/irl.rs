@@ -1,0 +1,306 @@
+//! Moving-horizon inverse reinforcement learning of the human's weights (SPEC sec. 4):
+//! `theta = (h_u, h_v, s)`, warm-started step to step; each step up to `max_iter` iterations of
+//! `theta <- clamp(theta + eta (mean f_pred - mean f_obs), lower, upper)` over the window,
+//! stopping once `max |delta log10 theta| < tol`; then theta is rescaled so that `s` equals the
+//! scenario's shared weight (scaling all weights does not change the human's choice).
+use serde::{Deserialize, Serialize};
+
+use super::features::{mean_observed, mean_predicted};
+use super::Window;
+use crate::hdv::HumanWeights;
+use crate::model::cost::RangeError;
+use crate::model::Scenario;
+
+/// IRL settings; defaults are SPEC sec. 4's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IrlSettings {
+    /// Step size eta (default 0.01).
+    pub eta: f64,
+    /// Iterations per step (default 20).
+    pub max_iter: u32,
+    /// Stop when the largest change of log10 theta is below this (default 1e-3).
+    pub tol: f64,
+    /// Initial estimate (h_u, h_v, s) (default (1, 1, 1e3)).
+    pub theta0: [f64; 3],
+    /// Clamp range of every component (default [1e-5, 1e5]).
+    pub lower: f64,
+    pub upper: f64,
+}
+
+impl Default for IrlSettings {
+    fn default() -> Self {
+        IrlSettings {
+            eta: 0.01,
+            max_iter: 20,
+            tol: 1e-3,
+            theta0: [1.0, 1.0, 1e3],
+            lower: 1e-5,
+            upper: 1e5,
+        }
+    }
+}
+
+impl IrlSettings {
+    pub fn validate(&self) -> Result<(), RangeError> {
+        let pos = |field, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(RangeError {
+                    field,
+                    value,
+                    allowed: "finite and > 0",
+                })
+            }
+        };
+        pos("irl.eta", self.eta)?;
+        pos("irl.tol", self.tol)?;
+        pos("irl.lower", self.lower)?;
+        pos("irl.upper", self.upper)?;
+        if self.lower >= self.upper {
+            return Err(RangeError {
+                field: "irl.lower",
+                value: self.lower,
+                allowed: "< irl.upper",
+            });
+        }
+        for (field, v) in [
+            ("irl.theta0[0]", self.theta0[0]),
+            ("irl.theta0[1]", self.theta0[1]),
+            ("irl.theta0[2]", self.theta0[2]),
+        ] {
+            pos(field, v)?;
+        }
+        if self.max_iter > 10_000 {
+            return Err(RangeError {
+                field: "irl.max_iter",
+                value: self.max_iter as f64,
+                allowed: "0..=10000",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The IRL estimator's state: the current estimate (already rescaled to the shared weight).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Irl {
+    theta: [f64; 3],
+    settings: IrlSettings,
+}
+
+impl Irl {
+    /// Starts from `settings.theta0`, rescaled to the scenario's shared weight.
+    pub fn new(sc: &Scenario, settings: IrlSettings) -> Self {
+        let mut irl = Irl {
+            theta: settings.theta0,
+            settings,
+        };
+        irl.rescale(sc);
+        irl
+    }
+
+    /// The current estimate as the human's weights (with `s` = the scenario's shared weight).
+    pub fn weights(&self) -> HumanWeights {
+        HumanWeights {
+            h_u: self.theta[0],
+            h_v: self.theta[1],
+            s: self.theta[2],
+        }
+    }
+
+    fn rescale(&mut self, sc: &Scenario) {
+        let k = sc.s / self.theta[2];
+        self.theta = [self.theta[0] * k, self.theta[1] * k, sc.s];
+    }
+
+    /// One step of moving-horizon IRL over the window; returns the iterations done.
+    pub fn update(&mut self, sc: &Scenario, window: &Window) -> u32 {
+        if window.is_empty() {
+            return 0;
+        }
+        let st = &self.settings;
+        let obs = mean_observed(sc, window.iter());
+        let mut iters = 0;
+        while iters < st.max_iter {
+            iters += 1;
+            let w = HumanWeights {
+                h_u: self.theta[0],
+                h_v: self.theta[1],
+                s: self.theta[2],
+            };
+            let pred = mean_predicted(sc, &w, window.iter());
+            let mut change = 0.0f64;
+            for i in 0..3 {
+                let next = (self.theta[i] + st.eta * (pred[i] - obs[i])).clamp(st.lower, st.upper);
+                change = change.max((next.log10() - self.theta[i].log10()).abs());
+                self.theta[i] = next;
+            }
+            if change < st.tol {
+                break;
+            }
+        }
+        self.rescale(sc);
+        iters
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::Transition;
+    use crate::hdv;
+    use crate::model::{Pair, Vehicle};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Data the human model generates: the HDV answers a CAV that drives at constant speed.
+    /// Returns the transitions in order.
+    fn human_data(sc: &Scenario, truth: &HumanWeights, x0: Pair, steps: usize) -> Vec<Transition> {
+        let mut pair = x0;
+        let mut out = Vec::new();
+        for _ in 0..steps {
+            let x = pair.relative(sc);
+            let a2 = hdv::respond(sc, &x, truth);
+            let next = Pair {
+                cav: pair.cav.advance(sc, 0.0),
+                hdv: pair.hdv.advance(sc, a2),
+            };
+            out.push(Transition {
+                x,
+                u2: a2,
+                next: next.relative(sc),
+            });
+            pair = next;
+        }
+        out
+    }
+
+    fn random_start(rng: &mut ChaCha8Rng) -> Pair {
+        Pair {
+            cav: Vehicle {
+                p: rng.random_range(0.0..10.0),
+                v: rng.random_range(5.0..12.0),
+            },
+            hdv: Vehicle {
+                p: rng.random_range(-10.0..10.0),
+                v: rng.random_range(5.0..12.0),
+            },
+        }
+    }
+
+    /// Runs IRL as the closed loop does (from the third step, last `g` transitions).
+    fn run_irl(sc: &Scenario, settings: IrlSettings, data: &[Transition], g: usize) -> Irl {
+        let mut irl = Irl::new(sc, settings);
+        let mut window = Window::new(g);
+        for t in data {
+            if window.len() >= 2 {
+                irl.update(sc, &window);
+            }
+            window.push(*t);
+        }
+        irl
+    }
+
+    fn log_err(irl: &Irl, truth: &HumanWeights) -> f64 {
+        let w = irl.weights();
+        (w.h_u.log10() - truth.h_u.log10())
+            .abs()
+            .max((w.h_v.log10() - truth.h_v.log10()).abs())
+    }
+
+    #[test]
+    fn the_truth_is_a_fixed_point() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for _ in 0..50 {
+            let truth = HumanWeights {
+                h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
+                h_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+                s: sc.s,
+            };
+            let data = human_data(&sc, &truth, random_start(&mut rng), 30);
+            let mut window = Window::new(20);
+            data.iter().for_each(|t| window.push(*t));
+            let mut irl = Irl::new(
+                &sc,
+                IrlSettings {
+                    theta0: [truth.h_u, truth.h_v, truth.s],
+                    ..Default::default()
+                },
+            );
+            let iters = irl.update(&sc, &window);
+            assert_eq!(
+                iters, 1,
+                "predicted features equal the observed ones at the truth"
+            );
+            assert!(log_err(&irl, &truth) < 1e-12);
+        }
+    }
+
+    #[test]
+    fn rescaling_keeps_the_shared_weight() {
+        let sc = Scenario::default();
+        let irl = Irl::new(
+            &sc,
+            IrlSettings {
+                theta0: [2.0, 4.0, 10.0],
+                ..Default::default()
+            },
+        );
+        assert_eq!(
+            irl.weights(),
+            HumanWeights {
+                h_u: 200.0,
+                h_v: 400.0,
+                s: 1e3
+            }
+        );
+    }
+
+    /// Measures how well the SPEC's IRL (eta = 0.01, 20 iterations/step, G = 20) recovers the
+    /// human's weights on data the human model generates; prints the figures for the report
+    /// and asserts the direction (it moves towards the truth) in most draws.
+    #[test]
+    fn irl_moves_towards_the_truth_on_model_data() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let draws = 100;
+        let start = Irl::new(&sc, IrlSettings::default());
+        let (mut closer, mut within_half_50, mut within_half_150) = (0, 0, 0);
+        let mut err_sum = [0.0; 3];
+        for _ in 0..draws {
+            let truth = HumanWeights {
+                h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
+                h_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+                s: sc.s,
+            };
+            let data = human_data(&sc, &truth, random_start(&mut rng), 150);
+            let e0 = log_err(&start, &truth);
+            let e50 = log_err(
+                &run_irl(&sc, IrlSettings::default(), &data[..50], 20),
+                &truth,
+            );
+            let e150 = log_err(&run_irl(&sc, IrlSettings::default(), &data, 20), &truth);
+            closer += usize::from(e150 < e0);
+            within_half_50 += usize::from(e50 < 0.5);
+            within_half_150 += usize::from(e150 < 0.5);
+            err_sum[0] += e0;
+            err_sum[1] += e50;
+            err_sum[2] += e150;
+        }
+        let n = draws as f64;
+        eprintln!(
+            "IRL on model data ({draws} draws): closer after 150 steps in {closer}; max|log10 err| < 0.5 after 50 steps in {within_half_50}, after 150 in {within_half_150}; mean max|log10 err| start {:.3}, 50 steps {:.3}, 150 steps {:.3}",
+            err_sum[0] / n,
+            err_sum[1] / n,
+            err_sum[2] / n
+        );
+        assert!(
+            closer as f64 >= 0.7 * n,
+            "IRL moved towards the truth in only {closer} of {draws}"
+        );
+        assert!(err_sum[2] < err_sum[0]);
+    }
+}

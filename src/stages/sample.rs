@@ -1,0 +1,202 @@
+//! Sampling stages (SPEC sec. 7.1): the BO stage's initial conditions (common random numbers
+//! for every BO evaluation of every cell) and the evaluation scenarios. Draws are sequential
+//! from the unit's seeded stream, so the first n rows of a larger sample equal a smaller one.
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::pipeline::table::{TableBuilder, TableSpec, Tables};
+use crate::pipeline::{check_finite_range, check_range, ParamError, Stage, StageCtx, StageError};
+
+/// How the BO stage's initial conditions are laid out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Design {
+    /// `n` i.i.d. draws, p ~ U(p_range), v ~ U(v_range) for both vehicles (the paper's).
+    #[default]
+    Random,
+    /// Full factorial over `p_levels` x `v_levels` for both vehicles (the authors' code: 3^4).
+    Grid,
+}
+
+/// `sample_initial_conditions`: table `initial_conditions` (id, p1, v1, p2, v2).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SampleInitialConditions {
+    pub design: Design,
+    /// Number of random draws (design `random`; 1..=1000000). Default 100 (n_s).
+    pub n: usize,
+    /// Position range (m from the entry) for both vehicles. Default [0, 10].
+    pub p_range: [f64; 2],
+    /// Speed range (m/s) for both vehicles. Default [0, 10].
+    pub v_range: [f64; 2],
+    /// Levels of the grid design. Default [0, 5, 10] for both.
+    pub p_levels: Vec<f64>,
+    pub v_levels: Vec<f64>,
+}
+
+impl Default for SampleInitialConditions {
+    fn default() -> Self {
+        SampleInitialConditions {
+            design: Design::Random,
+            n: 100,
+            p_range: [0.0, 10.0],
+            v_range: [0.0, 10.0],
+            p_levels: vec![0.0, 5.0, 10.0],
+            v_levels: vec![0.0, 5.0, 10.0],
+        }
+    }
+}
+
+fn check_interval(path: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<(), ParamError> {
+    check_finite_range(&format!("{path}[0]"), r[0], lo, hi)?;
+    check_finite_range(&format!("{path}[1]"), r[1], lo, hi)?;
+    if r[0] > r[1] {
+        return Err(ParamError::new(path, format!("[{}, {}] is empty; need lower <= upper", r[0], r[1])));
+    }
+    Ok(())
+}
+
+fn check_levels(path: &str, levels: &[f64], lo: f64, hi: f64) -> Result<(), ParamError> {
+    check_range(&format!("{path} (length)"), levels.len(), 1, 100)?;
+    for (i, &l) in levels.iter().enumerate() {
+        check_finite_range(&format!("{path}[{i}]"), l, lo, hi)?;
+    }
+    Ok(())
+}
+
+/// Speeds are physical (SPEC sec. 1: [0, 12] m/s; the human may drive faster, up to 30).
+const V_LIMITS: (f64, f64) = (0.0, 30.0);
+/// Positions of the initial state: from 60 m before the entry to the conflict point region.
+const P_LIMITS: (f64, f64) = (-60.0, 50.0);
+
+impl Stage for SampleInitialConditions {
+    const KIND: &'static str = "sample_initial_conditions";
+    const VERSION: u32 = 1;
+    const USES_SEED: bool = true;
+
+    fn validate(&self) -> Result<(), ParamError> {
+        check_range("n", self.n, 1, 1_000_000)?;
+        check_interval("p_range", self.p_range, P_LIMITS.0, P_LIMITS.1)?;
+        check_interval("v_range", self.v_range, V_LIMITS.0, V_LIMITS.1)?;
+        check_levels("p_levels", &self.p_levels, P_LIMITS.0, P_LIMITS.1)?;
+        check_levels("v_levels", &self.v_levels, V_LIMITS.0, V_LIMITS.1)
+    }
+    fn tables(&self) -> Vec<TableSpec> {
+        vec![TableSpec::new("initial_conditions", &["id"])]
+    }
+    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
+        Ok(1)
+    }
+    fn run_unit(&self, _ctx: &StageCtx, _unit: usize, rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+        let rows: Vec<[f64; 4]> = match self.design {
+            Design::Random => (0..self.n)
+                .map(|_| {
+                    let p1 = uniform(rng, self.p_range);
+                    let v1 = uniform(rng, self.v_range);
+                    let p2 = uniform(rng, self.p_range);
+                    let v2 = uniform(rng, self.v_range);
+                    [p1, v1, p2, v2]
+                })
+                .collect(),
+            Design::Grid => {
+                let mut rows = Vec::new();
+                for &p1 in &self.p_levels {
+                    for &v1 in &self.v_levels {
+                        for &p2 in &self.p_levels {
+                            for &v2 in &self.v_levels {
+                                rows.push([p1, v1, p2, v2]);
+                            }
+                        }
+                    }
+                }
+                rows
+            }
+        };
+        let col = |i: usize| rows.iter().map(|r| r[i]).collect::<Vec<f64>>();
+        let batch = TableBuilder::new()
+            .column("id", (0..rows.len() as u32).collect::<Vec<_>>())
+            .column("p1", col(0))
+            .column("v1", col(1))
+            .column("p2", col(2))
+            .column("v2", col(3))
+            .build()?;
+        Ok(Tables::new().with("initial_conditions", batch))
+    }
+}
+
+/// `sample_scenarios`: table `scenarios` (id, p1, v1, p2, v2, log10_h_u, log10_h_v), the
+/// evaluation's N scenarios with the true human weights (SPEC sec. 7.1).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SampleScenarios {
+    /// Number of scenarios (1..=10000000). Default 5000.
+    pub n: usize,
+    /// CAV initial position and speed. Default 0 m, 10 m/s.
+    pub p1: f64,
+    pub v1: f64,
+    /// HDV initial position and speed ranges. Default U(-10, 10) m, U(5, 12) m/s.
+    pub p2_range: [f64; 2],
+    pub v2_range: [f64; 2],
+    /// Range of the true log10 (h_u, h_v), each uniform. Default [-2, 2].
+    pub log10_omega2_range: [f64; 2],
+}
+
+impl Default for SampleScenarios {
+    fn default() -> Self {
+        SampleScenarios {
+            n: 5000,
+            p1: 0.0,
+            v1: 10.0,
+            p2_range: [-10.0, 10.0],
+            v2_range: [5.0, 12.0],
+            log10_omega2_range: [-2.0, 2.0],
+        }
+    }
+}
+
+impl Stage for SampleScenarios {
+    const KIND: &'static str = "sample_scenarios";
+    const VERSION: u32 = 1;
+    const USES_SEED: bool = true;
+
+    fn validate(&self) -> Result<(), ParamError> {
+        check_range("n", self.n, 1, 10_000_000)?;
+        check_finite_range("p1", self.p1, P_LIMITS.0, P_LIMITS.1)?;
+        check_finite_range("v1", self.v1, V_LIMITS.0, V_LIMITS.1)?;
+        check_interval("p2_range", self.p2_range, P_LIMITS.0, P_LIMITS.1)?;
+        check_interval("v2_range", self.v2_range, V_LIMITS.0, V_LIMITS.1)?;
+        check_interval("log10_omega2_range", self.log10_omega2_range, -6.0, 6.0)
+    }
+    fn tables(&self) -> Vec<TableSpec> {
+        vec![TableSpec::new("scenarios", &["id"])]
+    }
+    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
+        Ok(1)
+    }
+    fn run_unit(&self, _ctx: &StageCtx, _unit: usize, rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+        let mut cols: [Vec<f64>; 4] = Default::default();
+        for _ in 0..self.n {
+            cols[0].push(uniform(rng, self.p2_range));
+            cols[1].push(uniform(rng, self.v2_range));
+            cols[2].push(uniform(rng, self.log10_omega2_range));
+            cols[3].push(uniform(rng, self.log10_omega2_range));
+        }
+        let [p2, v2, hu, hv] = cols;
+        let batch = TableBuilder::new()
+            .column("id", (0..self.n as u32).collect::<Vec<_>>())
+            .column("p1", vec![self.p1; self.n])
+            .column("v1", vec![self.v1; self.n])
+            .column("p2", p2)
+            .column("v2", v2)
+            .column("log10_h_u", hu)
+            .column("log10_h_v", hv)
+            .build()?;
+        Ok(Tables::new().with("scenarios", batch))
+    }
+}
+
+/// U(lo, hi); a degenerate interval gives lo (so a range can pin a value).
+fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
+    lo + (hi - lo) * rng.random::<f64>()
+}
