@@ -147,22 +147,24 @@ fn field_list(s: &Schema) -> Vec<String> {
         .collect()
 }
 
-/// Values that become one Arrow column.
+/// Values that become one Arrow column. Nullability follows the type, not the data: a
+/// `Vec<Option<T>>` column is always nullable, a `Vec<T>` never, so every unit of a stage
+/// produces the same schema whether or not its rows happen to contain nulls.
 pub trait IntoColumn {
-    /// The column as an Arrow array.
-    fn into_column(self) -> ArrayRef;
+    /// The column as an Arrow array, and whether its field is nullable.
+    fn into_column(self) -> (ArrayRef, bool);
 }
 
 macro_rules! into_column {
     ($t:ty, $arr:ty) => {
         impl IntoColumn for Vec<$t> {
-            fn into_column(self) -> ArrayRef {
-                Arc::new(<$arr>::from(self))
+            fn into_column(self) -> (ArrayRef, bool) {
+                (Arc::new(<$arr>::from(self)), false)
             }
         }
         impl IntoColumn for Vec<Option<$t>> {
-            fn into_column(self) -> ArrayRef {
-                Arc::new(<$arr>::from(self))
+            fn into_column(self) -> (ArrayRef, bool) {
+                (Arc::new(<$arr>::from(self)), true)
             }
         }
     };
@@ -178,16 +180,18 @@ into_column!(String, StringArray);
 into_column!(&str, StringArray);
 
 impl IntoColumn for ArrayRef {
-    fn into_column(self) -> ArrayRef {
-        self
+    /// A ready-made array is nullable if it holds a null.
+    fn into_column(self) -> (ArrayRef, bool) {
+        let nullable = self.null_count() > 0;
+        (self, nullable)
     }
 }
 
-/// Builds a [`RecordBatch`] column by column; nullability follows the data (a column with a
-/// null is nullable). Columns must all have the same length (checked by [`TableBuilder::build`]).
+/// Builds a [`RecordBatch`] column by column; nullability follows the column's type (see
+/// [`IntoColumn`]). Columns must all have the same length (checked by [`TableBuilder::build`]).
 #[derive(Debug, Default)]
 pub struct TableBuilder {
-    columns: Vec<(String, ArrayRef)>,
+    columns: Vec<(String, ArrayRef, bool)>,
 }
 
 impl TableBuilder {
@@ -197,13 +201,14 @@ impl TableBuilder {
     }
     /// Appends the column `name`.
     pub fn column(mut self, name: &str, values: impl IntoColumn) -> Self {
-        self.columns.push((name.to_string(), values.into_column()));
+        let (array, nullable) = values.into_column();
+        self.columns.push((name.to_string(), array, nullable));
         self
     }
     /// The batch; errors on unequal lengths or duplicate names.
     pub fn build(self) -> Result<RecordBatch, TableError> {
         let mut seen = std::collections::BTreeSet::new();
-        for (n, _) in &self.columns {
+        for (n, _, _) in &self.columns {
             if !seen.insert(n.as_str()) {
                 return Err(TableError::Mismatch {
                     table: "<builder>".into(),
@@ -214,10 +219,10 @@ impl TableBuilder {
         let fields: Vec<Field> = self
             .columns
             .iter()
-            .map(|(n, a)| Field::new(n, a.data_type().clone(), a.null_count() > 0))
+            .map(|(n, a, nullable)| Field::new(n, a.data_type().clone(), *nullable))
             .collect();
-        let rows = self.columns.first().map_or(0, |(_, a)| a.len());
-        let arrays = self.columns.into_iter().map(|(_, a)| a).collect();
+        let rows = self.columns.first().map_or(0, |(_, a, _)| a.len());
+        let arrays = self.columns.into_iter().map(|(_, a, _)| a).collect();
         let opts = RecordBatchOptions::new().with_row_count(Some(rows));
         Ok(RecordBatch::try_new_with_options(
             Arc::new(Schema::new(fields)),
