@@ -1,0 +1,548 @@
+//! The BO run as an ask/tell state machine. State = settings, bounds, seed, observations and
+//! per-iteration records; the RNG of iteration `t` is `ChaCha8Rng::seed_from_u64(seed)` on
+//! stream `t + 1` (stream 0 draws the initial design), so it needs no stored position and a
+//! replay of the observations reproduces every later proposal.
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::acquisition::{log_expected_improvement, log_expected_improvement_gradient};
+use super::{BoError, BoSettings, Incumbent, InitialDesign, ReturnRule, ScrambledHalton};
+use crate::gp::optimize::{minimize_box, BoxOptions};
+use crate::gp::{Gp, GpHyperparameters};
+
+/// One evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Observation {
+    pub x: Vec<f64>,
+    pub y: f64,
+}
+
+/// How a point was chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// One of the `j_init` initial points.
+    Initial,
+    /// Maximiser of Expected Improvement.
+    ExpectedImprovement,
+    /// Told without being asked (e.g. a replay of a foreign trace).
+    External,
+}
+
+/// Trace row of one evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationRecord {
+    /// 0-based evaluation index.
+    pub iteration: usize,
+    pub phase: Phase,
+    pub x: Vec<f64>,
+    pub y: f64,
+    /// Hyperparameters of the GP that proposed `x` (EI steps only).
+    pub hyperparameters: Option<GpHyperparameters>,
+    /// Incumbent value EI improved on, and `ln EI` at `x` (EI steps only).
+    pub incumbent: Option<f64>,
+    pub log_ei: Option<f64>,
+}
+
+/// A proposal waiting for its value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Pending {
+    x: Vec<f64>,
+    phase: Phase,
+    hyperparameters: Option<GpHyperparameters>,
+    incumbent: Option<f64>,
+    log_ei: Option<f64>,
+}
+
+/// The point a run reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BestPoint {
+    /// Index of the evaluation.
+    pub iteration: usize,
+    pub x: Vec<f64>,
+    /// Observed value at `x`.
+    pub y: f64,
+    /// Posterior mean at `x` ([`ReturnRule::BestPosteriorMean`] only).
+    pub posterior_mean: Option<f64>,
+}
+
+/// A Bayesian-optimisation run (see the module header). Serialise it to checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Bo {
+    settings: BoSettings,
+    bounds: Vec<(f64, f64)>,
+    seed: u64,
+    records: Vec<IterationRecord>,
+    pending: Option<Pending>,
+}
+
+/// Stream of the GP fitted for [`ReturnRule::BestPosteriorMean`].
+const BEST_STREAM: u64 = u64::MAX;
+
+fn rng_for(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng
+}
+
+impl Bo {
+    /// A new run over the box `bounds` (one `(lower, upper)` per coordinate, 1 to 16 of them).
+    pub fn new(settings: BoSettings, bounds: Vec<(f64, f64)>, seed: u64) -> Result<Bo, BoError> {
+        settings.validate()?;
+        if bounds.is_empty()
+            || bounds.len() > 16
+            || bounds
+                .iter()
+                .any(|(l, h)| !(l.is_finite() && h.is_finite() && l < h))
+        {
+            return Err(BoError::InvalidBounds(format!(
+                "{bounds:?}: need 1 to 16 finite (lower, upper) with lower < upper"
+            )));
+        }
+        Ok(Bo {
+            settings,
+            bounds,
+            seed,
+            records: Vec::new(),
+            pending: None,
+        })
+    }
+
+    /// Rebuilds a run from recorded evaluations (in order); the next [`Bo::ask`] returns what
+    /// the uninterrupted run would have asked.
+    pub fn replay(
+        settings: BoSettings,
+        bounds: Vec<(f64, f64)>,
+        seed: u64,
+        evaluations: &[Observation],
+    ) -> Result<Bo, BoError> {
+        let mut bo = Bo::new(settings, bounds, seed)?;
+        for o in evaluations {
+            bo.tell(o.x.clone(), o.y)?;
+        }
+        Ok(bo)
+    }
+
+    pub fn settings(&self) -> &BoSettings {
+        &self.settings
+    }
+    pub fn bounds(&self) -> &[(f64, f64)] {
+        &self.bounds
+    }
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    /// Evaluations told so far.
+    pub fn len(&self) -> usize {
+        self.records.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.records.is_empty()
+    }
+    /// Budget `j_init + j_max`.
+    pub fn budget(&self) -> usize {
+        self.settings.j_init + self.settings.j_max
+    }
+    /// Has the run used its budget?
+    pub fn is_done(&self) -> bool {
+        self.records.len() >= self.budget()
+    }
+    /// The trace: one record per evaluation.
+    pub fn records(&self) -> &[IterationRecord] {
+        &self.records
+    }
+    /// Observations in evaluation order.
+    pub fn observations(&self) -> Vec<Observation> {
+        self.records
+            .iter()
+            .map(|r| Observation {
+                x: r.x.clone(),
+                y: r.y,
+            })
+            .collect()
+    }
+
+    /// The next point to evaluate. Asking again before [`Bo::tell`] returns the same point.
+    pub fn ask(&mut self) -> Result<Vec<f64>, BoError> {
+        if self.is_done() {
+            return Err(BoError::Done(self.records.len()));
+        }
+        if let Some(p) = &self.pending {
+            return Ok(p.x.clone());
+        }
+        let t = self.records.len();
+        let pending = if t < self.settings.j_init {
+            Pending {
+                x: self.initial_point(t),
+                phase: Phase::Initial,
+                hyperparameters: None,
+                incumbent: None,
+                log_ei: None,
+            }
+        } else {
+            self.propose(t)?
+        };
+        let x = pending.x.clone();
+        self.pending = Some(pending);
+        Ok(x)
+    }
+
+    /// Records the value `y` at `x` (normally the last asked point).
+    pub fn tell(&mut self, x: Vec<f64>, y: f64) -> Result<(), BoError> {
+        if x.len() != self.bounds.len()
+            || x.iter()
+                .zip(&self.bounds)
+                .any(|(v, (l, h))| !(v.is_finite() && *l <= *v && *v <= *h))
+        {
+            return Err(BoError::InvalidObservation(format!(
+                "x = {x:?} is not a point of the box {:?}",
+                self.bounds
+            )));
+        }
+        if !y.is_finite() {
+            return Err(BoError::InvalidObservation(format!(
+                "y = {y} at x = {x:?} is not finite"
+            )));
+        }
+        let pending = self.pending.take().filter(|p| p.x == x);
+        let iteration = self.records.len();
+        let record = match pending {
+            Some(p) => IterationRecord {
+                iteration,
+                phase: p.phase,
+                x,
+                y,
+                hyperparameters: p.hyperparameters,
+                incumbent: p.incumbent,
+                log_ei: p.log_ei,
+            },
+            None => {
+                let phase =
+                    if iteration < self.settings.j_init && x == self.initial_point(iteration) {
+                        Phase::Initial
+                    } else {
+                        Phase::External
+                    };
+                IterationRecord {
+                    iteration,
+                    phase,
+                    x,
+                    y,
+                    hyperparameters: None,
+                    incumbent: None,
+                    log_ei: None,
+                }
+            }
+        };
+        self.records.push(record);
+        Ok(())
+    }
+
+    /// The reported point under `settings.return_rule`.
+    pub fn best(&self) -> Result<BestPoint, BoError> {
+        if self.records.is_empty() {
+            return Err(BoError::NoObservations);
+        }
+        let argmin = |v: &[f64]| (0..v.len()).fold(0, |b, i| if v[i] < v[b] { i } else { b });
+        match self.settings.return_rule {
+            ReturnRule::BestObserved => {
+                let ys: Vec<f64> = self.records.iter().map(|r| r.y).collect();
+                let r = &self.records[argmin(&ys)];
+                Ok(BestPoint {
+                    iteration: r.iteration,
+                    x: r.x.clone(),
+                    y: r.y,
+                    posterior_mean: None,
+                })
+            }
+            ReturnRule::BestPosteriorMean => {
+                let gp = self.fit(&mut rng_for(self.seed, BEST_STREAM))?;
+                let means: Vec<f64> = self.records.iter().map(|r| gp.predict(&r.x).mean).collect();
+                let i = argmin(&means);
+                let r = &self.records[i];
+                Ok(BestPoint {
+                    iteration: r.iteration,
+                    x: r.x.clone(),
+                    y: r.y,
+                    posterior_mean: Some(means[i]),
+                })
+            }
+        }
+    }
+
+    /// Initial point `i` of the seeded design.
+    fn initial_point(&self, i: usize) -> Vec<f64> {
+        let mut rng = rng_for(self.seed, 0);
+        let n = self.settings.j_init;
+        let d = self.bounds.len();
+        let unit: Vec<Vec<f64>> = match self.settings.initial_design {
+            InitialDesign::Uniform => (0..n)
+                .map(|_| (0..d).map(|_| rng.random::<f64>()).collect())
+                .collect(),
+            InitialDesign::LatinHypercube => {
+                let mut pts = vec![vec![0.0; d]; n];
+                for j in 0..d {
+                    let mut strata: Vec<usize> = (0..n).collect();
+                    rand::seq::SliceRandom::shuffle(&mut strata[..], &mut rng);
+                    for (p, s) in pts.iter_mut().zip(&strata) {
+                        p[j] = (*s as f64 + rng.random::<f64>()) / n as f64;
+                    }
+                }
+                pts
+            }
+        };
+        unit[i]
+            .iter()
+            .zip(&self.bounds)
+            .map(|(u, (l, h))| l + (h - l) * u)
+            .collect()
+    }
+
+    fn fit(&self, rng: &mut ChaCha8Rng) -> Result<Gp, BoError> {
+        let x: Vec<Vec<f64>> = self.records.iter().map(|r| r.x.clone()).collect();
+        let y: Vec<f64> = self.records.iter().map(|r| r.y).collect();
+        Ok(Gp::fit(&self.settings.gp, &self.bounds, &x, &y, rng)?)
+    }
+
+    /// EI step `t`: fit the GP, score quasi-random candidates by log-EI, refine the best.
+    fn propose(&self, t: usize) -> Result<Pending, BoError> {
+        let mut rng = rng_for(self.seed, t as u64 + 1);
+        let gp = self.fit(&mut rng)?;
+        let incumbent = match self.settings.incumbent {
+            Incumbent::BestObserved => self
+                .records
+                .iter()
+                .map(|r| r.y)
+                .fold(f64::INFINITY, f64::min),
+            Incumbent::BestPosteriorMean => self
+                .records
+                .iter()
+                .map(|r| gp.predict(&r.x).mean)
+                .fold(f64::INFINITY, f64::min),
+        };
+        let to_box = |u: &[f64]| -> Vec<f64> {
+            u.iter()
+                .zip(&self.bounds)
+                .map(|(u, (l, h))| l + (h - l) * u)
+                .collect()
+        };
+        let score = |x: &[f64]| {
+            let p = gp.predict(x);
+            log_expected_improvement(p.mean, p.variance.sqrt(), incumbent)
+        };
+        let halton = ScrambledHalton::new(self.bounds.len(), &mut rng);
+        let mut cands: Vec<(f64, Vec<f64>)> = (0..self.settings.candidates as u64)
+            .map(|k| {
+                let x = to_box(&halton.point(k));
+                (score(&x), x)
+            })
+            .collect();
+        cands.sort_by(|a, b| b.0.total_cmp(&a.0));
+        // Starts: the best candidates and the best evaluated point.
+        let mut starts: Vec<Vec<f64>> = cands
+            .iter()
+            .take(self.settings.refine)
+            .map(|c| c.1.clone())
+            .collect();
+        if self.settings.refine > 0 {
+            let ys: Vec<f64> = self.records.iter().map(|r| r.y).collect();
+            let ib = (0..ys.len()).fold(0, |b, i| if ys[i] < ys[b] { i } else { b });
+            starts.push(self.records[ib].x.clone());
+        }
+        let (mut best_x, mut best_v) = (cands[0].1.clone(), cands[0].0);
+        // Local search in unit-box coordinates, so one tolerance fits every axis.
+        let lo: Vec<f64> = self.bounds.iter().map(|b| b.0).collect();
+        let span: Vec<f64> = self.bounds.iter().map(|b| b.1 - b.0).collect();
+        let d = lo.len();
+        let opts = BoxOptions {
+            max_iterations: 50,
+            gradient_tolerance: 1e-7,
+            value_tolerance: 1e-12,
+        };
+        for s in starts {
+            let u0: Vec<f64> = (0..d).map(|i| (s[i] - lo[i]) / span[i]).collect();
+            let objective = |u: &[f64], g: &mut [f64]| {
+                let x: Vec<f64> = (0..d).map(|i| lo[i] + span[i] * u[i]).collect();
+                let (v, grad) =
+                    log_expected_improvement_gradient(&gp.predict_gradient(&x), incumbent);
+                for i in 0..d {
+                    g[i] = -grad[i] * span[i];
+                }
+                if v.is_finite() {
+                    -v
+                } else {
+                    f64::INFINITY
+                }
+            };
+            let m = minimize_box(objective, &u0, &vec![0.0; d], &vec![1.0; d], &opts);
+            if m.value.is_finite() && -m.value > best_v {
+                best_v = -m.value;
+                best_x = to_box(&m.x);
+            }
+        }
+        // Clamp against rounding at the box edges.
+        for (v, (l, h)) in best_x.iter_mut().zip(&self.bounds) {
+            *v = v.clamp(*l, *h);
+        }
+        Ok(Pending {
+            x: best_x,
+            phase: Phase::ExpectedImprovement,
+            hyperparameters: Some(gp.hyperparameters()),
+            incumbent: Some(incumbent),
+            log_ei: Some(best_v),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bo::benchmark::TestFunction;
+
+    fn small() -> BoSettings {
+        BoSettings {
+            j_init: 4,
+            j_max: 8,
+            candidates: 256,
+            ..BoSettings::default()
+        }
+    }
+
+    /// Runs to the end on Branin, returning the trace.
+    fn run(bo: &mut Bo) -> Vec<IterationRecord> {
+        while !bo.is_done() {
+            let x = bo.ask().unwrap();
+            let y = TestFunction::Branin.value(&x);
+            bo.tell(x, y).unwrap();
+        }
+        bo.records().to_vec()
+    }
+
+    #[test]
+    fn a_fixed_seed_gives_the_same_run_and_another_seed_another() {
+        let dom = TestFunction::Branin.domain();
+        let a = run(&mut Bo::new(small(), dom.clone(), 7).unwrap());
+        let b = run(&mut Bo::new(small(), dom.clone(), 7).unwrap());
+        let c = run(&mut Bo::new(small(), dom.clone(), 8).unwrap());
+        assert_eq!(a, b);
+        assert_ne!(a[0].x, c[0].x);
+        assert_eq!(a.len(), 12);
+        assert!(a[..4]
+            .iter()
+            .all(|r| r.phase == Phase::Initial && r.hyperparameters.is_none()));
+        assert!(a[4..].iter().all(|r| r.phase == Phase::ExpectedImprovement
+            && r.hyperparameters.is_some()
+            && r.log_ei.is_some()));
+        assert!(a
+            .iter()
+            .all(|r| r.x.iter().zip(&dom).all(|(v, (l, h))| l <= v && v <= h)));
+    }
+
+    #[test]
+    fn resuming_from_a_truncated_trace_reproduces_the_uninterrupted_run() {
+        let dom = TestFunction::Branin.domain();
+        let full = run(&mut Bo::new(small(), dom.clone(), 3).unwrap());
+        let obs: Vec<Observation> = full
+            .iter()
+            .map(|r| Observation {
+                x: r.x.clone(),
+                y: r.y,
+            })
+            .collect();
+        for cut in [2, 4, 5, 9] {
+            let mut bo = Bo::replay(small(), dom.clone(), 3, &obs[..cut]).unwrap();
+            assert_eq!(
+                bo.ask().unwrap(),
+                full[cut].x,
+                "next proposal after replaying {cut}"
+            );
+            let rest = run(&mut bo);
+            let xs = |r: &[IterationRecord]| r.iter().map(|r| r.x.clone()).collect::<Vec<_>>();
+            assert_eq!(xs(&rest), xs(&full), "cut at {cut}");
+            assert_eq!(rest[cut..], full[cut..], "records after the cut at {cut}");
+        }
+    }
+
+    #[test]
+    fn a_serialised_state_resumes_exactly_with_a_pending_proposal() {
+        let dom = TestFunction::Branin.domain();
+        let full = run(&mut Bo::new(small(), dom.clone(), 5).unwrap());
+        let mut bo = Bo::new(small(), dom, 5).unwrap();
+        for _ in 0..6 {
+            let x = bo.ask().unwrap();
+            let y = TestFunction::Branin.value(&x);
+            bo.tell(x, y).unwrap();
+        }
+        let pending = bo.ask().unwrap();
+        let mut back: Bo = serde_json::from_str(&serde_json::to_string(&bo).unwrap()).unwrap();
+        assert_eq!(back, bo);
+        assert_eq!(back.ask().unwrap(), pending);
+        assert_eq!(run(&mut back), full);
+    }
+
+    #[test]
+    fn bad_calls_are_errors() {
+        let dom = TestFunction::Branin.domain();
+        let mut bo = Bo::new(
+            BoSettings {
+                j_init: 1,
+                j_max: 0,
+                ..BoSettings::default()
+            },
+            dom.clone(),
+            0,
+        )
+        .unwrap();
+        assert!(matches!(bo.best(), Err(BoError::NoObservations)));
+        assert!(bo.tell(vec![20.0, 1.0], 1.0).is_err());
+        assert!(bo.tell(vec![1.0], 1.0).is_err());
+        assert!(bo.tell(vec![1.0, 1.0], f64::NAN).is_err());
+        let x = bo.ask().unwrap();
+        bo.tell(x, 3.0).unwrap();
+        assert!(matches!(bo.ask(), Err(BoError::Done(1))));
+        assert!(Bo::new(BoSettings::default(), vec![(1.0, 0.0)], 0).is_err());
+        assert!(Bo::new(BoSettings::default(), vec![], 0).is_err());
+    }
+
+    #[test]
+    fn best_posterior_mean_rule_is_robust_to_noise_on_average() {
+        // f = |x|^2 observed with noise sd 0.3 at 20 random points: the lowest observation is
+        // often a lucky draw; the lowest posterior mean is closer to the true minimiser.
+        let true_f = |x: &[f64]| x[0] * x[0] + x[1] * x[1];
+        let mut sums = [0.0; 2];
+        for seed in 0..10 {
+            for (k, rule) in [ReturnRule::BestObserved, ReturnRule::BestPosteriorMean]
+                .into_iter()
+                .enumerate()
+            {
+                let settings = BoSettings {
+                    return_rule: rule,
+                    j_init: 20,
+                    j_max: 0,
+                    ..BoSettings::default()
+                };
+                let mut bo = Bo::new(settings, vec![(-1.0, 1.0), (-1.0, 1.0)], seed).unwrap();
+                let mut rng = rng_for(seed, 77);
+                while !bo.is_done() {
+                    let x = bo.ask().unwrap();
+                    let y = true_f(&x) + 0.3 * crate::bo::benchmark::standard_normal(&mut rng);
+                    bo.tell(x, y).unwrap();
+                }
+                let best = bo.best().unwrap();
+                assert_eq!(
+                    best.posterior_mean.is_some(),
+                    rule == ReturnRule::BestPosteriorMean
+                );
+                assert!(bo.records().iter().any(|r| r.x == best.x && r.y == best.y));
+                sums[k] += true_f(&best.x);
+            }
+        }
+        assert!(
+            sums[1] < sums[0],
+            "mean true f: best observed {}, best posterior mean {}",
+            sums[0] / 10.0,
+            sums[1] / 10.0
+        );
+    }
+}

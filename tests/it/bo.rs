@@ -1,0 +1,68 @@
+//! `mpcbo bench bo` through the binary: JSON shape, and bad input exits with code 2.
+use std::process::Command;
+
+fn mpcbo() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mpcbo"))
+}
+
+#[test]
+fn bench_bo_json_has_one_object_per_function_with_ordered_quartiles() {
+    let out = mpcbo()
+        .args(["bench", "bo", "--seeds", "2", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let obj = v.as_object().unwrap();
+    let names = [
+        "branin",
+        "six_hump_camel",
+        "goldstein_price",
+        "log_goldstein_price",
+        "rosenbrock",
+        "noisy_branin",
+    ];
+    assert_eq!(obj.len(), names.len(), "{v}");
+    for n in names {
+        let row = &obj[n];
+        let num = |k: &str| {
+            row[k]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{n}.{k} missing in {row}"))
+        };
+        let (q25, med, q75) = (num("q25"), num("median_regret"), num("q75"));
+        assert!(0.0 <= q25 && q25 <= med && med <= q75, "{n}: {row}");
+        assert!(num("wall_s_median") > 0.0, "{n}: {row}");
+    }
+}
+
+#[test]
+fn bench_bo_rejects_bad_settings_with_exit_code_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bo.yaml");
+    std::fs::write(&path, "j_max: 3\nj_inti: 2\n").unwrap();
+    let out = mpcbo()
+        .args(["bench", "bo", "--seeds", "1", "--settings"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("j_inti"));
+    std::fs::write(&path, "j_init: 0\n").unwrap();
+    let out = mpcbo()
+        .args(["bench", "bo", "--seeds", "1", "--settings"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("j_init"));
+    let out = mpcbo()
+        .args(["bench", "bo", "--seeds", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
