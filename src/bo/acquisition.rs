@@ -93,6 +93,21 @@ pub fn log_expected_improvement_gradient(p: &PredictionGradient, best: f64) -> (
     (sd.ln() + lh, grad)
 }
 
+/// Standard normal quantile by bisection of [`normal_cdf`] (test helper).
+#[cfg(test)]
+pub(crate) fn normal_quantile_for_tests(p: f64) -> f64 {
+    let (mut a, mut b) = (-40.0, 40.0);
+    for _ in 0..200 {
+        let m = 0.5 * (a + b);
+        if normal_cdf(m) < p {
+            a = m;
+        } else {
+            b = m;
+        }
+    }
+    0.5 * (a + b)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -10,9 +10,10 @@ pub mod benchmark;
 mod halton;
 mod settings;
 mod state;
+pub mod warp;
 
 pub use halton::ScrambledHalton;
-pub use settings::{BoSettings, Incumbent, InitialDesign, ReturnRule};
+pub use settings::{BoSettings, Incumbent, InitialDesign, OutputWarping, ReturnRule};
 pub use state::{BestPoint, Bo, IterationRecord, Observation, Phase};
 
 use crate::gp::GpError;

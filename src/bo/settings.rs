@@ -25,6 +25,26 @@ pub enum Incumbent {
     BestPosteriorMean,
 }
 
+/// Monotone transform of the observations before the GP fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputWarping {
+    /// The GP models the observations as they are.
+    None,
+    /// Yeo-Johnson power transform fitted at every step ([`super::warp`]).
+    YeoJohnson,
+    /// HEBO's recipe: Box-Cox of `y / sd(y)` if every observation is positive, else
+    /// Yeo-Johnson; power fitted at every step.
+    PowerTransform,
+    /// At every step, the one of {none, Yeo-Johnson, power transform} under which the GP
+    /// gives the observations the highest marginal likelihood (warp Jacobian included).
+    Auto,
+    /// Shifted logarithm, shift fitted at every step.
+    LogShift,
+    /// Normal scores of the ranks.
+    NormalScores,
+}
+
 /// Which evaluated point a run reports as its result.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -48,6 +68,8 @@ pub struct BoSettings {
     pub initial_design: InitialDesign,
     /// Surrogate model, refit at every EI step.
     pub gp: GpSettings,
+    /// Transform of the observations the GP is fitted to.
+    pub output_warping: OutputWarping,
     /// Quasi-random candidates at which log-EI is evaluated.
     pub candidates: usize,
     /// Best candidates (plus the incumbent point) refined by local optimisation of log-EI.
@@ -65,6 +87,7 @@ impl Default for BoSettings {
             j_max: 25,
             initial_design: InitialDesign::Uniform,
             gp: GpSettings::default(),
+            output_warping: OutputWarping::None,
             candidates: 1024,
             refine: 5,
             incumbent: Incumbent::BestObserved,

@@ -7,7 +7,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::acquisition::{log_expected_improvement, log_expected_improvement_gradient};
-use super::{BoError, BoSettings, Incumbent, InitialDesign, ReturnRule, ScrambledHalton};
+use super::warp::Warp;
+use super::{
+    BoError, BoSettings, Incumbent, InitialDesign, OutputWarping, ReturnRule, ScrambledHalton,
+};
 use crate::gp::optimize::{minimize_box, BoxOptions};
 use crate::gp::{Gp, GpHyperparameters};
 
@@ -40,6 +43,8 @@ pub struct IterationRecord {
     pub y: f64,
     /// Hyperparameters of the GP that proposed `x` (EI steps only).
     pub hyperparameters: Option<GpHyperparameters>,
+    /// Output warp the GP was fitted under (hyperparameters and incumbent are in its units).
+    pub warp: Option<Warp>,
     /// Incumbent value EI improved on, and `ln EI` at `x` (EI steps only).
     pub incumbent: Option<f64>,
     pub log_ei: Option<f64>,
@@ -51,6 +56,7 @@ struct Pending {
     x: Vec<f64>,
     phase: Phase,
     hyperparameters: Option<GpHyperparameters>,
+    warp: Option<Warp>,
     incumbent: Option<f64>,
     log_ei: Option<f64>,
 }
@@ -177,6 +183,7 @@ impl Bo {
                 x: self.initial_point(t),
                 phase: Phase::Initial,
                 hyperparameters: None,
+                warp: None,
                 incumbent: None,
                 log_ei: None,
             }
@@ -214,6 +221,7 @@ impl Bo {
                 x,
                 y,
                 hyperparameters: p.hyperparameters,
+                warp: p.warp,
                 incumbent: p.incumbent,
                 log_ei: p.log_ei,
             },
@@ -230,6 +238,7 @@ impl Bo {
                     x,
                     y,
                     hyperparameters: None,
+                    warp: None,
                     incumbent: None,
                     log_ei: None,
                 }
@@ -257,7 +266,7 @@ impl Bo {
                 })
             }
             ReturnRule::BestPosteriorMean => {
-                let gp = self.fit(&mut rng_for(self.seed, BEST_STREAM))?;
+                let (gp, _, _) = self.fit(&mut rng_for(self.seed, BEST_STREAM))?;
                 let means: Vec<f64> = self.records.iter().map(|r| gp.predict(&r.x).mean).collect();
                 let i = argmin(&means);
                 let r = &self.records[i];
@@ -299,22 +308,53 @@ impl Bo {
             .collect()
     }
 
-    fn fit(&self, rng: &mut ChaCha8Rng) -> Result<Gp, BoError> {
+    /// GP on the (warped) observations; returns it with the warp and the warped values.
+    fn fit(&self, rng: &mut ChaCha8Rng) -> Result<(Gp, Option<Warp>, Vec<f64>), BoError> {
         let x: Vec<Vec<f64>> = self.records.iter().map(|r| r.x.clone()).collect();
         let y: Vec<f64> = self.records.iter().map(|r| r.y).collect();
-        Ok(Gp::fit(&self.settings.gp, &self.bounds, &x, &y, rng)?)
+        let kinds: &[OutputWarping] = match self.settings.output_warping {
+            OutputWarping::Auto => &[
+                OutputWarping::None,
+                OutputWarping::YeoJohnson,
+                OutputWarping::PowerTransform,
+            ],
+            ref k => std::slice::from_ref(k),
+        };
+        let mut best: Option<(f64, Gp, Option<Warp>, Vec<f64>)> = None;
+        let start = rng.clone();
+        for (i, &kind) in kinds.iter().enumerate() {
+            // Every candidate sees the same random restarts.
+            let mut r = start.clone();
+            let warp = Warp::fit(kind, &y);
+            if i > 0
+                && kinds.len() > 1
+                && kind == OutputWarping::PowerTransform
+                && !matches!(warp, Some(Warp::BoxCox { .. }))
+            {
+                continue; // same as Yeo-Johnson
+            }
+            let yw = match &warp {
+                Some(w) => w.apply_all(&y),
+                None => y.clone(),
+            };
+            let gp = Gp::fit(&self.settings.gp, &self.bounds, &x, &yw, &mut r)?;
+            let evidence =
+                gp.log_marginal_likelihood() + warp.as_ref().map_or(0.0, |w| w.log_jacobian(&y));
+            if best.as_ref().is_none_or(|b| evidence > b.0) {
+                best = Some((evidence, gp, warp, yw));
+            }
+            *rng = r;
+        }
+        let (_, gp, warp, yw) = best.expect("at least one warp candidate");
+        Ok((gp, warp, yw))
     }
 
     /// EI step `t`: fit the GP, score quasi-random candidates by log-EI, refine the best.
     fn propose(&self, t: usize) -> Result<Pending, BoError> {
         let mut rng = rng_for(self.seed, t as u64 + 1);
-        let gp = self.fit(&mut rng)?;
+        let (gp, warp, yw) = self.fit(&mut rng)?;
         let incumbent = match self.settings.incumbent {
-            Incumbent::BestObserved => self
-                .records
-                .iter()
-                .map(|r| r.y)
-                .fold(f64::INFINITY, f64::min),
+            Incumbent::BestObserved => yw.iter().copied().fold(f64::INFINITY, f64::min),
             Incumbent::BestPosteriorMean => self
                 .records
                 .iter()
@@ -389,6 +429,7 @@ impl Bo {
             x: best_x,
             phase: Phase::ExpectedImprovement,
             hyperparameters: Some(gp.hyperparameters()),
+            warp,
             incumbent: Some(incumbent),
             log_ei: Some(best_v),
         })

@@ -32,17 +32,29 @@ const MAX_RELATIVE_JITTER: f64 = 1e-4;
 
 /// Correlation matrix of the points under `kernel` with inverse lengthscales `inv_l`.
 pub(crate) fn correlation(kernel: Kernel, xs: &[Vec<f64>], inv_l: &[f64]) -> DMatrix<f64> {
+    correlation_and_slopes(kernel, xs, inv_l).0
+}
+
+/// Correlation matrix and the kernel's slopes in `r2` (lower triangle filled), reused by
+/// the gradient.
+fn correlation_and_slopes(
+    kernel: Kernel,
+    xs: &[Vec<f64>],
+    inv_l: &[f64],
+) -> (DMatrix<f64>, DMatrix<f64>) {
     let n = xs.len();
     let mut c = DMatrix::zeros(n, n);
+    let mut s = DMatrix::zeros(n, n);
     for a in 0..n {
         c[(a, a)] = 1.0;
         for b in 0..a {
-            let k = kernel.value_and_slope(scaled_r2(&xs[a], &xs[b], inv_l)).0;
+            let (k, slope) = kernel.value_and_slope(scaled_r2(&xs[a], &xs[b], inv_l));
             c[(a, b)] = k;
             c[(b, a)] = k;
+            s[(a, b)] = slope;
         }
     }
-    c
+    (c, s)
 }
 
 /// Factorises `sf2 C + sn2 I`, adding jitter (1e-10, 1e-9, .. of `sf2 + sn2`) until the
@@ -106,7 +118,8 @@ pub fn log_marginal_likelihood(
     let inv_l: Vec<f64> = theta[..d].iter().map(|t| (-t).exp()).collect();
     let sf2 = theta[d].exp();
     let sn2 = theta[d + 1].exp();
-    let f = factorise(&correlation(kernel, xs, &inv_l), sf2, sn2)?;
+    let (corr, slopes) = correlation_and_slopes(kernel, xs, &inv_l);
+    let f = factorise(&corr, sf2, sn2)?;
     let y = DVector::from_column_slice(ys);
     let m = mean_constant(mean, &f.chol, &y);
     let r = y.add_scalar(-m);
@@ -129,7 +142,7 @@ pub fn log_marginal_likelihood(
         for b in 0..a {
             // Off-diagonal pairs count twice (W and dK are symmetric).
             let wab = w[(a, b)];
-            let (c, slope) = kernel.value_and_slope(scaled_r2(&xs[a], &xs[b], &inv_l));
+            let (c, slope) = (corr[(a, b)], slopes[(a, b)]);
             gradient[d] += wab * sf2 * c;
             for i in 0..d {
                 let z = (xs[a][i] - xs[b][i]) * inv_l[i];
