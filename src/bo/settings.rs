@@ -87,11 +87,11 @@ impl Default for BoSettings {
             j_max: 25,
             initial_design: InitialDesign::Uniform,
             gp: GpSettings::default(),
-            output_warping: OutputWarping::None,
+            output_warping: OutputWarping::Auto,
             candidates: 1024,
             refine: 5,
             incumbent: Incumbent::BestObserved,
-            return_rule: ReturnRule::BestObserved,
+            return_rule: ReturnRule::BestPosteriorMean,
         }
     }
 }

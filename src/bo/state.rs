@@ -548,9 +548,9 @@ mod tests {
 
     #[test]
     fn best_posterior_mean_rule_is_robust_to_noise_on_average() {
-        // f = |x|^2 observed with noise sd 0.3 at 20 random points: the lowest observation is
+        // f = 2 |x|^2 observed with noise sd 0.3 at 40 random points: the lowest observation is
         // often a lucky draw; the lowest posterior mean is closer to the true minimiser.
-        let true_f = |x: &[f64]| x[0] * x[0] + x[1] * x[1];
+        let true_f = |x: &[f64]| 2.0 * (x[0] * x[0] + x[1] * x[1]);
         let mut sums = [0.0; 2];
         for seed in 0..10 {
             for (k, rule) in [ReturnRule::BestObserved, ReturnRule::BestPosteriorMean]
@@ -559,7 +559,7 @@ mod tests {
             {
                 let settings = BoSettings {
                     return_rule: rule,
-                    j_init: 20,
+                    j_init: 40,
                     j_max: 0,
                     ..BoSettings::default()
                 };

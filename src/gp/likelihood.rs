@@ -10,6 +10,7 @@
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
 use super::kernel::scaled_r2;
+use super::linalg::{inverse_from_lower_inverse, lower_inverse};
 use super::{GpError, Kernel, MeanKind};
 
 /// Value, gradient in `theta` and fitted mean constant at one hyperparameter vector.
@@ -134,14 +135,13 @@ pub fn log_marginal_likelihood(
     let value =
         -0.5 * r.dot(&alpha) - 0.5 * log_det - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
     // W = a a' - K^-1; d log p = 1/2 sum_ab W_ab dK_ab.
-    let mut w = f.chol.inverse();
-    w.neg_mut();
-    w.ger(1.0, &alpha, &alpha, 1.0);
+    let kinv = inverse_from_lower_inverse(&lower_inverse(f.chol.l_dirty()), n);
+    let w = |a: usize, b: usize| alpha[a] * alpha[b] - kinv[a * n + b];
     let mut gradient = vec![0.0; d + 2];
     for a in 0..n {
         for b in 0..a {
             // Off-diagonal pairs count twice (W and dK are symmetric).
-            let wab = w[(a, b)];
+            let wab = w(a, b);
             let (c, slope) = (corr[(a, b)], slopes[(a, b)]);
             gradient[d] += wab * sf2 * c;
             for i in 0..d {
@@ -150,7 +150,7 @@ pub fn log_marginal_likelihood(
             }
         }
     }
-    let trace_w: f64 = w.diagonal().sum();
+    let trace_w: f64 = (0..n).map(|a| w(a, a)).sum();
     // Diagonal terms: dK_aa = sf2 for ln sf2 (C_aa = 1), sn2 for ln sn2, 0 for lengthscales.
     gradient[d] += 0.5 * sf2 * trace_w;
     gradient[d + 1] = 0.5 * sn2 * trace_w;

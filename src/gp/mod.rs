@@ -10,6 +10,7 @@
 //! Pure: no IO, no global RNG (the caller passes a seeded `ChaCha8Rng`).
 mod kernel;
 mod likelihood;
+mod linalg;
 pub mod optimize;
 mod regression;
 mod settings;

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::kernel::scaled_r2;
 use super::likelihood::{correlation, factorise, log_marginal_likelihood, mean_constant};
+use super::linalg::{lower_inverse, lower_matvec, lower_tr_matvec};
 use super::optimize::{minimize_box, BoxOptions, Termination};
 use super::{GpError, GpSettings};
 
@@ -117,6 +118,8 @@ pub struct Gp {
     sn2: f64,
     mean_s: f64,
     chol: Cholesky<f64, Dyn>,
+    /// `L^-1`, row-major (see [`super::linalg`]).
+    l_inv: Vec<f64>,
     alpha: DVector<f64>,
     jitter: f64,
     log_ml_s: f64,
@@ -215,8 +218,8 @@ impl Gp {
         }
         let opts = BoxOptions {
             max_iterations: settings.max_iterations,
-            gradient_tolerance: 1e-5,
-            value_tolerance: 1e-10,
+            gradient_tolerance: 1e-4,
+            value_tolerance: 1e-8,
         };
         let mut best: Option<(Vec<f64>, f64, Termination)> = None;
         let (mut evaluations, mut successful) = (0, 0);
@@ -365,6 +368,7 @@ impl Gp {
             sf2,
             sn2,
             mean_s,
+            l_inv: lower_inverse(f.chol.l_dirty()),
             chol: f.chol,
             alpha,
             jitter: f.jitter,
@@ -443,12 +447,9 @@ impl Gp {
         let xs = self.scaling.x(x);
         let (k, _) = self.cross(&xs);
         let mean_s = self.mean_s + k.dot(&self.alpha);
-        let v = self
-            .chol
-            .l_dirty()
-            .solve_lower_triangular(&k)
-            .expect("Cholesky factor has a positive diagonal");
-        let var_s = (self.sf2 - v.norm_squared()).max(0.0);
+        let n = self.xs.len();
+        let v = lower_matvec(&self.l_inv, n, k.as_slice());
+        let var_s = (self.sf2 - v.iter().map(|a| a * a).sum::<f64>()).max(0.0);
         let s = &self.scaling;
         Prediction {
             mean: s.y_mean + s.y_sd * mean_s,
@@ -461,17 +462,10 @@ impl Gp {
         let xs = self.scaling.x(x);
         let (k, slope) = self.cross(&xs);
         let d = xs.len();
-        let v = self
-            .chol
-            .l_dirty()
-            .solve_lower_triangular(&k)
-            .expect("Cholesky factor has a positive diagonal");
-        let w = self
-            .chol
-            .l_dirty()
-            .tr_solve_lower_triangular(&v)
-            .expect("Cholesky factor has a positive diagonal");
-        let var_raw = self.sf2 - v.norm_squared();
+        let n = self.xs.len();
+        let v = lower_matvec(&self.l_inv, n, k.as_slice());
+        let w = lower_tr_matvec(&self.l_inv, n, &v);
+        let var_raw = self.sf2 - v.iter().map(|a| a * a).sum::<f64>();
         let mut d_mean = vec![0.0; d];
         let mut d_var = vec![0.0; d];
         for (a, p) in self.xs.iter().enumerate() {

@@ -18,8 +18,8 @@ pub enum MeanKind {
 
 /// GP regression settings. Defaults: Matern 5/2 ARD, constant mean, lengthscales in
 /// [0.01, 20] (unit box), signal variance in [0.05, 20], noise variance in [1e-6, 1]
-/// (standardised outputs), 2 random restarts besides one fixed start, 200 quasi-Newton
-/// iterations per start.
+/// (standardised outputs), 1 random restart besides one fixed start, 30 quasi-Newton
+/// iterations per start (chosen by the BO benchmark: more changed nothing measurable).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GpSettings {
@@ -47,8 +47,8 @@ impl Default for GpSettings {
             lengthscale_bounds: [0.01, 20.0],
             signal_variance_bounds: [0.05, 20.0],
             noise_variance_bounds: [1e-6, 1.0],
-            restarts: 2,
-            max_iterations: 200,
+            restarts: 1,
+            max_iterations: 30,
         }
     }
 }
