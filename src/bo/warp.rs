@@ -271,6 +271,33 @@ mod tests {
     }
 
     #[test]
+    fn log_jacobian_matches_finite_differences_of_the_warp() {
+        let y = [0.3, 1.0, 2.5, 7.0, 40.0, 0.05];
+        let mixed = [-3.0, -0.2, 0.4, 5.0, 12.0];
+        for (kind, data) in [
+            (OutputWarping::YeoJohnson, &y[..]),
+            (OutputWarping::YeoJohnson, &mixed[..]),
+            (OutputWarping::PowerTransform, &y[..]),
+            (OutputWarping::LogShift, &y[..]),
+        ] {
+            let w = Warp::fit(kind, data).unwrap();
+            let h = 1e-6;
+            let fd: f64 = data
+                .iter()
+                .map(|&v| {
+                    let (a, b) = (w.apply_all(&[v + h]), w.apply_all(&[v - h]));
+                    ((a[0] - b[0]) / (2.0 * h)).ln()
+                })
+                .sum();
+            let lj = w.log_jacobian(data);
+            assert!(
+                (fd - lj).abs() < 1e-5 * (1.0 + lj.abs()),
+                "{w:?}: fd {fd} vs {lj}"
+            );
+        }
+    }
+
+    #[test]
     fn fitted_power_undoes_an_exponential_and_keeps_normal_data_nearly_linear() {
         // Normal scores, then exp: the fitted warp should be close to a log (lambda near 0
         // after the scale; checked by the warped data being near-symmetric).

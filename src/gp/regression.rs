@@ -282,7 +282,7 @@ impl Gp {
         check_data(x, y, d)?;
         let positive = |v: f64| v.is_finite() && v > 0.0;
         if d == 0
-            || !hyper.lengthscales.iter().all(|&l| positive(l))
+            || hyper.lengthscales.iter().any(|&l| !positive(l))
             || !positive(hyper.signal_variance)
             || !(hyper.noise_variance.is_finite() && hyper.noise_variance >= 0.0)
             || !hyper.mean.is_finite()
