@@ -2,3 +2,4 @@
 mod engine;
 mod mpc;
 mod sim;
+mod bo;
