@@ -3,6 +3,7 @@
 //! choice to the HDV, advance both; settle the outcome (exit time, fuel, D_min, true costs)
 //! once the CAV has left its zone. Pure and deterministic: no IO, no clocks, no global RNG.
 pub mod closed_loop;
+pub mod gp_map;
 pub mod map;
 pub mod outcome;
 pub mod planner;
@@ -10,6 +11,7 @@ pub mod settings;
 pub mod strategy;
 
 pub use closed_loop::{simulate, simulate_many, Job, Run, SimError};
+pub use gp_map::GpMap;
 pub use map::{BilinearTable, MapError, WeightMap};
 pub use outcome::{First, Outcome, Trajectory, TrajectoryRow};
 pub use planner::{CruisePlanner, Planner};

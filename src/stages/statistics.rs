@@ -5,6 +5,7 @@
 //! `seed_summary` aggregates the headline metrics of several runs (a seed sweep).
 use std::collections::BTreeMap;
 
+use arrow_array::Array;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
