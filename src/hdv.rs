@@ -102,7 +102,7 @@ pub fn best_response(sc: &Scenario, x: &MpcState, w: &HumanWeights) -> Option<f6
     // outer roots compete; a single real root is the unique critical point, hence the minimum.
     let candidates: &mut [f64] = match roots.n {
         3 => {
-            roots.r.sort_unstable_by(f64::total_cmp);
+            // Three roots come largest, middle, smallest (see `cubic_roots_unpolished`).
             roots.r[1] = roots.r[2];
             &mut roots.r[..2]
         }
@@ -178,6 +178,7 @@ pub fn cubic_real_roots(c3: f64, c2: f64, c1: f64, c0: f64) -> Roots {
     out
 }
 
+/// As [`cubic_real_roots`] without polishing; three roots are ordered largest, middle, smallest.
 fn cubic_roots_unpolished(c3: f64, c2: f64, c1: f64, c0: f64) -> Roots {
     let mut out = Roots { r: [0.0; 3], n: 0 };
     let (b, c, d) = (c2 / c3, c1 / c3, c0 / c3);
@@ -197,10 +198,13 @@ fn cubic_roots_unpolished(c3: f64, c2: f64, c1: f64, c0: f64) -> Roots {
         } else {
             let m = 2.0 * (-p / 3.0).sqrt();
             let arg = (3.0 * q / (p * m)).clamp(-1.0, 1.0);
-            let theta = arg.acos() / 3.0;
-            for k in 0..3 {
-                out.push(m * (theta - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() - shift);
-            }
+            // t_k = m cos(theta - 2 pi k / 3), theta in [0, pi/3]: k = 0 is the largest root,
+            // k = 1 the middle one, k = 2 the smallest (one sin_cos for all three).
+            let (sin, cos) = (arg.acos() / 3.0).sin_cos();
+            let half_sqrt3 = 0.5 * 3f64.sqrt();
+            out.push(m * cos - shift);
+            out.push(m * (-0.5 * cos + half_sqrt3 * sin) - shift);
+            out.push(m * (-0.5 * cos - half_sqrt3 * sin) - shift);
         }
     }
     out
