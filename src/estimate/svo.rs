@@ -138,3 +138,95 @@ impl Svo {
         iters
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::Transition;
+    use crate::hdv;
+    use crate::model::{Pair, Vehicle};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn data(sc: &Scenario, truth: &HumanWeights, rng: &mut ChaCha8Rng, steps: usize) -> Window {
+        let mut pair = Pair {
+            cav: Vehicle { p: 0.0, v: 10.0 },
+            hdv: Vehicle {
+                p: rng.random_range(-10.0..10.0),
+                v: rng.random_range(5.0..12.0),
+            },
+        };
+        let mut w = Window::new(20);
+        for _ in 0..steps {
+            let x = pair.relative(sc);
+            let a2 = hdv::respond(sc, &x, truth);
+            let next = Pair {
+                cav: pair.cav.advance(sc, 0.0),
+                hdv: pair.hdv.advance(sc, a2),
+            };
+            w.push(Transition {
+                x,
+                u2: a2,
+                next: next.relative(sc),
+            });
+            pair = next;
+        }
+        w
+    }
+
+    fn psi_of(phi: f64) -> f64 {
+        let s = phi / FRAC_PI_2;
+        (s / (1.0 - s)).ln()
+    }
+
+    #[test]
+    fn weights_follow_the_angle() {
+        let sc = Scenario::default();
+        let svo = Svo::new(SvoSettings::default());
+        assert!((svo.phi() - std::f64::consts::FRAC_PI_4).abs() < 1e-15);
+        let w = svo.human_weights(&sc);
+        assert!((w.h_u - 1.0).abs() < 1e-12 && w.h_u == w.h_v && w.s == sc.s);
+        assert!((svo.cav_weights()[0] - 0.7).abs() < 1e-12);
+        let steep = Svo::new(SvoSettings {
+            psi0: psi_of(1.2),
+            ..Default::default()
+        });
+        assert!((steep.phi() - 1.2).abs() < 1e-12);
+        assert!((steep.cav_weights()[1] - 0.7 * 1.2f64.tan()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_true_angle_is_a_fixed_point_and_the_estimate_moves_towards_it() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let (mut towards, mut moved, n) = (0, 0, 60);
+        for _ in 0..n {
+            let phi_true: f64 = rng.random_range(0.3..1.3);
+            let truth = HumanWeights {
+                h_u: 1.0 / phi_true.tan(),
+                h_v: 1.0 / phi_true.tan(),
+                s: sc.s,
+            };
+            let w = data(&sc, &truth, &mut rng, 20);
+            let mut at_truth = Svo::new(SvoSettings {
+                psi0: psi_of(phi_true),
+                ..Default::default()
+            });
+            assert_eq!(at_truth.update(&sc, &w), 1);
+            assert!((at_truth.phi() - phi_true).abs() < 1e-12);
+            let mut svo = Svo::new(SvoSettings::default());
+            let before = (svo.phi() - phi_true).abs();
+            for _ in 0..30 {
+                svo.update(&sc, &w);
+            }
+            let after = (svo.phi() - phi_true).abs();
+            moved += usize::from(after != before);
+            towards += usize::from(after < before);
+        }
+        assert!(moved > n / 2, "moved in {moved} of {n}");
+        assert!(
+            towards as f64 >= 0.7 * moved as f64,
+            "towards the truth in {towards} of {moved}"
+        );
+    }
+}

@@ -152,3 +152,78 @@ pub(crate) fn weights(
         s: sc.s,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::IrlSettings;
+
+    #[test]
+    fn bayopt_reads_the_map_at_the_clamped_log_estimate() {
+        let sc = Scenario::default();
+        let map = |x: [f64; 2]| [x[0] + 0.5, -x[1]];
+        let s = SimSettings::default();
+        let est = Estimator::for_strategy(&sc, &Strategy::Bayopt, &s);
+        let w = weights(&sc, &Strategy::Bayopt, &est, Some(&map), [7.0, 7.0], &s);
+        // Start estimate (1, 1): map(0, 0) = (0.5, 0).
+        assert!((w.a_u - 10f64.sqrt()).abs() < 1e-12 && (w.a_v - 1.0).abs() < 1e-12);
+        assert_eq!((w.h_u, w.h_v, w.s), (1.0, 1.0, sc.s));
+        // An estimate of (1e-4, 1e4) is clamped to log10 (-2, 2) before reading the map.
+        let s2 = SimSettings {
+            irl: IrlSettings {
+                theta0: [1e-4, 1e4, 1e3],
+                ..Default::default()
+            },
+            ..s
+        };
+        let est = Estimator::for_strategy(&sc, &Strategy::Bayopt, &s2);
+        let w = weights(&sc, &Strategy::Bayopt, &est, Some(&map), [7.0, 7.0], &s2);
+        assert!((w.a_u.log10() + 1.5).abs() < 1e-12 && (w.a_v.log10() + 2.0).abs() < 1e-12);
+        assert!((w.h_u - 1e-4).abs() < 1e-16 && (w.h_v - 1e4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn other_strategies_pick_their_weights() {
+        let sc = Scenario::default();
+        let s = SimSettings::default();
+        let truth = [0.3, 40.0];
+        let known = Strategy::Known { omega1: [2.0, 5.0] };
+        let w = weights(
+            &sc,
+            &known,
+            &Estimator::for_strategy(&sc, &known, &s),
+            None,
+            truth,
+            &s,
+        );
+        assert_eq!([w.a_u, w.a_v, w.h_u, w.h_v], [2.0, 5.0, 0.3, 40.0]);
+        let fixed = Strategy::Fixed {
+            omega1: [2.0, 5.0],
+            hdv: HdvBelief::Irl,
+        };
+        let w = weights(
+            &sc,
+            &fixed,
+            &Estimator::for_strategy(&sc, &fixed, &s),
+            None,
+            truth,
+            &s,
+        );
+        assert_eq!([w.a_u, w.a_v, w.h_u, w.h_v], [2.0, 5.0, 1.0, 1.0]);
+        let w = weights(
+            &sc,
+            &Strategy::Svo,
+            &Estimator::for_strategy(&sc, &Strategy::Svo, &s),
+            None,
+            truth,
+            &s,
+        );
+        assert!((w.a_u - 0.7).abs() < 1e-12 && (w.h_v - 1.0).abs() < 1e-12);
+        let json = serde_json::to_string(&fixed).unwrap();
+        assert_eq!(json, r#"{"kind":"fixed","omega1":[2.0,5.0],"hdv":"irl"}"#);
+        assert_eq!(
+            serde_json::from_str::<Strategy>(r#"{"kind":"bayopt"}"#).unwrap(),
+            Strategy::Bayopt
+        );
+    }
+}
