@@ -14,8 +14,6 @@
 //! follows Mehrotra's probing rule (one affine solve, `sigma = (mu_aff / mu)^3`); the direction
 //! is affine in `mu`, so both solves reuse one factorisation. Globalisation: backtracking on an
 //! L1 merit function of the barrier problem; fraction-to-boundary on primal and dual steps.
-use nalgebra::Cholesky;
-
 use super::problem::{Eval, Mat20, Multipliers, Problem, Vec20, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
@@ -39,15 +37,23 @@ pub(crate) struct IpmResult {
 const KAPPA_SIGMA: f64 = 1e10;
 const ARMIJO: f64 = 1e-4;
 
+/// `max` without NaN handling (NaN is caught by the finiteness checks of the sums).
+#[inline(always)]
+fn fmax(a: f64, b: f64) -> f64 {
+    if b > a {
+        b
+    } else {
+        a
+    }
+}
+
 /// Largest step in (0, 1] keeping `v + a dv >= (1 - tau) v` componentwise.
 #[inline]
 fn max_step(v: &[f64], dv: &[f64], tau: f64, mut a: f64) -> f64 {
     for (x, d) in v.iter().zip(dv) {
-        if *d < 0.0 {
-            let lim = -tau * x / d;
-            if lim < a {
-                a = lim;
-            }
+        // x + (a / tau) d < 0 would cross: shrink (one division only when it does)
+        if tau * x + a * d < 0.0 {
+            a = -tau * x / d;
         }
     }
     a
@@ -115,7 +121,12 @@ pub(crate) fn solve(
     let s_floor = mu0.sqrt().min(1e-1);
     for i in 0..NC {
         let c = ev.c[i];
-        it.s[i] = c.max(s_floor);
+        // warm: the central-path slack of the previous multiplier; cold: a fixed floor
+        let floor = match warm {
+            Some(m) => (mu0 / m.rows[i].max(set.warm_dual_floor)).min(s_floor),
+            None => s_floor,
+        };
+        it.s[i] = c.max(floor);
         it.e[i] = (-c).max(0.0) + mu0 / rho;
         let y = match warm {
             Some(m) => m.rows[i].max(set.warm_dual_floor),
@@ -157,7 +168,7 @@ pub(crate) fn solve(
             let w = rho - it.y[i];
             let (c1, c2) = (it.s[i] * it.y[i], it.e[i] * w);
             comp_sum += c1 + c2;
-            err = err.max(rp[i].abs()).max(c1).max(c2);
+            err = fmax(fmax(err, rp[i].abs()), fmax(c1, c2));
         }
         let mut dl = [0.0; NU];
         let mut du = [0.0; NU];
@@ -166,9 +177,9 @@ pub(crate) fn solve(
             du[i] = hi - it.x[i];
             let (c1, c2) = (dl[i] * it.zl[i], du[i] * it.zu[i]);
             comp_sum += c1 + c2;
-            err = err.max(c1).max(c2);
+            err = fmax(err, fmax(c1, c2));
         }
-        if !err.is_finite() {
+        if !err.is_finite() || !comp_sum.is_finite() {
             return fail(iter);
         }
         if err <= set.tol {
@@ -259,9 +270,9 @@ pub(crate) fn solve(
             }
         }
         let dphi = dphi_b - nu * rp1;
-        let phi0 = merit(p, &ev, &it.x, &it.s, &it.e, mu, nu, rho, lo, hi);
-        let mut alpha = ap_max;
+        // merit change phi(alpha) - phi(0), with the barrier logs as logs of products of ratios
         let mut accepted = None;
+        let mut alpha = ap_max;
         for _ in 0..40 {
             let xt = it.x + d.dx * alpha;
             let mut st = it.s;
@@ -270,10 +281,18 @@ pub(crate) fn solve(
                 st[i] += alpha * d.ds[i];
                 et[i] += alpha * d.de[i];
             }
-            let evt = p.eval(&xt);
-            let phit = merit(p, &evt, &xt, &st, &et, mu, nu, rho, lo, hi);
-            if phit.is_finite()
-                && (phit <= phi0 + ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && phit <= phi0)
+            let evt = p.eval_value(&xt);
+            let mut dphi_t = evt.f - ev.f;
+            let mut rpt1 = 0.0;
+            let mut de_sum = 0.0;
+            for i in 0..NC {
+                rpt1 += (evt.c[i] + et[i] - st[i]).abs();
+                de_sum += d.de[i];
+            }
+            dphi_t += rho * alpha * de_sum + nu * (rpt1 - rp1)
+                - mu * barrier_log_change(&it, &d, &dl, &du, alpha);
+            if dphi_t.is_finite()
+                && (dphi_t <= ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && dphi_t <= 0.0)
             {
                 accepted = Some((xt, st, et, evt));
                 break;
@@ -299,8 +318,8 @@ pub(crate) fn solve(
                     st[i] += alpha * d.ds[i];
                     et[i] += alpha * d.de[i];
                 }
-                let evt = p.eval(&xt);
-                if !eval_finite(&evt) {
+                let evt = p.eval_value(&xt);
+                if !evt.f.is_finite() {
                     return finish(&it, iter + 1, IpmOutcome::NumericalError);
                 }
                 (xt, st, et, evt)
@@ -310,6 +329,10 @@ pub(crate) fn solve(
         it.s = st;
         it.e = et;
         ev = evt;
+        ev.grad = p.gradient_at(&it.x, &ev.traj, &ev.q);
+        if !eval_finite(&ev) {
+            return finish(&it, iter + 1, IpmOutcome::NumericalError);
+        }
         for i in 0..NC {
             it.y[i] += ad_max * d.dy[i];
         }
@@ -318,18 +341,29 @@ pub(crate) fn solve(
             it.zu[i] += ad_max * d.dzu[i];
         }
         // keep the duals within a factor KAPPA_SIGMA of the primal-dual central values
+        // (products first: the divisions are only needed when a bound is active, which is rare)
+        let (klo, khi) = (mu / KAPPA_SIGMA, mu * KAPPA_SIGMA);
         for i in 0..NC {
-            let (s, e) = (it.s[i], it.e[i]);
-            let lo_y = (mu / (KAPPA_SIGMA * s)).max(rho - KAPPA_SIGMA * mu / e);
-            let hi_y = (KAPPA_SIGMA * mu / s).min(rho - mu / (KAPPA_SIGMA * e));
-            if lo_y <= hi_y {
-                it.y[i] = it.y[i].clamp(lo_y, hi_y);
+            let (s, e, y) = (it.s[i], it.e[i], it.y[i]);
+            let w = rho - y;
+            let ok = y * s >= klo && y * s <= khi && w * e >= klo && w * e <= khi;
+            if !ok {
+                let lo_y = (klo / s).max(rho - khi / e);
+                let hi_y = (khi / s).min(rho - klo / e);
+                if lo_y <= hi_y {
+                    it.y[i] = y.clamp(lo_y, hi_y);
+                }
             }
         }
         for i in 0..NU {
             let (a, b) = (it.x[i] - lo, hi - it.x[i]);
-            it.zl[i] = it.zl[i].clamp(mu / (KAPPA_SIGMA * a), KAPPA_SIGMA * mu / a);
-            it.zu[i] = it.zu[i].clamp(mu / (KAPPA_SIGMA * b), KAPPA_SIGMA * mu / b);
+            let (pl, pu) = (it.zl[i] * a, it.zu[i] * b);
+            if !(pl >= klo && pl <= khi) {
+                it.zl[i] = it.zl[i].clamp(klo / a, khi / a);
+            }
+            if !(pu >= klo && pu <= khi) {
+                it.zu[i] = it.zu[i].clamp(klo / b, khi / b);
+            }
         }
     }
     finish(&it, set.max_iter, IpmOutcome::MaxIterations)
@@ -354,10 +388,72 @@ fn eval_finite(ev: &Eval) -> bool {
     ev.f.is_finite() && ev.grad.iter().all(|g| g.is_finite())
 }
 
+/// Cholesky factor `L L^T` of a 20x20 symmetric matrix, row-major lower triangle (rows are
+/// contiguous, so the inner products vectorise), with the reciprocal diagonal.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Chol20 {
+    l: [[f64; NU]; NU],
+    inv_diag: [f64; NU],
+}
+
+impl Chol20 {
+    /// `None` unless the matrix is (numerically) positive definite.
+    pub(crate) fn new(a: &Mat20) -> Option<Self> {
+        let mut l = [[0.0; NU]; NU];
+        let mut inv_diag = [0.0; NU];
+        for j in 0..NU {
+            let mut d = a[(j, j)];
+            for k in 0..j {
+                d -= l[j][k] * l[j][k];
+            }
+            if !(d > 0.0) || !d.is_finite() {
+                return None;
+            }
+            let ljj = d.sqrt();
+            l[j][j] = ljj;
+            let inv = 1.0 / ljj;
+            inv_diag[j] = inv;
+            let (top, bottom) = l.split_at_mut(j + 1);
+            let rj = &top[j];
+            for (i, ri) in bottom.iter_mut().enumerate() {
+                let mut v = a[(j + 1 + i, j)];
+                for k in 0..j {
+                    v -= ri[k] * rj[k];
+                }
+                ri[j] = v * inv;
+            }
+        }
+        Some(Chol20 { l, inv_diag })
+    }
+
+    /// Solves `L L^T x = b`.
+    pub(crate) fn solve(&self, b: &Vec20) -> Vec20 {
+        let mut y = [0.0; NU];
+        for i in 0..NU {
+            let mut v = b[i];
+            let ri = &self.l[i];
+            for k in 0..i {
+                v -= ri[k] * y[k];
+            }
+            y[i] = v * self.inv_diag[i];
+        }
+        let mut x = Vec20::zeros();
+        for i in (0..NU).rev() {
+            let xi = y[i] * self.inv_diag[i];
+            x[i] = xi;
+            let ri = &self.l[i];
+            for k in 0..i {
+                y[k] -= ri[k] * xi;
+            }
+        }
+        x
+    }
+}
+
 /// Cholesky of `W + delta I`, increasing `delta` until it succeeds (inertia correction: the
 /// condensed matrix must be positive definite for a descent direction).
-fn factor(w: &Mat20, delta_last: f64) -> Option<(Cholesky<f64, nalgebra::Const<NU>>, Mat20, f64)> {
-    if let Some(c) = Cholesky::new(*w) {
+fn factor(w: &Mat20, delta_last: f64) -> Option<(Chol20, Mat20, f64)> {
+    if let Some(c) = Chol20::new(w) {
         return Some((c, *w, 0.0));
     }
     let scale = (w.trace().abs() / NU as f64).max(1e-8);
@@ -371,7 +467,7 @@ fn factor(w: &Mat20, delta_last: f64) -> Option<(Cholesky<f64, nalgebra::Const<N
         for i in 0..NU {
             wd[(i, i)] += delta;
         }
-        if let Some(c) = Cholesky::new(wd) {
+        if let Some(c) = Chol20::new(&wd) {
             return Some((c, wd, delta));
         }
         delta *= if delta_last > 0.0 { 8.0 } else { 100.0 };
@@ -465,40 +561,59 @@ fn step_lengths(
     (ap, ad)
 }
 
-/// L1 merit of the barrier problem: `f + rho sum e - mu sum ln(slacks) + nu |c + e - s|_1`.
-#[allow(clippy::too_many_arguments)]
-fn merit(
-    _p: &Problem,
-    ev: &Eval,
-    x: &Vec20,
-    s: &[f64; NC],
-    e: &[f64; NC],
-    mu: f64,
-    nu: f64,
-    rho: f64,
-    lo: f64,
-    hi: f64,
+/// `sum ln(1 + alpha d_i / v_i)` over all barrier terms (slacks s, e and box distances), as
+/// logarithms of products of 8 ratios (each ratio is at least 1 - tau after the
+/// fraction-to-boundary rule, so the products stay in range).
+fn barrier_log_change(
+    it: &Iterate,
+    d: &Direction,
+    dl: &[f64; NU],
+    du: &[f64; NU],
+    alpha: f64,
 ) -> f64 {
-    let mut phi = ev.f;
-    let mut logs = 0.0;
-    for i in 0..NC {
-        if s[i] <= 0.0 || e[i] <= 0.0 {
-            return f64::INFINITY;
+    let mut total = 0.0;
+    let mut prod = 1.0;
+    let mut n = 0;
+    let mut push = |r: f64| {
+        prod *= r;
+        n += 1;
+        if n == 8 {
+            total += prod.ln();
+            prod = 1.0;
+            n = 0;
         }
-        phi += rho * e[i] + nu * (ev.c[i] + e[i] - s[i]).abs();
-        logs += s[i].ln() + e[i].ln();
+    };
+    for i in 0..NC {
+        push(1.0 + alpha * d.ds[i] / it.s[i]);
+        push(1.0 + alpha * d.de[i] / it.e[i]);
     }
     for i in 0..NU {
-        let (a, b) = (x[i] - lo, hi - x[i]);
-        if a <= 0.0 || b <= 0.0 {
-            return f64::INFINITY;
-        }
-        logs += a.ln() + b.ln();
+        push(1.0 + alpha * d.dx[i] / dl[i]);
+        push(1.0 - alpha * d.dx[i] / du[i]);
     }
-    let v = phi - mu * logs;
-    if v.is_nan() {
-        f64::INFINITY
-    } else {
-        v
+    total + prod.ln()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn chol20_solves_like_nalgebra_and_rejects_indefinite() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..50 {
+            let m = Mat20::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let a = m * m.transpose() + Mat20::identity() * 0.1;
+            let b = Vec20::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let x = Chol20::new(&a).unwrap().solve(&b);
+            let xr = a.clone().cholesky().unwrap().solve(&b);
+            assert!((x - xr).amax() < 1e-9 * (1.0 + xr.amax()));
+            assert!((a * x - b).amax() < 1e-9);
+            let mut ind = a;
+            ind[(7, 7)] = -1.0;
+            assert!(Chol20::new(&(ind - Mat20::identity() * 50.0)).is_none());
+        }
     }
 }

@@ -412,51 +412,69 @@ impl Problem {
 
     /// Scaled objective, its gradient and the scaled rows at `u`, in O(H).
     pub(crate) fn eval(&self, u: &Vec20) -> Eval {
+        let mut ev = self.eval_value(u);
+        ev.grad = self.gradient_at(u, &ev.traj, &ev.q);
+        ev
+    }
+
+    /// Like [`Problem::eval`] without the gradient (line searches). The log terms are summed
+    /// as one logarithm of the product (the product of 10 values of `gamma q` stays well inside
+    /// the floating-point range).
+    pub(crate) fn eval_value(&self, u: &Vec20) -> Eval {
         let mut ua = [0.0; NU];
         ua.copy_from_slice(u.as_slice());
         let uu = &ua;
         let traj = self.trajectory(uu);
         let w = &self.weights;
-        let sc = self.obj_scale;
-        let t = self.dt;
-        let t2 = t * t;
         let mut q = [0.0; H];
         let mut f = 0.0;
+        let mut prod = 1.0;
         for k in 0..H {
             q[k] = traj.d1[k] * traj.d1[k] + traj.d2[k] * traj.d2[k];
             f += w.a_u * uu[k] * uu[k]
                 + w.h_u * uu[H + k] * uu[H + k]
                 + w.a_v * (traj.v1[k] - self.v_max).powi(2)
-                + w.h_v * (traj.v2[k] - self.v_max).powi(2)
-                - w.s * (self.gamma * q[k]).ln();
+                + w.h_v * (traj.v2[k] - self.v_max).powi(2);
+            prod *= self.gamma * q[k];
         }
-        // gradient by suffix sums: sum_{k>=j} g_k (k - j + 1/2) = S1_j - (j - 1/2) S0_j
+        f -= w.s * prod.ln();
+        let c = self.constraints_of(&traj);
+        Eval {
+            traj,
+            q,
+            f: self.obj_scale * f,
+            grad: Vec20::zeros(),
+            c,
+        }
+    }
+
+    /// Gradient of the scaled objective by suffix sums:
+    /// `sum_{k>=j} g_k (k - j + 1/2) = S1_j - (j - 1/2) S0_j`.
+    pub(crate) fn gradient_at(&self, u: &Vec20, traj: &Trajectory, q: &[f64; H]) -> Vec20 {
+        let w = &self.weights;
+        let sc = self.obj_scale;
+        let t = self.dt;
+        let t2 = t * t;
         let mut grad = Vec20::zeros();
         let (mut sv1, mut sv2) = (0.0, 0.0);
         let (mut s01, mut s11, mut s02, mut s12) = (0.0, 0.0, 0.0, 0.0);
         for j in (0..H).rev() {
             sv1 += traj.v1[j] - self.v_max;
             sv2 += traj.v2[j] - self.v_max;
-            let g1 = -2.0 * w.s * traj.d1[j] / q[j];
-            let g2 = -2.0 * w.s * traj.d2[j] / q[j];
+            let iq = 1.0 / q[j];
+            let g1 = -2.0 * w.s * traj.d1[j] * iq;
+            let g2 = -2.0 * w.s * traj.d2[j] * iq;
             let kj = j as f64;
             s01 += g1;
             s11 += g1 * kj;
             s02 += g2;
             s12 += g2 * kj;
             let off = kj - 0.5;
-            grad[j] = sc * (2.0 * w.a_u * uu[j] + 2.0 * w.a_v * t * sv1 + t2 * (s11 - off * s01));
+            grad[j] = sc * (2.0 * w.a_u * u[j] + 2.0 * w.a_v * t * sv1 + t2 * (s11 - off * s01));
             grad[H + j] =
-                sc * (2.0 * w.h_u * uu[H + j] + 2.0 * w.h_v * t * sv2 + t2 * (s12 - off * s02));
+                sc * (2.0 * w.h_u * u[H + j] + 2.0 * w.h_v * t * sv2 + t2 * (s12 - off * s02));
         }
-        let c = self.constraints_of(&traj);
-        Eval {
-            traj,
-            q,
-            f: sc * f,
-            grad,
-            c,
-        }
+        grad
     }
 
     /// `J^T v` for the scaled rows, in O(H).

@@ -22,9 +22,9 @@ pub struct MpcSettings {
     /// Exact L1 penalty on the elastic slacks of the speed and safety rows (scaled units;
     /// must exceed the largest multiplier of a feasible problem). Default 1e4.
     pub elastic_penalty: f64,
-    /// Barrier parameter at a cold start. Default 0.1.
+    /// Barrier parameter at a cold start. Default 0.01.
     pub mu_init: f64,
-    /// Barrier parameter at a warm start. Default 1e-3.
+    /// Barrier parameter at a warm start. Default 1e-5.
     pub mu_warm: f64,
     /// Smallest multiplier kept from a warm start. Default 1e-3.
     pub warm_dual_floor: f64,
@@ -45,8 +45,8 @@ impl Default for MpcSettings {
             max_iter: 100,
             sqp_max_iter: 60,
             elastic_penalty: 1e4,
-            mu_init: 0.1,
-            mu_warm: 1e-3,
+            mu_init: 0.01,
+            mu_warm: 1e-5,
             warm_dual_floor: 1e-3,
             bound_push: 1e-3,
             fallback: true,
