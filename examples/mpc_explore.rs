@@ -29,7 +29,13 @@ fn main() {
         );
         let b = sqp.solve_from(&x, &w, &[0.0; NU]);
         println!("{b:?}");
-        let mut d = Mpc::new(Scenario::default(), MpcSettings::default());
+        let mut d = Mpc::new(
+            Scenario::default(),
+            MpcSettings {
+                fallback: false,
+                ..Default::default()
+            },
+        );
         let a = d.solve_from(&x, &w, &[0.0; NU]);
         let pr = d.problem(&x, &w);
         println!(

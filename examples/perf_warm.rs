@@ -61,7 +61,15 @@ fn main() {
     let mut acc = 0.0;
     let mut its = 0u64;
     let t = std::time::Instant::now();
-    for _ in 0..50 {
+    let reps = if std::env::var("SET")
+        .map(|s| s.contains("clarabel"))
+        .unwrap_or(false)
+    {
+        2
+    } else {
+        50
+    };
+    for _ in 0..reps {
         for i in &inst {
             let s = if warm {
                 mpc.solve_warm(&i.x, &i.w, &i.u0, &i.m0)
@@ -74,7 +82,7 @@ fn main() {
     }
     println!(
         "{acc} its {:.2} {:.2} us/solve",
-        its as f64 / (50.0 * inst.len() as f64),
-        t.elapsed().as_secs_f64() * 1e6 / (50.0 * inst.len() as f64)
+        its as f64 / (reps as f64 * inst.len() as f64),
+        t.elapsed().as_secs_f64() * 1e6 / (reps as f64 * inst.len() as f64)
     );
 }

@@ -9,7 +9,7 @@
 //!
 //! Per iteration: the Newton system is condensed to 20x20,
 //! `W = Hess_L + J^T Sigma J + Sigma_box` with `Sigma_i = 1 / (s_i / y_i + e_i / w_i)`,
-//! `w = rho - y` (structured assembly in `Problem::condensed_matrix`), factored by Cholesky
+//! `w` the multiplier of `e >= 0` (`y + w = rho`; structured assembly in `Problem::condensed_matrix`), factored by Cholesky
 //! with inertia correction `W + delta I` (the Lagrangian is nonconvex). The barrier parameter
 //! follows Mehrotra's probing rule (one affine solve, `sigma = (mu_aff / mu)^3`); the direction
 //! is affine in `mu`, so both solves reuse one factorisation. Globalisation: backtracking on an
@@ -66,6 +66,9 @@ struct Iterate {
     s: [f64; NC],
     e: [f64; NC],
     y: [f64; NC],
+    /// Multiplier of `e >= 0`, `w = rho - y` up to the residual `r_w = rho - y - w`. Kept as
+    /// its own variable: when a row is violated, `y -> rho` and `rho - y` would lose all digits.
+    w: [f64; NC],
     zl: [f64; NU],
     zu: [f64; NU],
 }
@@ -79,7 +82,12 @@ pub(crate) fn solve(
     warm: Option<&Multipliers>,
 ) -> IpmResult {
     let rho = set.elastic_penalty;
+    // the barrier works on the box relaxed by a relative 1e-12 (as Ipopt's bound_relax_factor):
+    // near a bound `x - a_min` would otherwise fall below the rounding of `x` and the barrier
+    // terms would divide by zero; the answer is clipped to the true box at the end
     let (lo, hi) = (p.a_min, p.a_max);
+    let relax = 1e-12 * lo.abs().max(hi.abs()).max(1.0);
+    let (lo, hi) = (lo - relax, hi + relax);
     let push = set.bound_push * (hi - lo);
     let mu0 = if warm.is_some() {
         set.mu_warm
@@ -115,6 +123,7 @@ pub(crate) fn solve(
         s: [0.0; NC],
         e: [0.0; NC],
         y: [0.0; NC],
+        w: [0.0; NC],
         zl: [0.0; NU],
         zu: [0.0; NU],
     };
@@ -133,6 +142,7 @@ pub(crate) fn solve(
             None => mu0 / it.s[i],
         };
         it.y[i] = y.min(0.5 * rho);
+        it.w[i] = rho - it.y[i];
     }
     for i in 0..NU {
         let (dl, du) = (x[i] - lo, hi - x[i]);
@@ -163,12 +173,13 @@ pub(crate) fn solve(
         let mut err = rd.amax();
         let mut comp_sum = 0.0;
         let mut rp = [0.0; NC];
+        let mut rw = [0.0; NC];
         for i in 0..NC {
             rp[i] = ev.c[i] + it.e[i] - it.s[i];
-            let w = rho - it.y[i];
-            let (c1, c2) = (it.s[i] * it.y[i], it.e[i] * w);
+            rw[i] = rho - it.y[i] - it.w[i];
+            let (c1, c2) = (it.s[i] * it.y[i], it.e[i] * it.w[i]);
             comp_sum += c1 + c2;
-            err = fmax(fmax(err, rp[i].abs()), fmax(c1, c2));
+            err = fmax(fmax(err, rp[i].abs()), fmax(fmax(c1, c2), rw[i].abs()));
         }
         let mut dl = [0.0; NU];
         let mut du = [0.0; NU];
@@ -180,18 +191,22 @@ pub(crate) fn solve(
             err = fmax(err, fmax(c1, c2));
         }
         if !err.is_finite() || !comp_sum.is_finite() {
-            return fail(iter);
+            {
+                if std::env::var("IPM_DEBUG").is_ok() {
+                    eprintln!("nonfinite err {err} comp {comp_sum} rd {rd:?}");
+                }
+                return fail(iter);
+            }
         }
         if err <= set.tol {
-            return finish(&it, iter, IpmOutcome::Converged);
+            return finish(p, &it, iter, IpmOutcome::Converged);
         }
         let mu_avg = comp_sum / n_comp;
 
         // ---- condensed Newton matrix with inertia correction ----
         let mut sigma = [0.0; NC];
         for i in 0..NC {
-            let w = rho - it.y[i];
-            sigma[i] = 1.0 / (it.s[i] / it.y[i] + it.e[i] / w);
+            sigma[i] = 1.0 / (it.s[i] / it.y[i] + it.e[i] / it.w[i]);
         }
         let mut sbox = [0.0; NU];
         for i in 0..NU {
@@ -199,7 +214,12 @@ pub(crate) fn solve(
         }
         let w0 = p.condensed_matrix(&ev, &it.y, &sigma, &sbox);
         let Some((chol, wmat, delta)) = factor(&w0, delta_last) else {
-            return fail(iter);
+            {
+                if std::env::var("IPM_DEBUG").is_ok() {
+                    eprintln!("factor fail");
+                }
+                return fail(iter);
+            }
         };
         if delta > 0.0 {
             delta_last = delta;
@@ -209,8 +229,8 @@ pub(crate) fn solve(
         let mut v0 = [0.0; NC];
         let mut v1 = [0.0; NC];
         for i in 0..NC {
-            let w = rho - it.y[i];
-            v0[i] = it.y[i] - sigma[i] * ev.c[i];
+            let w = it.w[i];
+            v0[i] = it.y[i] + sigma[i] * (it.e[i] * rw[i] / w - ev.c[i]);
             v1[i] = sigma[i] * (1.0 / it.y[i] - 1.0 / w);
         }
         let rhs0 = -ev.grad + p.jt_mul(&ev.traj, &v0);
@@ -225,14 +245,13 @@ pub(crate) fn solve(
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
         let aff = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, rho,
+            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, &rw,
         );
-        let (ap, ad) = step_lengths(&it, &aff, &dl, &du, 1.0, rho);
+        let (ap, ad) = step_lengths(&it, &aff, &dl, &du, 1.0);
         let mut comp_aff = 0.0;
         for i in 0..NC {
-            let w = rho - it.y[i];
             comp_aff += (it.s[i] + ap * aff.ds[i]) * (it.y[i] + ad * aff.dy[i])
-                + (it.e[i] + ap * aff.de[i]) * (w - ad * aff.dy[i]);
+                + (it.e[i] + ap * aff.de[i]) * (it.w[i] + ad * aff.dw[i]);
         }
         for i in 0..NU {
             comp_aff += (dl[i] + ap * aff.dx[i]) * (it.zl[i] + ad * aff.dzl[i])
@@ -245,10 +264,13 @@ pub(crate) fn solve(
         mu_prev = mu;
 
         let d = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, rho,
+            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw,
         );
-        let tau = (1.0 - mu).max(0.99);
-        let (ap_max, ad_max) = step_lengths(&it, &d, &dl, &du, tau, rho);
+        // fraction to the boundary: tends to 1 only as the iterate converges (with the
+        // barrier parameter alone, a tiny probed mu far from the solution drives box distances
+        // below rounding)
+        let tau = (1.0 - mu.max(err)).max(0.99);
+        let (ap_max, ad_max) = step_lengths(&it, &d, &dl, &du, tau);
 
         // ---- merit line search on (x, s, e) ----
         let mut rp1 = 0.0;
@@ -299,6 +321,9 @@ pub(crate) fn solve(
             }
             alpha *= 0.5;
         }
+        if std::env::var("IPM_DEBUG").is_ok() {
+            eprintln!("it {iter} err {err:.2e} mu {mu:.2e} delta {delta:.1e} ap {ap_max:.2e} ad {ad_max:.2e} alpha {alpha:.2e} acc {} dphi {dphi:.2e} nu {nu:.1e} f {:.6e}", accepted.is_some(), ev.f);
+        }
         let (xt, st, et, evt) = match accepted {
             Some(a) => {
                 ls_fail = 0;
@@ -308,7 +333,7 @@ pub(crate) fn solve(
                 // no sufficient decrease: take a short step anyway to escape, give up if it repeats
                 ls_fail += 1;
                 if ls_fail > 3 {
-                    return finish(&it, iter + 1, IpmOutcome::NumericalError);
+                    return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
                 }
                 alpha = ap_max.min(1e-2);
                 let xt = it.x + d.dx * alpha;
@@ -320,7 +345,7 @@ pub(crate) fn solve(
                 }
                 let evt = p.eval_value(&xt);
                 if !evt.f.is_finite() {
-                    return finish(&it, iter + 1, IpmOutcome::NumericalError);
+                    return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
                 }
                 (xt, st, et, evt)
             }
@@ -331,10 +356,16 @@ pub(crate) fn solve(
         ev = evt;
         ev.grad = p.gradient_at(&it.x, &ev.traj, &ev.q);
         if !eval_finite(&ev) {
-            return finish(&it, iter + 1, IpmOutcome::NumericalError);
+            {
+                if std::env::var("IPM_DEBUG").is_ok() {
+                    eprintln!("grad nonfinite");
+                }
+                return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
+            }
         }
         for i in 0..NC {
             it.y[i] += ad_max * d.dy[i];
+            it.w[i] += ad_max * d.dw[i];
         }
         for i in 0..NU {
             it.zl[i] += ad_max * d.dzl[i];
@@ -344,15 +375,12 @@ pub(crate) fn solve(
         // (products first: the divisions are only needed when a bound is active, which is rare)
         let (klo, khi) = (mu / KAPPA_SIGMA, mu * KAPPA_SIGMA);
         for i in 0..NC {
-            let (s, e, y) = (it.s[i], it.e[i], it.y[i]);
-            let w = rho - y;
-            let ok = y * s >= klo && y * s <= khi && w * e >= klo && w * e <= khi;
-            if !ok {
-                let lo_y = (klo / s).max(rho - khi / e);
-                let hi_y = (khi / s).min(rho - klo / e);
-                if lo_y <= hi_y {
-                    it.y[i] = y.clamp(lo_y, hi_y);
-                }
+            let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
+            if !(y * s >= klo && y * s <= khi) {
+                it.y[i] = y.clamp(klo / s, khi / s);
+            }
+            if !(w * e >= klo && w * e <= khi) {
+                it.w[i] = w.clamp(klo / e, khi / e);
             }
         }
         for i in 0..NU {
@@ -366,12 +394,14 @@ pub(crate) fn solve(
             }
         }
     }
-    finish(&it, set.max_iter, IpmOutcome::MaxIterations)
+    finish(p, &it, set.max_iter, IpmOutcome::MaxIterations)
 }
 
-fn finish(it: &Iterate, iterations: u32, outcome: IpmOutcome) -> IpmResult {
+fn finish(p: &Problem, it: &Iterate, iterations: u32, outcome: IpmOutcome) -> IpmResult {
     let mut u = [0.0; NU];
-    u.copy_from_slice(it.x.as_slice());
+    for (ui, xi) in u.iter_mut().zip(it.x.iter()) {
+        *ui = xi.clamp(p.a_min, p.a_max);
+    }
     IpmResult {
         u,
         mult: Multipliers {
@@ -485,6 +515,7 @@ struct Direction {
     ds: [f64; NC],
     de: [f64; NC],
     dy: [f64; NC],
+    dw: [f64; NC],
     dzl: [f64; NU],
     dzu: [f64; NU],
 }
@@ -502,7 +533,7 @@ fn direction(
     dx1: &Vec20,
     jdx1: &[f64; NC],
     mu: f64,
-    rho: f64,
+    rw: &[f64; NC],
 ) -> Direction {
     let dx = dx0 + dx1 * mu;
     let mut d = Direction {
@@ -510,18 +541,20 @@ fn direction(
         ds: [0.0; NC],
         de: [0.0; NC],
         dy: [0.0; NC],
+        dw: [0.0; NC],
         dzl: [0.0; NU],
         dzu: [0.0; NU],
     };
     for i in 0..NC {
-        let (s, e, y) = (it.s[i], it.e[i], it.y[i]);
-        let w = rho - y;
+        let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
         let jdx = jdx0[i] + mu * jdx1[i];
-        let r = mu / y - mu / w - ev.c[i];
+        // with dw = r_w - dy from the dual equation rho - y - w = 0
+        let r = mu / y - mu / w - ev.c[i] + e * rw[i] / w;
         let dy = sigma[i] * (r - jdx);
         d.dy[i] = dy;
+        d.dw[i] = rw[i] - dy;
         d.ds[i] = mu / y - s - (s / y) * dy;
-        d.de[i] = mu / w - e + (e / w) * dy;
+        d.de[i] = mu / w - e - e * rw[i] / w + (e / w) * dy;
     }
     for i in 0..NU {
         d.dzl[i] = mu / dl[i] - it.zl[i] - it.zl[i] / dl[i] * dx[i];
@@ -537,7 +570,6 @@ fn step_lengths(
     dl: &[f64; NU],
     du: &[f64; NU],
     tau: f64,
-    rho: f64,
 ) -> (f64, f64) {
     let mut ap = max_step(&it.s, &d.ds, tau, 1.0);
     ap = max_step(&it.e, &d.de, tau, ap);
@@ -549,13 +581,7 @@ fn step_lengths(
     }
     ap = max_step(du, &ndx, tau, ap);
     let mut ad = max_step(&it.y, &d.dy, tau, 1.0);
-    let mut w = [0.0; NC];
-    let mut ndy = [0.0; NC];
-    for i in 0..NC {
-        w[i] = rho - it.y[i];
-        ndy[i] = -d.dy[i];
-    }
-    ad = max_step(&w, &ndy, tau, ad);
+    ad = max_step(&it.w, &d.dw, tau, ad);
     ad = max_step(&it.zl, &d.dzl, tau, ad);
     ad = max_step(&it.zu, &d.dzu, tau, ad);
     (ap, ad)

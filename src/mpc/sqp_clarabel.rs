@@ -327,7 +327,9 @@ pub(crate) fn solve(
         };
     }
     let mut m = warm.copied().unwrap_or_default();
-    let tol = set.tol.max(1e-9);
+    // the QP multipliers are accurate to about 1e-9 relative to the elastic penalty: 1e-7
+    // is the tightest KKT tolerance the SQP reaches reliably
+    let tol = set.tol.max(1e-7);
     let mut stalls = 0;
     for iter in 0..set.sqp_max_iter {
         let kkt = p.kkt_residual(&u, &m, rho);

@@ -97,6 +97,14 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
             kkt_ok += 1;
         }
         worst_kkt = worst_kkt.max(ka);
+        if ka > 1e-6 {
+            eprintln!(
+                "KKTFAIL {x:?} {w:?} {:?} {} kkt {ka:.2e} {:?}",
+                a.status,
+                a.iterations,
+                p.kkt_residual(&a.u, dense.last_multipliers(), rho)
+            );
+        }
         if a.status == MpcStatus::Elastic {
             n_elastic += 1;
         }
@@ -108,11 +116,18 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
             let kb = scaled_kkt(&p, &b.u, sqp.last_multipliers(), rho);
             let local_a = ka <= 1e-6 && is_sampled_local_min(&p, &a.u, rho, &mut check_rng);
             let local_b = kb <= 1e-6 && is_sampled_local_min(&p, &b.u, rho, &mut check_rng);
+            eprintln!("DIFFER {x:?} {w:?} dense {} {:?} {} ka {ka:.1e} local {local_a} | sqp {} {:?} {} kb {kb:.1e} local {local_b}", a.objective, a.status, a.iterations, b.objective, b.status, b.iterations);
             if local_a && local_b {
                 differ_both_local += 1;
             }
         }
     }
+    // the figures the report quotes (visible with --nocapture)
+    eprintln!(
+        "dense vs clarabel-sqp on {n} random states: KKT <= 1e-6 on {kkt_ok} (worst {worst_kkt:.1e}); \
+         same objective (1e-6 rel.) and status on {agree}; differing but both verified local optima \
+         {differ_both_local}; elastic {n_elastic}"
+    );
     assert!(
         kkt_ok >= n * 99 / 100,
         "KKT <= 1e-6 on only {kkt_ok}/{n} (worst {worst_kkt:e})"
