@@ -268,8 +268,10 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(22);
         let draws = 100;
         let start = Irl::new(&sc, IrlSettings::default());
-        let (mut closer, mut within_half_50, mut within_half_150) = (0, 0, 0);
-        let mut err_sum = [0.0; 3];
+        let mut within_half_0 = 0;
+        let (mut closer, mut within_half_25, mut within_half_50, mut within_half_150) =
+            (0, 0, 0, 0);
+        let mut err_sum = [0.0; 4];
         for _ in 0..draws {
             let truth = HumanWeights {
                 h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
@@ -278,22 +280,30 @@ mod tests {
             };
             let data = human_data(&sc, &truth, random_start(&mut rng), 150);
             let e0 = log_err(&start, &truth);
+            let e25 = log_err(
+                &run_irl(&sc, IrlSettings::default(), &data[..25], 20),
+                &truth,
+            );
             let e50 = log_err(
                 &run_irl(&sc, IrlSettings::default(), &data[..50], 20),
                 &truth,
             );
             let e150 = log_err(&run_irl(&sc, IrlSettings::default(), &data, 20), &truth);
             closer += usize::from(e150 < e0);
+            within_half_0 += usize::from(e0 < 0.5);
+            within_half_25 += usize::from(e25 < 0.5);
             within_half_50 += usize::from(e50 < 0.5);
             within_half_150 += usize::from(e150 < 0.5);
             err_sum[0] += e0;
             err_sum[1] += e50;
             err_sum[2] += e150;
+            err_sum[3] += e25;
         }
         let n = draws as f64;
         eprintln!(
-            "IRL on model data ({draws} draws): closer after 150 steps in {closer}; max|log10 err| < 0.5 after 50 steps in {within_half_50}, after 150 in {within_half_150}; mean max|log10 err| start {:.3}, 50 steps {:.3}, 150 steps {:.3}",
+            "IRL on model data ({draws} draws): closer after 150 steps in {closer}; max|log10 err| < 0.5 at the start in {within_half_0}, after 25 steps in {within_half_25}, 50 in {within_half_50}, 150 in {within_half_150}; mean max|log10 err| start {:.3}, 25 steps {:.3}, 50 steps {:.3}, 150 steps {:.3}",
             err_sum[0] / n,
+            err_sum[3] / n,
             err_sum[1] / n,
             err_sum[2] / n
         );
