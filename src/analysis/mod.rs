@@ -3,3 +3,4 @@
 pub mod diff;
 pub mod format;
 pub mod locate;
+pub mod report;

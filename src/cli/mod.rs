@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod diff;
 mod gc;
+mod report;
 mod run;
 mod runs;
 mod show;
@@ -43,6 +44,10 @@ enum Command {
     SolveMpc(solve_mpc::Args),
     /// Run one closed-loop simulation, or a batch from a JSONL file.
     Simulate(simulate::Args),
+    /// Write report.md and the figures of a run (Table I next to the paper's, Fig. 2, Fig. 3).
+    Report(report::Args),
+    /// Redraw the figures of a run (Fig. 2 heat maps, Fig. 3 histogram, trajectories).
+    Plot(report::Args),
     /// Benchmarks that are commands (e.g. `bench bo`).
     Bench(bench::Args),
 }
@@ -69,6 +74,8 @@ pub fn main() -> ExitCode {
         Command::Gc(a) => gc::run(a),
         Command::SolveMpc(a) => solve_mpc::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Report(a) => report::run(a),
+        Command::Plot(a) => report::plot(a),
         Command::Bench(a) => bench::run(a),
     };
     match result {

@@ -47,6 +47,9 @@ pub struct Args {
     /// Keep computing a stage's other units after one fails.
     #[arg(long)]
     pub keep_going: bool,
+    /// Do not write report.md and figures after a run that has a `statistics` stage.
+    #[arg(long)]
+    pub no_report: bool,
     /// No progress bars and no per-stage lines (errors and warnings still go to stderr).
     #[arg(long, short = 'q')]
     pub quiet: bool,
@@ -258,6 +261,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 rec.duration_s,
                 file.display()
             );
+        }
+        if !failed && !args.no_report {
+            match super::report::after_run(&store, &rec) {
+                Some(Ok(md)) if !args.quiet => println!("{}report {}", part.label, md.display()),
+                Some(Err(e)) => eprintln!("warning: {e:#}"),
+                _ => {}
+            }
         }
     }
     Ok(if failed {

@@ -1,6 +1,7 @@
 //! `gp_map` (SPEC sec. 7.3): the two GP regressions from the BO grid's results to the CAV
 //! weights. Stores what reloading the map needs (training data and hyperparameters), a dense
 //! prediction grid for the heat maps of Fig. 2, and leave-one-out residuals.
+use arrow_array::RecordBatch;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -138,27 +139,27 @@ impl Stage for GpMapStage {
 /// refitting: predictions equal those of the fitted GPs.
 pub fn load_map(art: &InputArtifact) -> Result<GpMap, StageError> {
     let params: GpMapStage = serde_json::from_value(art.params().clone()).map_err(StageError::other)?;
-    let training = art.table("training")?;
-    let hyper = art.table("hyperparameters")?;
-    let hu = col_f64(&training, "log10_h_u")?;
-    let hv = col_f64(&training, "log10_h_v")?;
+    map_from_tables(&params, &art.table("training")?, &art.table("hyperparameters")?)
+}
+
+/// [`load_map`] from the two tables.
+pub fn map_from_tables(params: &GpMapStage, training: &RecordBatch, hyper: &RecordBatch) -> Result<GpMap, StageError> {
+    let hu = col_f64(training, "log10_h_u")?;
+    let hv = col_f64(training, "log10_h_v")?;
     let x: Vec<Vec<f64>> = (0..training.num_rows()).map(|i| vec![hu.value(i), hv.value(i)]).collect();
-    let names = col_str(&hyper, "output")?;
+    let names = col_str(hyper, "output")?;
     let mut gps = Vec::new();
     for out in OUTPUTS {
         let row = (0..hyper.num_rows())
             .find(|&i| names.value(i) == out)
             .ok_or_else(|| StageError::msg(format!("gp_map artifact has no hyperparameters for {out}")))?;
         let h = GpHyperparameters {
-            lengthscales: vec![
-                col_f64(&hyper, "lengthscale_h_u")?.value(row),
-                col_f64(&hyper, "lengthscale_h_v")?.value(row),
-            ],
-            signal_variance: col_f64(&hyper, "signal_variance")?.value(row),
-            noise_variance: col_f64(&hyper, "noise_variance")?.value(row),
-            mean: col_f64(&hyper, "mean")?.value(row),
+            lengthscales: vec![col_f64(hyper, "lengthscale_h_u")?.value(row), col_f64(hyper, "lengthscale_h_v")?.value(row)],
+            signal_variance: col_f64(hyper, "signal_variance")?.value(row),
+            noise_variance: col_f64(hyper, "noise_variance")?.value(row),
+            mean: col_f64(hyper, "mean")?.value(row),
         };
-        let y = col_f64(&training, out)?.values().to_vec();
+        let y = col_f64(training, out)?.values().to_vec();
         gps.push(Gp::from_parts(&params.gp, &x, &y, &h).map_err(StageError::other)?);
     }
     let a_v = gps.pop().expect("two outputs");

@@ -1,0 +1,267 @@
+//! The reproduction report of a run: `report.md` (our Table I and improvement next to the
+//! paper's, SPEC sec. 8) and the figures (Fig. 2 heat maps, Fig. 3 histogram, trajectories of
+//! an altruistic and an egoistic human), all read from the run's artifacts.
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use arrow_array::{Array, RecordBatch};
+
+use crate::mpc::{Mpc, MpcSettings};
+use crate::pipeline::runs::{RunRecord, StageRun};
+use crate::pipeline::store::{read_parquet, Manifest, Store};
+use crate::pipeline::table::{col_f64, col_str, col_u32, col_u64};
+use crate::plot::{self, GridField, TrajectoryLines};
+use crate::sim::{simulate, GpMap, InitialState, SimSettings, Strategy};
+use crate::stats::Histogram;
+
+/// Why a report could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("run {run} has no stage of kind `{kind}`")]
+    NoStage { run: String, kind: &'static str },
+    #[error("{0}")]
+    Read(String),
+    #[error(transparent)]
+    Plot(#[from] plot::PlotError),
+    #[error("writing {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+/// The paper's Table I and Fig. 3 headline (SPEC sec. 8).
+pub const PAPER_SAFE: [(&str, u32, f64); 2] = [("bayopt", 4983, 99.7), ("svo", 4981, 99.6)];
+pub const PAPER_LOWER_COST: [(&str, u32, f64); 2] = [("bayopt", 3921, 79.0), ("svo", 1043, 21.0)];
+pub const PAPER_MEAN_IMPROVEMENT: f64 = 20.7;
+
+/// An artifact of the run, opened.
+struct Art {
+    dir: PathBuf,
+    manifest: Manifest,
+}
+
+impl Art {
+    fn open(store: &Store, s: &StageRun) -> Result<Art, ReportError> {
+        let dir = store.entry_dir(&s.name, &s.key);
+        let manifest: Manifest = crate::pipeline::store::read_json(&dir.join("manifest.json"))
+            .map_err(|e| ReportError::Read(format!("artifact {}: {e}", dir.display())))?;
+        Ok(Art { dir, manifest })
+    }
+    fn table(&self, name: &str) -> Result<RecordBatch, ReportError> {
+        let info = self.manifest.tables.get(name).ok_or_else(|| {
+            ReportError::Read(format!("artifact {} has no table `{name}`", self.dir.display()))
+        })?;
+        read_parquet(&self.dir.join(&info.file))
+            .map(|(b, _)| b)
+            .map_err(|e| ReportError::Read(e.to_string()))
+    }
+}
+
+fn stage_of_kind<'a>(run: &'a RunRecord, kind: &'static str) -> Result<&'a StageRun, ReportError> {
+    run.stages
+        .iter()
+        .find(|s| s.kind == kind)
+        .ok_or_else(|| ReportError::NoStage { run: run.run_id.clone(), kind })
+}
+
+fn read_err(e: impl std::fmt::Display) -> ReportError {
+    ReportError::Read(e.to_string())
+}
+
+/// Writes the figures of `run` into `out`; returns the files written. Figures whose stage is
+/// not in the run are skipped.
+pub fn write_figures(store: &Store, run: &RunRecord, out: &Path) -> Result<Vec<PathBuf>, ReportError> {
+    std::fs::create_dir_all(out).map_err(|source| ReportError::Io { path: out.display().to_string(), source })?;
+    let mut files = Vec::new();
+    if let Ok(s) = stage_of_kind(run, "gp_map") {
+        let art = Art::open(store, s)?;
+        let pred = art.table("prediction")?;
+        let train = art.table("training")?;
+        let (hu, hv) = (col_f64(&pred, "log10_h_u").map_err(read_err)?, col_f64(&pred, "log10_h_v").map_err(read_err)?);
+        let n = (pred.num_rows() as f64).sqrt().round() as usize;
+        let range = |a: &arrow_array::Float64Array| {
+            a.values().iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)))
+        };
+        let points: Vec<(f64, f64)> = {
+            let (tu, tv) = (col_f64(&train, "log10_h_u").map_err(read_err)?, col_f64(&train, "log10_h_v").map_err(read_err)?);
+            (0..train.num_rows()).map(|i| (tu.value(i), tv.value(i))).collect()
+        };
+        for (col, title) in [("log10_a_u", "GP map: log10 a_u (CAV acceleration weight)"), ("log10_a_v", "GP map: log10 a_v (CAV speed weight)")] {
+            let field = GridField {
+                x: range(hu),
+                y: range(hv),
+                nx: n,
+                ny: n,
+                values: col_f64(&pred, col).map_err(read_err)?.values().to_vec(),
+            };
+            let path = out.join(format!("fig2_{col}.png"));
+            plot::heat_map(&path, title, ("log10 h_u", "log10 h_v"), &field, &points)?;
+            files.push(path);
+        }
+        let map = map_from(&art)?;
+        let path = out.join("trajectories.png");
+        trajectory_figure(&path, &map)?;
+        files.push(path);
+    }
+    if let Ok(s) = stage_of_kind(run, "statistics") {
+        let art = Art::open(store, s)?;
+        let h = art.table("histogram")?;
+        let counts = col_u64(&h, "count").map_err(read_err)?.values().to_vec();
+        let lo = col_f64(&h, "lo").map_err(read_err)?;
+        let hi = col_f64(&h, "hi").map_err(read_err)?;
+        if !counts.is_empty() {
+            let hist = Histogram {
+                lo: lo.value(0),
+                hi: hi.value(hi.len() - 1),
+                below: col_u64(&h, "below_range").map_err(read_err)?.value(0),
+                above: col_u64(&h, "above_range").map_err(read_err)?.value(0),
+                counts,
+            };
+            let path = out.join("fig3_improvement.png");
+            plot::histogram(&path, "Improvement of BayOpt over SVO per run (both safe)", "100 (J_svo - J_bayopt) / J_svo (%)", &hist)?;
+            files.push(path);
+        }
+    }
+    Ok(files)
+}
+
+fn map_from(art: &Art) -> Result<GpMap, ReportError> {
+    let params: crate::stages::gp_map::GpMapStage = serde_json::from_value(art.manifest.params.clone()).map_err(read_err)?;
+    crate::stages::gp_map::map_from_tables(&params, &art.table("training")?, &art.table("hyperparameters")?).map_err(read_err)
+}
+
+/// Humans for the trajectory figure: log10 (h_u, h_v). As in the SVO parametrisation
+/// (own weights cot phi), an altruistic human puts little weight on its own effort and speed
+/// against the shared safety term, an egoistic one much.
+const HUMANS: [(&str, [f64; 2]); 2] = [
+    ("altruistic human (log10 h_u = log10 h_v = -1.5)", [-1.5, -1.5]),
+    ("egoistic human (log10 h_u = log10 h_v = 1.5)", [1.5, 1.5]),
+];
+
+/// Closed loops of `bayopt` on `map` for the two humans of [`HUMANS`], from the evaluation's
+/// standard start with the HDV level with the CAV.
+fn trajectory_figure(path: &Path, map: &GpMap) -> Result<(), ReportError> {
+    let sc = crate::model::Scenario::default();
+    let mut mpc = Mpc::new(sc, MpcSettings::default());
+    let settings = SimSettings { steps_max: 200, record_trajectory: true, ..SimSettings::default() };
+    let x0 = InitialState { p1: 0.0, v1: 10.0, p2: 0.0, v2: 10.0 };
+    let mut lines = Vec::new();
+    for (label, l) in HUMANS {
+        let run = simulate(&sc, &mut mpc, &Strategy::Bayopt, Some(map), &x0, [10f64.powf(l[0]), 10f64.powf(l[1])], &settings)
+            .map_err(read_err)?;
+        lines.push(trajectory_lines(label, run.trajectory.as_ref().map_or(&[][..], |t| &t.rows[..])));
+    }
+    plot::trajectories(path, &lines, sc.r)?;
+    Ok(())
+}
+
+/// Plot data of a recorded trajectory.
+pub fn trajectory_lines(label: &str, rows: &[crate::sim::TrajectoryRow]) -> TrajectoryLines {
+    TrajectoryLines {
+        label: label.to_string(),
+        t: rows.iter().map(|r| r.t).collect(),
+        p1: rows.iter().map(|r| r.p1).collect(),
+        v1: rows.iter().map(|r| r.v1).collect(),
+        p2: rows.iter().map(|r| r.p2).collect(),
+        v2: rows.iter().map(|r| r.v2).collect(),
+        separation: rows.iter().map(|r| r.separation).collect(),
+    }
+}
+
+/// `report.md` of `run`: Table I and the improvement next to the paper's, the BO and GP-map
+/// summaries and the time per stage.
+pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportError> {
+    let mut md = String::new();
+    let _ = writeln!(md, "# Reproduction report: run {}\n", run.run_id);
+    let _ = writeln!(md, "Pipeline `{}`{}, seed {}, {}.\n", run.pipeline, run.experiment.as_ref().map(|e| format!(" (experiment `{e}`)")).unwrap_or_default(), run.seed, run.tool_version);
+    let stats = Art::open(store, stage_of_kind(run, "statistics")?)?;
+    let t1 = stats.table("table1")?;
+    let names = col_str(&t1, "strategy").map_err(read_err)?;
+    let (runs, safe, safe_pct) = (col_u32(&t1, "runs").map_err(read_err)?, col_u32(&t1, "safe").map_err(read_err)?, col_f64(&t1, "safe_pct").map_err(read_err)?);
+    let (lower, lower_pct) = (col_u32(&t1, "lower_cost").map_err(read_err)?, col_f64(&t1, "lower_cost_pct").map_err(read_err)?);
+    let (blower, blower_pct) = (col_u32(&t1, "baseline_lower_cost").map_err(read_err)?, col_f64(&t1, "baseline_lower_cost_pct").map_err(read_err)?);
+    let both = col_u32(&t1, "both_safe").map_err(read_err)?;
+    let row = |n: &str| (0..t1.num_rows()).find(|&i| names.value(i) == n);
+    let params = &stats.manifest.params;
+    let cand = params["candidate"].as_str().unwrap_or("bayopt").to_string();
+    let base = params["baseline"].as_str().unwrap_or("svo").to_string();
+
+    let _ = writeln!(md, "## Table I\n");
+    let _ = writeln!(md, "| metric | {cand} (ours) | {base} (ours) | BayOpt (paper) | SVO (paper) |\n|---|---|---|---|---|");
+    if let (Some(c), Some(b)) = (row(&cand), row(&base)) {
+        let _ = writeln!(
+            md,
+            "| safe runs | {} of {} ({:.1} %) | {} of {} ({:.1} %) | {} of 5000 ({:.1} %) | {} of 5000 ({:.1} %) |",
+            safe.value(c), runs.value(c), safe_pct.value(c), safe.value(b), runs.value(b), safe_pct.value(b),
+            PAPER_SAFE[0].1, PAPER_SAFE[0].2, PAPER_SAFE[1].1, PAPER_SAFE[1].2
+        );
+        let _ = writeln!(
+            md,
+            "| lower time-energy cost, among {} both-safe | {} ({:.1} %) | {} ({:.1} %) | {} ({:.1} %) | {} ({:.1} %) |",
+            both.value(c), lower.value(c), lower_pct.value(c), blower.value(c), blower_pct.value(c),
+            PAPER_LOWER_COST[0].1, PAPER_LOWER_COST[0].2, PAPER_LOWER_COST[1].1, PAPER_LOWER_COST[1].2
+        );
+    }
+    let imp = stats.table("improvement")?;
+    let (inames, n, mean, med, lo, hi, p) = (
+        col_str(&imp, "strategy").map_err(read_err)?,
+        col_u32(&imp, "n").map_err(read_err)?,
+        col_f64(&imp, "mean").map_err(read_err)?,
+        col_f64(&imp, "median").map_err(read_err)?,
+        col_f64(&imp, "ci_lo").map_err(read_err)?,
+        col_f64(&imp, "ci_hi").map_err(read_err)?,
+        col_f64(&imp, "wilcoxon_p").map_err(read_err)?,
+    );
+    if let Some(i) = (0..imp.num_rows()).find(|&i| inames.value(i) == cand) {
+        let _ = writeln!(md, "| mean improvement of {cand} over {base} | {:.1} % (95 % CI {:.1} to {:.1}) | | {:.1} % | |\n", mean.value(i), lo.value(i), hi.value(i), PAPER_MEAN_IMPROVEMENT);
+    }
+    let _ = writeln!(md, "## Every strategy against {base}\n");
+    let _ = writeln!(md, "Improvement = 100 (J_{base} - J) / J_{base} per scenario safe under both; Wilcoxon signed-rank p-value of the paired improvements.\n");
+    let _ = writeln!(md, "| strategy | safe | lower cost than {base} | {base} lower | both safe | mean improvement (95 % CI) | median | Wilcoxon p |\n|---|---|---|---|---|---|---|---|");
+    for i in 0..t1.num_rows() {
+        let s = names.value(i);
+        if s == base {
+            continue;
+        }
+        let j = (0..imp.num_rows()).find(|&j| inames.value(j) == s);
+        let _ = writeln!(
+            md,
+            "| {s} | {} ({:.1} %) | {} ({:.1} %) | {} ({:.1} %) | {} | {} | {} | {} |",
+            safe.value(i), safe_pct.value(i), lower.value(i), lower_pct.value(i), blower.value(i), blower_pct.value(i), both.value(i),
+            j.map(|j| format!("{:.1} % ({:.1} to {:.1})", mean.value(j), lo.value(j), hi.value(j))).unwrap_or_default(),
+            j.map(|j| format!("{:.1} %", med.value(j))).unwrap_or_default(),
+            j.map(|j| if p.is_null(j) { "n/a".into() } else { format!("{:.2e}", p.value(j)) }).unwrap_or_default(),
+        );
+        let _ = n;
+    }
+    if let Ok(s) = stage_of_kind(run, "bo_grid") {
+        let bo = Art::open(store, s)?;
+        let cells = bo.table("cells")?;
+        let c = col_f64(&cells, "cost_bo_mean").map_err(read_err)?;
+        let sf = col_f64(&cells, "safe_fraction").map_err(read_err)?;
+        let _ = writeln!(md, "\n## BO grid\n\n{} cells; best mean BO cost per cell from {:.2} to {:.2} (mean {:.2}); safe fraction at the best weights: min {:.3}.",
+            cells.num_rows(),
+            c.values().iter().copied().fold(f64::INFINITY, f64::min),
+            c.values().iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            crate::stats::mean(c.values()),
+            sf.values().iter().copied().fold(f64::INFINITY, f64::min));
+    }
+    if let Ok(s) = stage_of_kind(run, "gp_map") {
+        let _ = writeln!(md, "\nGP map leave-one-out RMSE (log10 units): a_u {:.3}, a_v {:.3}.",
+            s.metrics.get("loo_rmse_a_u").copied().unwrap_or(f64::NAN), s.metrics.get("loo_rmse_a_v").copied().unwrap_or(f64::NAN));
+    }
+    let _ = writeln!(md, "\n## Time per stage (this run; cached stages took 0)\n\n| stage | kind | units computed / total | wall (s) |\n|---|---|---|---|");
+    for s in &run.stages {
+        let _ = writeln!(md, "| {} | {} | {} / {} | {:.1} |", s.name, s.kind, s.units_computed, s.units_total, s.duration_s);
+    }
+    let _ = writeln!(md, "\nFigures: `fig2_log10_a_u.png`, `fig2_log10_a_v.png` (Fig. 2), `fig3_improvement.png` (Fig. 3), `trajectories.png`.");
+    Ok(md)
+}
+
+/// Writes `report.md` and the figures of `run` into `out`.
+pub fn write_report(store: &Store, run: &RunRecord, out: &Path) -> Result<Vec<PathBuf>, ReportError> {
+    let md = report_markdown(store, run)?;
+    let mut files = write_figures(store, run, out)?;
+    let path = out.join("report.md");
+    std::fs::write(&path, md).map_err(|source| ReportError::Io { path: path.display().to_string(), source })?;
+    files.insert(0, path);
+    Ok(files)
+}
