@@ -14,6 +14,8 @@
 //! follows Mehrotra's probing rule (one affine solve, `sigma = (mu_aff / mu)^3`); the direction
 //! is affine in `mu`, so both solves reuse one factorisation. Globalisation: backtracking on an
 //! L1 merit function of the barrier problem; fraction-to-boundary on primal and dual steps.
+#![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
+
 use super::problem::{Eval, Mat20, Multipliers, Problem, Vec20, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
@@ -100,7 +102,7 @@ pub(crate) fn solve(
         iterations,
         outcome: IpmOutcome::NumericalError,
     };
-    if !(hi - lo > 0.0) || !p.inputs_finite() {
+    if !(hi - lo).is_finite() || hi - lo <= 0.0 || !p.inputs_finite() {
         return fail(0);
     }
 
@@ -191,12 +193,7 @@ pub(crate) fn solve(
             err = fmax(err, fmax(c1, c2));
         }
         if !err.is_finite() || !comp_sum.is_finite() {
-            {
-                if std::env::var("IPM_DEBUG").is_ok() {
-                    eprintln!("nonfinite err {err} comp {comp_sum} rd {rd:?}");
-                }
-                return fail(iter);
-            }
+            return fail(iter);
         }
         if err <= set.tol {
             return finish(p, &it, iter, IpmOutcome::Converged);
@@ -214,12 +211,7 @@ pub(crate) fn solve(
         }
         let w0 = p.condensed_matrix(&ev, &it.y, &sigma, &sbox);
         let Some((chol, wmat, delta)) = factor(&w0, delta_last) else {
-            {
-                if std::env::var("IPM_DEBUG").is_ok() {
-                    eprintln!("factor fail");
-                }
-                return fail(iter);
-            }
+            return fail(iter);
         };
         if delta > 0.0 {
             delta_last = delta;
@@ -321,9 +313,6 @@ pub(crate) fn solve(
             }
             alpha *= 0.5;
         }
-        if std::env::var("IPM_DEBUG").is_ok() {
-            eprintln!("it {iter} err {err:.2e} mu {mu:.2e} delta {delta:.1e} ap {ap_max:.2e} ad {ad_max:.2e} alpha {alpha:.2e} acc {} dphi {dphi:.2e} nu {nu:.1e} f {:.6e}", accepted.is_some(), ev.f);
-        }
         let (xt, st, et, evt) = match accepted {
             Some(a) => {
                 ls_fail = 0;
@@ -356,12 +345,7 @@ pub(crate) fn solve(
         ev = evt;
         ev.grad = p.gradient_at(&it.x, &ev.traj, &ev.q);
         if !eval_finite(&ev) {
-            {
-                if std::env::var("IPM_DEBUG").is_ok() {
-                    eprintln!("grad nonfinite");
-                }
-                return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
-            }
+            return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
         }
         for i in 0..NC {
             it.y[i] += ad_max * d.dy[i];
@@ -436,7 +420,7 @@ impl Chol20 {
             for k in 0..j {
                 d -= l[j][k] * l[j][k];
             }
-            if !(d > 0.0) || !d.is_finite() {
+            if !d.is_finite() || d <= 0.0 {
                 return None;
             }
             let ljj = d.sqrt();
@@ -634,7 +618,7 @@ mod tests {
             let a = m * m.transpose() + Mat20::identity() * 0.1;
             let b = Vec20::from_fn(|_, _| rng.random_range(-1.0..1.0));
             let x = Chol20::new(&a).unwrap().solve(&b);
-            let xr = a.clone().cholesky().unwrap().solve(&b);
+            let xr = a.cholesky().unwrap().solve(&b);
             assert!((x - xr).amax() < 1e-9 * (1.0 + xr.amax()));
             assert!((a * x - b).amax() < 1e-9);
             let mut ind = a;

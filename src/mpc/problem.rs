@@ -15,6 +15,8 @@
 //! Scaling (what the solvers see): the objective is multiplied by `obj_scale = 1 / max(weights)`;
 //! constraint rows are dimensionless: speed rows divided by `v_max`, safety rows
 //! `(d1^2 + d2^2 - r^2) / r^2`. Every row reads `c_i(u) >= 0`.
+#![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
+
 use nalgebra::{SMatrix, SVector};
 
 use super::types::{MpcState, MpcWeights, NU};

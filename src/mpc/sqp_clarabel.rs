@@ -7,14 +7,14 @@
 //! (written in the shifted slack `e - max(0, -c)`),
 //! so it is always feasible, and the step is globalised by backtracking on the exact L1
 //! penalty `f + rho sum max(0, -c)`, which is the elastic objective itself.
-//! `B` is the exact Lagrangian Hessian, convexified when needed: first by adding
-//! `gamma J_A^T J_A` over the active rows and bounds (which leaves the reduced Hessian, and so
-//! the fast local convergence, unchanged), then, if that is not enough, by clipping
-//! eigenvalues.
+//! `B` is the exact Lagrangian Hessian, convexified by eigenvalue clipping when it is not
+//! positive definite.
 //!
 //! One Clarabel `DefaultSolver` is created per `Mpc` and reused through its data-update API
 //! (presolve, equilibration and iterative refinement off; fixed sparsity patterns that hold
 //! every entry that can become nonzero).
+#![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
+
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -217,46 +217,17 @@ impl ClarabelQp {
     }
 }
 
-/// Convex model Hessian: the Lagrangian Hessian, plus `gamma J_A^T J_A` over the active set
-/// when that is needed for positive definiteness, and eigenvalue clipping as a last resort.
-fn convexify(
-    hl: &Mat20,
-    jm: &super::problem::Jacobian,
-    c: &[f64; NC],
-    m: &Multipliers,
-    x: &[f64; NU],
-    lo: f64,
-    hi: f64,
-) -> Mat20 {
+/// Convex model Hessian: the exact Lagrangian Hessian when it is positive definite, otherwise
+/// its eigenvalues clipped at `1e-6 |H|_max`. (Measured: adding `gamma J_A^T J_A` over the
+/// active set instead, which keeps the reduced Hessian, needed gamma so large that the QP's
+/// accuracy, and with it the SQP's, suffered; clipping agreed with the interior point more often.)
+fn convexify(hl: &Mat20) -> Mat20 {
     if Cholesky::new(*hl).is_some() {
         return *hl;
     }
-    let mut ja = Mat20::zeros();
-    for i in 0..NC {
-        if m.rows[i] > 1e-9 || c[i] < 1e-6 {
-            let row = jm.row(i);
-            ja += row.transpose() * row;
-        }
-    }
-    for i in 0..NU {
-        if m.lower[i] > 1e-9 || m.upper[i] > 1e-9 || x[i] - lo < 1e-9 || hi - x[i] < 1e-9 {
-            ja[(i, i)] += 1.0;
-        }
-    }
     let hs = hl.amax().max(1e-12);
-    let js = ja.amax();
-    if js > 0.0 {
-        let mut gamma = hs / js;
-        for _ in 0..4 {
-            let b = hl + ja * gamma;
-            if Cholesky::new(b).is_some() {
-                return b;
-            }
-            gamma *= 100.0;
-        }
-    }
     let eig = SymmetricEigen::new(*hl);
-    let floor = 1e-8 * hs;
+    let floor = 1e-6 * hs;
     let lam = eig.eigenvalues.map(|l| l.max(floor));
     eig.eigenvectors * Mat20::from_diagonal(&lam) * eig.eigenvectors.transpose()
 }
@@ -349,7 +320,7 @@ pub(crate) fn solve(
         if !g.iter().all(|v| v.is_finite()) || !hl.iter().all(|v| v.is_finite()) {
             return fail(iter);
         }
-        let bm = convexify(&hl, &jm, &c, &m, &u, lo, hi);
+        let bm = convexify(&hl);
         let Some((dx, mq)) = qp.solve(&bm, &g, &c, &jm, &u, lo, hi, rho) else {
             return fail(iter + 1);
         };

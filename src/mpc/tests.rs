@@ -1,6 +1,8 @@
 //! Checks of the solvers against independent computations: KKT residuals from the closed-form
 //! derivatives, the second solver, brute-force minimisation of the violation, sampling
 //! around returned points.
+#![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
+
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -97,14 +99,6 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
             kkt_ok += 1;
         }
         worst_kkt = worst_kkt.max(ka);
-        if ka > 1e-6 {
-            eprintln!(
-                "KKTFAIL {x:?} {w:?} {:?} {} kkt {ka:.2e} {:?}",
-                a.status,
-                a.iterations,
-                p.kkt_residual(&a.u, dense.last_multipliers(), rho)
-            );
-        }
         if a.status == MpcStatus::Elastic {
             n_elastic += 1;
         }
@@ -116,7 +110,6 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
             let kb = scaled_kkt(&p, &b.u, sqp.last_multipliers(), rho);
             let local_a = ka <= 1e-6 && is_sampled_local_min(&p, &a.u, rho, &mut check_rng);
             let local_b = kb <= 1e-6 && is_sampled_local_min(&p, &b.u, rho, &mut check_rng);
-            eprintln!("DIFFER {x:?} {w:?} dense {} {:?} {} ka {ka:.1e} local {local_a} | sqp {} {:?} {} kb {kb:.1e} local {local_b}", a.objective, a.status, a.iterations, b.objective, b.status, b.iterations);
             if local_a && local_b {
                 differ_both_local += 1;
             }
