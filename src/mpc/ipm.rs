@@ -237,7 +237,7 @@ pub(crate) fn solve(
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
         let aff = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, &rw,
+            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, &rw, None,
         );
         let (ap, ad) = step_lengths(&it, &aff, &dl, &du, 1.0);
         let mut comp_aff = 0.0;
@@ -255,14 +255,64 @@ pub(crate) fn solve(
         let _ = mu_prev;
         mu_prev = mu;
 
-        let d = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw,
-        );
+        // Mehrotra corrector: targets mu - (affine products); its part of dx is one more solve
+        let mut corr = Corrector {
+            cs: [0.0; NC],
+            ce: [0.0; NC],
+            cl: [0.0; NU],
+            cu: [0.0; NU],
+            dx: Vec20::zeros(),
+            jdx: [0.0; NC],
+        };
+        let mut v2 = [0.0; NC];
+        for i in 0..NC {
+            corr.cs[i] = aff.ds[i] * aff.dy[i];
+            corr.ce[i] = aff.de[i] * aff.dw[i];
+            v2[i] = sigma[i] * (-corr.cs[i] / it.y[i] + corr.ce[i] / it.w[i]);
+        }
+        let mut rhs2 = p.jt_mul(&ev.traj, &v2);
+        for i in 0..NU {
+            corr.cl[i] = aff.dx[i] * aff.dzl[i];
+            corr.cu[i] = -aff.dx[i] * aff.dzu[i];
+            rhs2[i] += -corr.cl[i] / dl[i] + corr.cu[i] / du[i];
+        }
+        corr.dx = chol.solve(&rhs2);
+        corr.jdx = p.j_mul(&ev.traj, &corr.dx);
         // fraction to the boundary: tends to 1 only as the iterate converges (with the
         // barrier parameter alone, a tiny probed mu far from the solution drives box distances
         // below rounding)
         let tau = (1.0 - mu.max(err)).max(0.99);
-        let (ap_max, ad_max) = step_lengths(&it, &d, &dl, &du, tau);
+        let plain = direction(
+            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw, None,
+        );
+        let (ap_plain, ad_plain) = step_lengths(&it, &plain, &dl, &du, tau);
+        // keep the corrected direction only when it does not shorten the step (safeguard for
+        // the nonconvex case)
+        let (d, ap_max, ad_max) = if set.mehrotra_corrector {
+            let dc = direction(
+                p,
+                &it,
+                &ev,
+                &sigma,
+                &dl,
+                &du,
+                &dx0,
+                &jdx0,
+                &dx1,
+                &jdx1,
+                mu,
+                &rw,
+                Some(&corr),
+            );
+            let (apc, adc) = step_lengths(&it, &dc, &dl, &du, tau);
+            if apc.min(adc) >= 0.9 * ap_plain.min(ad_plain) {
+                (dc, apc, adc)
+            } else {
+                (plain, ap_plain, ad_plain)
+            }
+        } else {
+            (plain, ap_plain, ad_plain)
+        };
 
         // ---- merit line search on (x, s, e) ----
         let mut rp1 = 0.0;
@@ -492,6 +542,18 @@ fn factor(w: &Mat20, delta_last: f64) -> Option<(Chol20, Mat20, f64)> {
     None
 }
 
+/// Mehrotra's second-order correction: the products of the affine-scaling step's components
+/// (`ds dy`, `de dw`, `dx dz_l`, `-dx dz_u`) and the part of the direction they induce.
+#[derive(Debug, Clone, Copy)]
+struct Corrector {
+    cs: [f64; NC],
+    ce: [f64; NC],
+    cl: [f64; NU],
+    cu: [f64; NU],
+    dx: Vec20,
+    jdx: [f64; NC],
+}
+
 /// Full primal-dual direction for barrier parameter `mu`.
 #[derive(Debug, Clone, Copy)]
 struct Direction {
@@ -518,8 +580,12 @@ fn direction(
     jdx1: &[f64; NC],
     mu: f64,
     rw: &[f64; NC],
+    corr: Option<&Corrector>,
 ) -> Direction {
-    let dx = dx0 + dx1 * mu;
+    let mut dx = dx0 + dx1 * mu;
+    if let Some(c) = corr {
+        dx += c.dx;
+    }
     let mut d = Direction {
         dx,
         ds: [0.0; NC],
@@ -531,18 +597,30 @@ fn direction(
     };
     for i in 0..NC {
         let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
-        let jdx = jdx0[i] + mu * jdx1[i];
+        // complementarity targets: mu, minus Mehrotra's second-order term when correcting
+        let (ts, te, jdx) = match corr {
+            Some(c) => (
+                mu - c.cs[i],
+                mu - c.ce[i],
+                jdx0[i] + mu * jdx1[i] + c.jdx[i],
+            ),
+            None => (mu, mu, jdx0[i] + mu * jdx1[i]),
+        };
         // with dw = r_w - dy from the dual equation rho - y - w = 0
-        let r = mu / y - mu / w - ev.c[i] + e * rw[i] / w;
+        let r = ts / y - te / w - ev.c[i] + e * rw[i] / w;
         let dy = sigma[i] * (r - jdx);
         d.dy[i] = dy;
         d.dw[i] = rw[i] - dy;
-        d.ds[i] = mu / y - s - (s / y) * dy;
-        d.de[i] = mu / w - e - e * rw[i] / w + (e / w) * dy;
+        d.ds[i] = ts / y - s - (s / y) * dy;
+        d.de[i] = te / w - e - e * rw[i] / w + (e / w) * dy;
     }
     for i in 0..NU {
-        d.dzl[i] = mu / dl[i] - it.zl[i] - it.zl[i] / dl[i] * dx[i];
-        d.dzu[i] = mu / du[i] - it.zu[i] + it.zu[i] / du[i] * dx[i];
+        let (tl, tu) = match corr {
+            Some(c) => (mu - c.cl[i], mu - c.cu[i]),
+            None => (mu, mu),
+        };
+        d.dzl[i] = tl / dl[i] - it.zl[i] - it.zl[i] / dl[i] * dx[i];
+        d.dzu[i] = tu / du[i] - it.zu[i] + it.zu[i] / du[i] * dx[i];
     }
     d
 }

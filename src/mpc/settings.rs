@@ -34,6 +34,8 @@ pub struct MpcSettings {
     /// When the default solver ends without a solution (max_iterations or numerical_error),
     /// retry with Clarabel SQP from the same start. Default true.
     pub fallback: bool,
+    /// Use Mehrotra's second-order corrector in the interior-point direction. Default true.
+    pub mehrotra_corrector: bool,
 }
 
 impl Default for MpcSettings {
@@ -50,6 +52,7 @@ impl Default for MpcSettings {
             warm_dual_floor: 1e-3,
             bound_push: 1e-3,
             fallback: true,
+            mehrotra_corrector: true,
         }
     }
 }
