@@ -8,16 +8,16 @@
 #![forbid(unsafe_code)]
 #![warn(missing_debug_implementations)]
 
-pub mod analysis;
-pub mod bo;
-pub mod cli;
-pub mod estimate;
-pub mod gp;
-pub mod hdv;
 pub mod model;
 pub mod mpc;
-pub mod pipeline;
-pub mod plot;
+pub mod hdv;
+pub mod estimate;
 pub mod sim;
-pub mod stages;
+pub mod gp;
+pub mod bo;
 pub mod stats;
+pub mod pipeline;
+pub mod stages;
+pub mod analysis;
+pub mod plot;
+pub mod cli;

@@ -17,11 +17,7 @@ mod solve_mpc;
 pub const EXIT_USAGE: u8 = 2;
 
 #[derive(Debug, Parser)]
-#[command(
-    name = "mpcbo",
-    version,
-    about = "Bayesian-optimised MPC weights for CAVs at an unsignalized intersection"
-)]
+#[command(name = "mpcbo", version, about = "Bayesian-optimised MPC weights for CAVs at an unsignalized intersection")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -54,11 +50,7 @@ pub fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => {
             let _ = e.print();
-            return if e.use_stderr() {
-                ExitCode::from(EXIT_USAGE)
-            } else {
-                ExitCode::SUCCESS
-            };
+            return if e.use_stderr() { ExitCode::from(EXIT_USAGE) } else { ExitCode::SUCCESS };
         }
     };
     let result = match cli.command {
