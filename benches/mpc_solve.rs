@@ -96,10 +96,12 @@ fn distribution(name: &str, inst: &[Instance], solver: SolverKind, warm: bool) {
         iters.push(sol.iterations as f64);
         solved += (sol.status == MpcStatus::Solved) as usize;
     }
+    let mean = times.iter().sum::<f64>() / times.len() as f64;
+    let max = times.iter().cloned().fold(0.0, f64::max);
     let (m, p90) = percentiles(times);
     let (im, ip90) = percentiles(iters);
     println!(
-        "mpc_solve {name}: {} instances, median {m:.1} us, p90 {p90:.1} us; iterations median {im}, p90 {ip90}; solved {solved}",
+        "mpc_solve {name}: {} instances, median {m:.1} us, p90 {p90:.1} us, mean {mean:.1} us, max {max:.0} us; iterations median {im}, p90 {ip90}; solved {solved}",
         inst.len()
     );
 }
