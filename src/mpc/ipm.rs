@@ -8,12 +8,17 @@
 //! extra iterations and no detection heuristic.
 //!
 //! Per iteration: the Newton system is condensed to 20x20,
-//! `W = Hess_L + J^T Sigma J + Sigma_box` with `Sigma_i = 1 / (s_i / y_i + e_i / w_i)`,
-//! `w` the multiplier of `e >= 0` (`y + w = rho`; structured assembly in `Problem::condensed_matrix`), factored by Cholesky
-//! with inertia correction `W + delta I` (the Lagrangian is nonconvex). The barrier parameter
-//! follows Mehrotra's probing rule (one affine solve, `sigma = (mu_aff / mu)^3`); the direction
-//! is affine in `mu`, so both solves reuse one factorisation. Globalisation: backtracking on an
-//! L1 merit function of the barrier problem; fraction-to-boundary on primal and dual steps.
+//! `W = Hess_L + J^T Sigma J + Sigma_box` with `Sigma_i = 1 / (s_i / y_i + e_i / w_i)`
+//! (`w` is the multiplier of `e >= 0`, `y + w = rho`; structured O(H^2) assembly in
+//! `Problem::condensed_matrix`), factored by a row-major Cholesky with inertia correction
+//! `W + delta I` (the Lagrangian is nonconvex). The barrier parameter follows Mehrotra's
+//! probing rule (`sigma = (mu_aff / mu)^3`); the direction is affine in `mu`, so the affine,
+//! centred and second-order-corrected directions come from three back-solves of one
+//! factorisation; the corrector is kept only when it does not shorten the step.
+//! Globalisation: backtracking on an L1 merit function of the barrier problem;
+//! fraction-to-boundary on primal and dual steps (tending to 1 with the KKT error).
+//! Warm start: previous primal and dual solution shifted by one step (see `Mpc::step`), small
+//! barrier parameter, duals floored.
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
 use super::problem::{Eval, Mat20, Multipliers, Problem, Vec20, NC};

@@ -39,7 +39,9 @@ pub struct Mpc {
 }
 
 impl Mpc {
-    /// Settings are used as given; call [`MpcSettings::validate`] on user input first.
+    /// Settings are used as given; call [`MpcSettings::validate`] on user input first. The
+    /// condensed problem has `NU = 20` variables, so `scenario.horizon` must be 10; any other
+    /// horizon makes every solve return `numerical_error` (with the braking action).
     pub fn new(scenario: Scenario, settings: MpcSettings) -> Self {
         Mpc {
             scenario,
