@@ -54,16 +54,30 @@ fn fmax(a: f64, b: f64) -> f64 {
     }
 }
 
-/// Largest step in (0, 1] keeping `v + a dv >= (1 - tau) v` componentwise.
+/// Largest step in (0, a] keeping `v + step dv >= (1 - tau) v` componentwise. Branch-free
+/// over 4 lanes so that it vectorises (it runs three times per iteration over 120 entries).
 #[inline]
-fn max_step(v: &[f64], dv: &[f64], tau: f64, mut a: f64) -> f64 {
-    for (x, d) in v.iter().zip(dv) {
-        // x + (a / tau) d < 0 would cross: shrink (one division only when it does)
-        if tau * x + a * d < 0.0 {
-            a = -tau * x / d;
+fn max_step(v: &[f64], dv: &[f64], tau: f64, a: f64) -> f64 {
+    let mut acc = [f64::INFINITY; 4];
+    let mut vc = v.chunks_exact(4);
+    let mut dc = dv.chunks_exact(4);
+    for (x, d) in (&mut vc).zip(&mut dc) {
+        for k in 0..4 {
+            let r = if d[k] < 0.0 {
+                -x[k] / d[k]
+            } else {
+                f64::INFINITY
+            };
+            acc[k] = if r < acc[k] { r } else { acc[k] };
         }
     }
-    a
+    let mut m = acc[0].min(acc[1]).min(acc[2].min(acc[3]));
+    for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
+        if *d < 0.0 {
+            m = m.min(-x / d);
+        }
+    }
+    a.min(tau * m)
 }
 
 /// Primal-dual iterate (scaled problem).
