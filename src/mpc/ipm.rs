@@ -21,7 +21,7 @@
 //! barrier parameter, duals floored.
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
-use super::problem::{Eval, Mat20, Multipliers, Problem, Vec20, NC};
+use super::problem::{clip, Eval, Mat20, Multipliers, Problem, Vec20, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
 
@@ -128,7 +128,7 @@ pub(crate) fn solve(
     // ---- initial point ----
     let mut x = Vec20::from_fn(|i, _| {
         let v = if u0[i].is_finite() { u0[i] } else { 0.0 };
-        v.clamp(lo + push, hi - push)
+        clip(v, lo + push, hi - push)
     });
     let mut ev = p.eval(&x);
     if !eval_finite(&ev) {
@@ -430,20 +430,20 @@ pub(crate) fn solve(
         for i in 0..NC {
             let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
             if !(y * s >= klo && y * s <= khi) {
-                it.y[i] = y.clamp(klo / s, khi / s);
+                it.y[i] = clip(y, klo / s, khi / s);
             }
             if !(w * e >= klo && w * e <= khi) {
-                it.w[i] = w.clamp(klo / e, khi / e);
+                it.w[i] = clip(w, klo / e, khi / e);
             }
         }
         for i in 0..NU {
             let (a, b) = (it.x[i] - lo, hi - it.x[i]);
             let (pl, pu) = (it.zl[i] * a, it.zu[i] * b);
             if !(pl >= klo && pl <= khi) {
-                it.zl[i] = it.zl[i].clamp(klo / a, khi / a);
+                it.zl[i] = clip(it.zl[i], klo / a, khi / a);
             }
             if !(pu >= klo && pu <= khi) {
-                it.zu[i] = it.zu[i].clamp(klo / b, khi / b);
+                it.zu[i] = clip(it.zu[i], klo / b, khi / b);
             }
         }
     }
@@ -453,7 +453,7 @@ pub(crate) fn solve(
 fn finish(p: &Problem, it: &Iterate, iterations: u32, outcome: IpmOutcome) -> IpmResult {
     let mut u = [0.0; NU];
     for (ui, xi) in u.iter_mut().zip(it.x.iter()) {
-        *ui = xi.clamp(p.a_min, p.a_max);
+        *ui = clip(*xi, p.a_min, p.a_max);
     }
     IpmResult {
         u,

@@ -22,6 +22,13 @@ use nalgebra::{SMatrix, SVector};
 use super::types::{MpcState, MpcWeights, NU};
 use crate::model::Scenario;
 
+/// `v` limited to `[lo, hi]` without `f64::clamp`'s panics (NaN in, NaN or a bound out):
+/// solvers must never panic, whatever the numbers.
+#[inline]
+pub(crate) fn clip(v: f64, lo: f64, hi: f64) -> f64 {
+    v.max(lo).min(hi)
+}
+
 /// Horizon H (steps): half of [`NU`].
 pub const H: usize = NU / 2;
 /// Number of general constraint rows (the acceleration bounds are handled as a box).
@@ -173,7 +180,8 @@ impl Problem {
         }
     }
 
-    /// True when every input number is finite and the weights are usable.
+    /// True when every input number is finite, the weights nonnegative and the scenario
+    /// constants usable (positive time step, radius, speed limit, gamma; a_min < a_max).
     pub fn inputs_finite(&self) -> bool {
         let x = &self.state;
         let w = &self.weights;
@@ -181,6 +189,16 @@ impl Problem {
             .iter()
             .all(|v| v.is_finite())
             && [w.a_u, w.a_v, w.h_u, w.h_v, w.s].iter().all(|v| *v >= 0.0)
+            && [
+                self.dt, self.a_min, self.a_max, self.v_max, self.r, self.gamma,
+            ]
+            .iter()
+            .all(|v| v.is_finite())
+            && self.a_min < self.a_max
+            && self.dt > 0.0
+            && self.v_max > 0.0
+            && self.r > 0.0
+            && self.gamma > 0.0
     }
 
     /// Coefficient of `u_j` in `d_{k+1}`: `T^2 (k - j + 1/2)` for `j <= k`, else 0.

@@ -22,7 +22,7 @@ use clarabel::solver::{
 use nalgebra::{Cholesky, SymmetricEigen};
 
 use super::ipm::{IpmOutcome, IpmResult};
-use super::problem::{Mat20, Multipliers, Problem, RowKind, Vec20, H, NC};
+use super::problem::{clip, Mat20, Multipliers, Problem, RowKind, Vec20, H, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
 
@@ -292,7 +292,7 @@ pub(crate) fn solve(
     let mut u = [0.0; NU];
     for i in 0..NU {
         u[i] = if u0[i].is_finite() {
-            u0[i].clamp(lo, hi)
+            clip(u0[i], lo, hi)
         } else {
             0.0
         };
@@ -351,7 +351,7 @@ pub(crate) fn solve(
             stalls += 1;
             let mut ut = u;
             for i in 0..NU {
-                ut[i] = (u[i] + dx[i]).clamp(lo, hi);
+                ut[i] = clip(u[i] + dx[i], lo, hi);
             }
             if penalty(p, &ut, rho) <= phi0 + noise {
                 u = ut;
@@ -376,7 +376,7 @@ pub(crate) fn solve(
         for _ in 0..30 {
             let mut ut = u;
             for i in 0..NU {
-                ut[i] = (u[i] + alpha * dx[i]).clamp(lo, hi);
+                ut[i] = clip(u[i] + alpha * dx[i], lo, hi);
             }
             let phit = penalty(p, &ut, rho);
             if phit <= phi0 - 1e-4 * alpha * pred {

@@ -265,6 +265,38 @@ fn non_finite_inputs_give_numerical_error_and_full_braking() {
     let bad_w = MpcWeights { a_v: f64::NAN, ..w };
     let sol = mpc.solve_from(&x, &bad_w, &[0.0; NU]);
     assert_eq!(sol.status, MpcStatus::NumericalError);
+    // unusable scenario constants: an answer, no panic
+    for sc in [
+        Scenario {
+            a_min: f64::NAN,
+            ..Scenario::default()
+        },
+        Scenario {
+            a_min: 5.0,
+            ..Scenario::default()
+        },
+        Scenario {
+            dt: 0.0,
+            ..Scenario::default()
+        },
+        Scenario {
+            horizon: 12,
+            ..Scenario::default()
+        },
+    ] {
+        for solver in [SolverKind::Dense, SolverKind::ClarabelSqp] {
+            let mut m = Mpc::new(
+                sc,
+                MpcSettings {
+                    solver,
+                    ..Default::default()
+                },
+            );
+            let sol = m.step(&x, &w);
+            assert_eq!(sol.status, MpcStatus::NumericalError);
+            assert!(sol.u.iter().all(|v| v.is_finite()));
+        }
+    }
     // a NaN start is replaced, not propagated
     let sol = mpc.solve_from(&x, &w, &[f64::NAN; NU]);
     assert_eq!(sol.status, MpcStatus::Solved);
