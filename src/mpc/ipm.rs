@@ -8,13 +8,20 @@
 //! extra iterations and no detection heuristic.
 //!
 //! Per iteration: the Newton system is condensed to 20x20,
-//! `W = Hess_L + J^T Sigma J + Sigma_box` with `Sigma_i = 1 / (s_i / y_i + e_i / w_i)`,
-//! `w` the multiplier of `e >= 0` (`y + w = rho`; structured assembly in `Problem::condensed_matrix`), factored by Cholesky
-//! with inertia correction `W + delta I` (the Lagrangian is nonconvex). The barrier parameter
-//! follows Mehrotra's probing rule (one affine solve, `sigma = (mu_aff / mu)^3`); the direction
-//! is affine in `mu`, so both solves reuse one factorisation. Globalisation: backtracking on an
-//! L1 merit function of the barrier problem; fraction-to-boundary on primal and dual steps.
-use super::problem::{Eval, Mat20, Multipliers, Problem, Vec20, NC};
+//! `W = Hess_L + J^T Sigma J + Sigma_box` with `Sigma_i = 1 / (s_i / y_i + e_i / w_i)`
+//! (`w` is the multiplier of `e >= 0`, `y + w = rho`; structured O(H^2) assembly in
+//! `Problem::condensed_matrix`), factored by a row-major Cholesky with inertia correction
+//! `W + delta I` (the Lagrangian is nonconvex). The barrier parameter follows Mehrotra's
+//! probing rule (`sigma = (mu_aff / mu)^3`); the direction is affine in `mu`, so the affine,
+//! centred and second-order-corrected directions come from three back-solves of one
+//! factorisation; the corrector is kept only when it does not shorten the step.
+//! Globalisation: backtracking on an L1 merit function of the barrier problem;
+//! fraction-to-boundary on primal and dual steps (tending to 1 with the KKT error).
+//! Warm start: previous primal and dual solution shifted by one step (see `Mpc::step`), small
+//! barrier parameter, duals floored.
+#![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
+
+use super::problem::{clip, Eval, Mat20, Multipliers, Problem, Vec20, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
 
@@ -47,16 +54,30 @@ fn fmax(a: f64, b: f64) -> f64 {
     }
 }
 
-/// Largest step in (0, 1] keeping `v + a dv >= (1 - tau) v` componentwise.
+/// Largest step in (0, a] keeping `v + step dv >= (1 - tau) v` componentwise. Branch-free
+/// over 4 lanes so that it vectorises (it runs three times per iteration over 120 entries).
 #[inline]
-fn max_step(v: &[f64], dv: &[f64], tau: f64, mut a: f64) -> f64 {
-    for (x, d) in v.iter().zip(dv) {
-        // x + (a / tau) d < 0 would cross: shrink (one division only when it does)
-        if tau * x + a * d < 0.0 {
-            a = -tau * x / d;
+fn max_step(v: &[f64], dv: &[f64], tau: f64, a: f64) -> f64 {
+    let mut acc = [f64::INFINITY; 4];
+    let mut vc = v.chunks_exact(4);
+    let mut dc = dv.chunks_exact(4);
+    for (x, d) in (&mut vc).zip(&mut dc) {
+        for k in 0..4 {
+            let r = if d[k] < 0.0 {
+                -x[k] / d[k]
+            } else {
+                f64::INFINITY
+            };
+            acc[k] = if r < acc[k] { r } else { acc[k] };
         }
     }
-    a
+    let mut m = acc[0].min(acc[1]).min(acc[2].min(acc[3]));
+    for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
+        if *d < 0.0 {
+            m = m.min(-x / d);
+        }
+    }
+    a.min(tau * m)
 }
 
 /// Primal-dual iterate (scaled problem).
@@ -100,14 +121,14 @@ pub(crate) fn solve(
         iterations,
         outcome: IpmOutcome::NumericalError,
     };
-    if !(hi - lo > 0.0) || !p.inputs_finite() {
+    if !(hi - lo).is_finite() || hi - lo <= 0.0 || !p.inputs_finite() {
         return fail(0);
     }
 
     // ---- initial point ----
     let mut x = Vec20::from_fn(|i, _| {
         let v = if u0[i].is_finite() { u0[i] } else { 0.0 };
-        v.clamp(lo + push, hi - push)
+        clip(v, lo + push, hi - push)
     });
     let mut ev = p.eval(&x);
     if !eval_finite(&ev) {
@@ -191,12 +212,7 @@ pub(crate) fn solve(
             err = fmax(err, fmax(c1, c2));
         }
         if !err.is_finite() || !comp_sum.is_finite() {
-            {
-                if std::env::var("IPM_DEBUG").is_ok() {
-                    eprintln!("nonfinite err {err} comp {comp_sum} rd {rd:?}");
-                }
-                return fail(iter);
-            }
+            return fail(iter);
         }
         if err <= set.tol {
             return finish(p, &it, iter, IpmOutcome::Converged);
@@ -214,12 +230,7 @@ pub(crate) fn solve(
         }
         let w0 = p.condensed_matrix(&ev, &it.y, &sigma, &sbox);
         let Some((chol, wmat, delta)) = factor(&w0, delta_last) else {
-            {
-                if std::env::var("IPM_DEBUG").is_ok() {
-                    eprintln!("factor fail");
-                }
-                return fail(iter);
-            }
+            return fail(iter);
         };
         if delta > 0.0 {
             delta_last = delta;
@@ -245,7 +256,7 @@ pub(crate) fn solve(
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
         let aff = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, &rw,
+            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, &rw, None,
         );
         let (ap, ad) = step_lengths(&it, &aff, &dl, &du, 1.0);
         let mut comp_aff = 0.0;
@@ -263,14 +274,64 @@ pub(crate) fn solve(
         let _ = mu_prev;
         mu_prev = mu;
 
-        let d = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw,
-        );
+        // Mehrotra corrector: targets mu - (affine products); its part of dx is one more solve
+        let mut corr = Corrector {
+            cs: [0.0; NC],
+            ce: [0.0; NC],
+            cl: [0.0; NU],
+            cu: [0.0; NU],
+            dx: Vec20::zeros(),
+            jdx: [0.0; NC],
+        };
+        let mut v2 = [0.0; NC];
+        for i in 0..NC {
+            corr.cs[i] = aff.ds[i] * aff.dy[i];
+            corr.ce[i] = aff.de[i] * aff.dw[i];
+            v2[i] = sigma[i] * (-corr.cs[i] / it.y[i] + corr.ce[i] / it.w[i]);
+        }
+        let mut rhs2 = p.jt_mul(&ev.traj, &v2);
+        for i in 0..NU {
+            corr.cl[i] = aff.dx[i] * aff.dzl[i];
+            corr.cu[i] = -aff.dx[i] * aff.dzu[i];
+            rhs2[i] += -corr.cl[i] / dl[i] + corr.cu[i] / du[i];
+        }
+        corr.dx = chol.solve(&rhs2);
+        corr.jdx = p.j_mul(&ev.traj, &corr.dx);
         // fraction to the boundary: tends to 1 only as the iterate converges (with the
         // barrier parameter alone, a tiny probed mu far from the solution drives box distances
         // below rounding)
         let tau = (1.0 - mu.max(err)).max(0.99);
-        let (ap_max, ad_max) = step_lengths(&it, &d, &dl, &du, tau);
+        let plain = direction(
+            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw, None,
+        );
+        let (ap_plain, ad_plain) = step_lengths(&it, &plain, &dl, &du, tau);
+        // keep the corrected direction only when it does not shorten the step (safeguard for
+        // the nonconvex case)
+        let (d, ap_max, ad_max) = if set.mehrotra_corrector {
+            let dc = direction(
+                p,
+                &it,
+                &ev,
+                &sigma,
+                &dl,
+                &du,
+                &dx0,
+                &jdx0,
+                &dx1,
+                &jdx1,
+                mu,
+                &rw,
+                Some(&corr),
+            );
+            let (apc, adc) = step_lengths(&it, &dc, &dl, &du, tau);
+            if apc.min(adc) >= 0.9 * ap_plain.min(ad_plain) {
+                (dc, apc, adc)
+            } else {
+                (plain, ap_plain, ad_plain)
+            }
+        } else {
+            (plain, ap_plain, ad_plain)
+        };
 
         // ---- merit line search on (x, s, e) ----
         let mut rp1 = 0.0;
@@ -321,9 +382,6 @@ pub(crate) fn solve(
             }
             alpha *= 0.5;
         }
-        if std::env::var("IPM_DEBUG").is_ok() {
-            eprintln!("it {iter} err {err:.2e} mu {mu:.2e} delta {delta:.1e} ap {ap_max:.2e} ad {ad_max:.2e} alpha {alpha:.2e} acc {} dphi {dphi:.2e} nu {nu:.1e} f {:.6e}", accepted.is_some(), ev.f);
-        }
         let (xt, st, et, evt) = match accepted {
             Some(a) => {
                 ls_fail = 0;
@@ -356,12 +414,7 @@ pub(crate) fn solve(
         ev = evt;
         ev.grad = p.gradient_at(&it.x, &ev.traj, &ev.q);
         if !eval_finite(&ev) {
-            {
-                if std::env::var("IPM_DEBUG").is_ok() {
-                    eprintln!("grad nonfinite");
-                }
-                return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
-            }
+            return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
         }
         for i in 0..NC {
             it.y[i] += ad_max * d.dy[i];
@@ -377,20 +430,20 @@ pub(crate) fn solve(
         for i in 0..NC {
             let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
             if !(y * s >= klo && y * s <= khi) {
-                it.y[i] = y.clamp(klo / s, khi / s);
+                it.y[i] = clip(y, klo / s, khi / s);
             }
             if !(w * e >= klo && w * e <= khi) {
-                it.w[i] = w.clamp(klo / e, khi / e);
+                it.w[i] = clip(w, klo / e, khi / e);
             }
         }
         for i in 0..NU {
             let (a, b) = (it.x[i] - lo, hi - it.x[i]);
             let (pl, pu) = (it.zl[i] * a, it.zu[i] * b);
             if !(pl >= klo && pl <= khi) {
-                it.zl[i] = it.zl[i].clamp(klo / a, khi / a);
+                it.zl[i] = clip(it.zl[i], klo / a, khi / a);
             }
             if !(pu >= klo && pu <= khi) {
-                it.zu[i] = it.zu[i].clamp(klo / b, khi / b);
+                it.zu[i] = clip(it.zu[i], klo / b, khi / b);
             }
         }
     }
@@ -400,7 +453,7 @@ pub(crate) fn solve(
 fn finish(p: &Problem, it: &Iterate, iterations: u32, outcome: IpmOutcome) -> IpmResult {
     let mut u = [0.0; NU];
     for (ui, xi) in u.iter_mut().zip(it.x.iter()) {
-        *ui = xi.clamp(p.a_min, p.a_max);
+        *ui = clip(*xi, p.a_min, p.a_max);
     }
     IpmResult {
         u,
@@ -436,7 +489,7 @@ impl Chol20 {
             for k in 0..j {
                 d -= l[j][k] * l[j][k];
             }
-            if !(d > 0.0) || !d.is_finite() {
+            if !d.is_finite() || d <= 0.0 {
                 return None;
             }
             let ljj = d.sqrt();
@@ -508,6 +561,18 @@ fn factor(w: &Mat20, delta_last: f64) -> Option<(Chol20, Mat20, f64)> {
     None
 }
 
+/// Mehrotra's second-order correction: the products of the affine-scaling step's components
+/// (`ds dy`, `de dw`, `dx dz_l`, `-dx dz_u`) and the part of the direction they induce.
+#[derive(Debug, Clone, Copy)]
+struct Corrector {
+    cs: [f64; NC],
+    ce: [f64; NC],
+    cl: [f64; NU],
+    cu: [f64; NU],
+    dx: Vec20,
+    jdx: [f64; NC],
+}
+
 /// Full primal-dual direction for barrier parameter `mu`.
 #[derive(Debug, Clone, Copy)]
 struct Direction {
@@ -534,8 +599,12 @@ fn direction(
     jdx1: &[f64; NC],
     mu: f64,
     rw: &[f64; NC],
+    corr: Option<&Corrector>,
 ) -> Direction {
-    let dx = dx0 + dx1 * mu;
+    let mut dx = dx0 + dx1 * mu;
+    if let Some(c) = corr {
+        dx += c.dx;
+    }
     let mut d = Direction {
         dx,
         ds: [0.0; NC],
@@ -547,18 +616,30 @@ fn direction(
     };
     for i in 0..NC {
         let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
-        let jdx = jdx0[i] + mu * jdx1[i];
+        // complementarity targets: mu, minus Mehrotra's second-order term when correcting
+        let (ts, te, jdx) = match corr {
+            Some(c) => (
+                mu - c.cs[i],
+                mu - c.ce[i],
+                jdx0[i] + mu * jdx1[i] + c.jdx[i],
+            ),
+            None => (mu, mu, jdx0[i] + mu * jdx1[i]),
+        };
         // with dw = r_w - dy from the dual equation rho - y - w = 0
-        let r = mu / y - mu / w - ev.c[i] + e * rw[i] / w;
+        let r = ts / y - te / w - ev.c[i] + e * rw[i] / w;
         let dy = sigma[i] * (r - jdx);
         d.dy[i] = dy;
         d.dw[i] = rw[i] - dy;
-        d.ds[i] = mu / y - s - (s / y) * dy;
-        d.de[i] = mu / w - e - e * rw[i] / w + (e / w) * dy;
+        d.ds[i] = ts / y - s - (s / y) * dy;
+        d.de[i] = te / w - e - e * rw[i] / w + (e / w) * dy;
     }
     for i in 0..NU {
-        d.dzl[i] = mu / dl[i] - it.zl[i] - it.zl[i] / dl[i] * dx[i];
-        d.dzu[i] = mu / du[i] - it.zu[i] + it.zu[i] / du[i] * dx[i];
+        let (tl, tu) = match corr {
+            Some(c) => (mu - c.cl[i], mu - c.cu[i]),
+            None => (mu, mu),
+        };
+        d.dzl[i] = tl / dl[i] - it.zl[i] - it.zl[i] / dl[i] * dx[i];
+        d.dzu[i] = tu / du[i] - it.zu[i] + it.zu[i] / du[i] * dx[i];
     }
     d
 }
@@ -634,7 +715,7 @@ mod tests {
             let a = m * m.transpose() + Mat20::identity() * 0.1;
             let b = Vec20::from_fn(|_, _| rng.random_range(-1.0..1.0));
             let x = Chol20::new(&a).unwrap().solve(&b);
-            let xr = a.clone().cholesky().unwrap().solve(&b);
+            let xr = a.cholesky().unwrap().solve(&b);
             assert!((x - xr).amax() < 1e-9 * (1.0 + xr.amax()));
             assert!((a * x - b).amax() < 1e-9);
             let mut ind = a;

@@ -1,6 +1,8 @@
 //! Checks of the solvers against independent computations: KKT residuals from the closed-form
 //! derivatives, the second solver, brute-force minimisation of the violation, sampling
 //! around returned points.
+#![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
+
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -97,14 +99,6 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
             kkt_ok += 1;
         }
         worst_kkt = worst_kkt.max(ka);
-        if ka > 1e-6 {
-            eprintln!(
-                "KKTFAIL {x:?} {w:?} {:?} {} kkt {ka:.2e} {:?}",
-                a.status,
-                a.iterations,
-                p.kkt_residual(&a.u, dense.last_multipliers(), rho)
-            );
-        }
         if a.status == MpcStatus::Elastic {
             n_elastic += 1;
         }
@@ -116,7 +110,6 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
             let kb = scaled_kkt(&p, &b.u, sqp.last_multipliers(), rho);
             let local_a = ka <= 1e-6 && is_sampled_local_min(&p, &a.u, rho, &mut check_rng);
             let local_b = kb <= 1e-6 && is_sampled_local_min(&p, &b.u, rho, &mut check_rng);
-            eprintln!("DIFFER {x:?} {w:?} dense {} {:?} {} ka {ka:.1e} local {local_a} | sqp {} {:?} {} kb {kb:.1e} local {local_b}", a.objective, a.status, a.iterations, b.objective, b.status, b.iterations);
             if local_a && local_b {
                 differ_both_local += 1;
             }
@@ -272,6 +265,38 @@ fn non_finite_inputs_give_numerical_error_and_full_braking() {
     let bad_w = MpcWeights { a_v: f64::NAN, ..w };
     let sol = mpc.solve_from(&x, &bad_w, &[0.0; NU]);
     assert_eq!(sol.status, MpcStatus::NumericalError);
+    // unusable scenario constants: an answer, no panic
+    for sc in [
+        Scenario {
+            a_min: f64::NAN,
+            ..Scenario::default()
+        },
+        Scenario {
+            a_min: 5.0,
+            ..Scenario::default()
+        },
+        Scenario {
+            dt: 0.0,
+            ..Scenario::default()
+        },
+        Scenario {
+            horizon: 12,
+            ..Scenario::default()
+        },
+    ] {
+        for solver in [SolverKind::Dense, SolverKind::ClarabelSqp] {
+            let mut m = Mpc::new(
+                sc,
+                MpcSettings {
+                    solver,
+                    ..Default::default()
+                },
+            );
+            let sol = m.step(&x, &w);
+            assert_eq!(sol.status, MpcStatus::NumericalError);
+            assert!(sol.u.iter().all(|v| v.is_finite()));
+        }
+    }
     // a NaN start is replaced, not propagated
     let sol = mpc.solve_from(&x, &w, &[f64::NAN; NU]);
     assert_eq!(sol.status, MpcStatus::Solved);
