@@ -255,6 +255,13 @@ fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
         .unwrap_or_else(|| "panic".into())
 }
 
+/// The thread pool, this process's claims and the running report of one `compute_units`.
+struct Workers {
+    pool: rayon::ThreadPool,
+    claims: Claims,
+    report: Mutex<UnitsReport>,
+}
+
 /// Computes the units in `units` of a planned stage into its entry directory, in parallel,
 /// skipping units already stored and units another live process has claimed (those are
 /// returned as busy). Corrupt units are removed and recomputed.
@@ -263,12 +270,15 @@ fn compute_pass(
     ps: &PlannedStage,
     ctx: &StageCtx,
     units: &[usize],
-    pool: &rayon::ThreadPool,
-    claims: &Claims,
+    w: &Workers,
     opts: &ExecOptions,
     obs: &Arc<dyn Observer>,
-    report: &Mutex<UnitsReport>,
 ) -> Vec<usize> {
+    let Workers {
+        pool,
+        claims,
+        report,
+    } = w;
     let busy = Mutex::new(Vec::new());
     let abort = AtomicBool::new(false);
     let specs = ps.stage.tables();
@@ -362,19 +372,73 @@ pub fn compute_units(
         .num_threads(opts.jobs.max(1))
         .build()
         .map_err(|e| stage_err(ps, format!("thread pool: {e}")))?;
-    let claims = Claims::new();
-    let report = Mutex::new(UnitsReport::default());
+    remove_stale_temporaries(&dir.join("units"));
+    let w = Workers {
+        pool,
+        claims: Claims::new(),
+        report: Mutex::new(UnitsReport::default()),
+    };
     let mut pending: Vec<usize> = units.collect();
     loop {
-        pending = compute_pass(&dir, ps, ctx, &pending, &pool, &claims, opts, obs, &report);
-        let failed = !report.lock().expect("report").failed.is_empty();
+        pending = compute_pass(&dir, ps, ctx, &pending, &w, opts, obs);
+        let failed = !w.report.lock().expect("report").failed.is_empty();
         if pending.is_empty() || (failed && !opts.keep_going) {
             break;
         }
         obs.waiting(&ps.name, pending.len());
         std::thread::sleep(Duration::from_millis(150));
     }
-    Ok(report.into_inner().expect("report"))
+    Ok(w.report.into_inner().expect("report"))
+}
+
+/// Temporary files and directories (hidden names) left by killed processes are removed once
+/// they are an hour old: no live writer keeps one that long.
+fn remove_stale_temporaries(units: &Path) {
+    let Ok(rd) = std::fs::read_dir(units) else {
+        return;
+    };
+    for e in rd.filter_map(Result::ok) {
+        let old = e
+            .metadata()
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|m| m.elapsed().ok())
+            .is_some_and(|age| age > Duration::from_secs(3600));
+        if old && e.file_name().to_string_lossy().starts_with('.') {
+            let p = e.path();
+            let _ = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+        }
+    }
+}
+
+/// Plans a stage into the store: builds its context (inputs must be complete), counts its
+/// units and records `stage.json`, after which [`work`] can compute any range of its units
+/// from another process (e.g. Slurm array tasks).
+pub fn prepare(
+    store: &Store,
+    ps: &PlannedStage,
+    obs: &Arc<dyn Observer>,
+) -> Result<(StageCtx, usize), ExecError> {
+    let ctx = build_ctx(store, ps, obs)?;
+    let n = ps.stage.num_units(&ctx).map_err(|e| stage_err(ps, e))?;
+    let rec_path = store.entry_dir(&ps.name, &ps.key).join("stage.json");
+    if store::read_json::<StageRecord>(&rec_path).map_or(true, |r| r.num_units != n) {
+        let rec = StageRecord {
+            schema: STORE_SCHEMA,
+            stage: ps.name.clone(),
+            key: ps.key.clone(),
+            material: ps.material.clone(),
+            run_seed: ps.run_seed,
+            num_units: n,
+            inputs: ps.inputs.clone(),
+        };
+        store::write_json(&rec_path, &rec)?;
+    }
+    Ok((ctx, n))
 }
 
 /// Runs one planned stage: cached if complete (corrupt entries are repaired), else computes
@@ -437,25 +501,8 @@ fn run_stage_inner(
         }
         _ => {}
     }
-    let ctx = build_ctx(store, ps, obs)?;
-    let n = ps.stage.num_units(&ctx).map_err(|e| stage_err(ps, e))?;
+    let (ctx, n) = prepare(store, ps, obs)?;
     out.units_total = n;
-    let rec_path = dir.join("stage.json");
-    if store::read_json::<StageRecord>(&rec_path)
-        .map(|r| r.num_units != n)
-        .unwrap_or(true)
-    {
-        let rec = StageRecord {
-            schema: STORE_SCHEMA,
-            stage: ps.name.clone(),
-            key: ps.key.clone(),
-            material: ps.material.clone(),
-            run_seed: ps.run_seed,
-            num_units: n,
-            inputs: ps.inputs.clone(),
-        };
-        store::write_json(&rec_path, &rec)?;
-    }
     let done = (0..n)
         .filter(|&u| unit_dir(&dir, u).join("unit.json").exists())
         .count();
@@ -677,5 +724,105 @@ pub struct CountingObserver {
 impl Observer for CountingObserver {
     fn unit_done(&self, _stage: &str, _unit: usize) {
         self.units.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::plan::plan_pipeline;
+    use crate::pipeline::spec::load_target;
+
+    fn setup(dir: &Path) -> (Store, crate::pipeline::plan::Plan, Registry) {
+        let f = dir.join("p.yaml");
+        std::fs::write(
+            &f,
+            "seed: 4\nstages:\n  s: {kind: toy_sample, params: {units: 3, rows: 7}}\n  m: {kind: toy_map, inputs: {source: s}, params: {units: 3}}\n",
+        )
+        .unwrap();
+        let t = load_target(&f, &[]).unwrap();
+        let mut r = Registry::new();
+        crate::pipeline::toy::register(&mut r);
+        let plan = plan_pipeline(&t.points[0].pipeline, &r).unwrap();
+        (Store::new(dir.join("store")), plan, r)
+    }
+
+    #[test]
+    fn work_computes_unit_ranges_of_a_prepared_stage_like_a_full_run() {
+        let obs: Arc<dyn Observer> = Arc::new(Silent);
+        let opts = ExecOptions {
+            jobs: 2,
+            keep_going: false,
+        };
+        // Reference: both stages run directly.
+        let d1 = tempfile::tempdir().unwrap();
+        let (st1, plan1, _) = setup(d1.path());
+        for ps in &plan1.stages {
+            assert_eq!(
+                run_stage(&st1, ps, false, &opts, &obs).status,
+                StageStatus::Computed
+            );
+        }
+        // Same, but the units of `m` are computed by `work` in two ranges first.
+        let d2 = tempfile::tempdir().unwrap();
+        let (st2, plan2, reg) = setup(d2.path());
+        run_stage(&st2, &plan2.stages[0], false, &opts, &obs);
+        let m = &plan2.stages[1];
+        assert!(matches!(
+            work(&st2, &reg, &m.key, 0..2, &opts, &obs),
+            Err(ExecError::NotPlanned(_))
+        ));
+        let (_, n) = prepare(&st2, m, &obs).unwrap();
+        assert_eq!(n, 3);
+        let r = work(&st2, &reg, &m.key, 0..2, &opts, &obs).unwrap();
+        assert_eq!((r.computed, r.reused), (2, 0));
+        let r = work(&st2, &reg, &m.key, 1..10, &opts, &obs).unwrap();
+        assert_eq!((r.computed, r.reused), (1, 1));
+        let out = run_stage(&st2, m, false, &opts, &obs);
+        assert_eq!(
+            (out.status, out.units_computed, out.units_reused),
+            (StageStatus::Computed, 0, 3)
+        );
+        let a = std::fs::read(st1.entry_dir("m", &m.key).join("points.parquet")).unwrap();
+        let b = std::fs::read(st2.entry_dir("m", &m.key).join("points.parquet")).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(
+            run_stage(&st2, m, false, &opts, &obs).status,
+            StageStatus::Cached
+        );
+    }
+
+    #[test]
+    fn a_stage_whose_input_is_missing_fails_without_computing() {
+        let obs: Arc<dyn Observer> = Arc::new(Silent);
+        let d = tempfile::tempdir().unwrap();
+        let (st, plan, _) = setup(d.path());
+        let out = run_stage(&st, &plan.stages[1], false, &ExecOptions::default(), &obs);
+        assert_eq!(out.status, StageStatus::Failed);
+        assert!(out.error.unwrap().contains("input `source` (stage `s`"));
+    }
+
+    #[test]
+    fn provenance_is_in_every_parquet_file() {
+        let obs: Arc<dyn Observer> = Arc::new(Silent);
+        let d = tempfile::tempdir().unwrap();
+        let (st, plan, _) = setup(d.path());
+        let ps = &plan.stages[0];
+        run_stage(&st, ps, false, &ExecOptions::default(), &obs);
+        let dir = st.entry_dir("s", &ps.key);
+        for f in [
+            dir.join("points.parquet"),
+            dir.join("units/000002/points.parquet"),
+        ] {
+            let (_, kv) = store::read_parquet(&f).unwrap();
+            assert_eq!(kv["mpcbo.key"], ps.key.as_str());
+            assert_eq!(kv["mpcbo.kind"], "toy_sample");
+            assert_eq!(kv["mpcbo.seed"], "4");
+            assert_eq!(kv["mpcbo.key_columns"], "[\"unit\",\"row\"]");
+            assert_eq!(
+                kv["mpcbo.params"],
+                r#"{"fail_unit":null,"rows":7,"units":3}"#
+            );
+        }
     }
 }
