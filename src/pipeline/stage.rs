@@ -6,6 +6,58 @@
 //! Work is split into units ([`Stage::num_units`], [`Stage::run_unit`], called in parallel,
 //! each with its own seeded RNG) that are persisted as soon as they finish, then merged by
 //! [`Stage::finalize`] in unit order.
+//!
+//! A minimal kind, with one random table split into `cells` units:
+//! ```
+//! use mpcbo::pipeline::table::{col_f64, TableBuilder, TableSpec, Tables};
+//! use mpcbo::pipeline::{check_range, unit_rng, Key, ParamError, Registry, Stage, StageCtx, StageError};
+//! use rand::Rng;
+//! use rand_chacha::ChaCha8Rng;
+//! use serde::{Deserialize, Serialize};
+//!
+//! /// `draws` params (documented defaults).
+//! #[derive(Debug, Serialize, Deserialize)]
+//! #[serde(default, deny_unknown_fields)]
+//! pub struct Draws {
+//!     /// Number of cells, one unit each (default 3; 1..=100).
+//!     pub cells: usize,
+//! }
+//! impl Default for Draws {
+//!     fn default() -> Self { Draws { cells: 3 } }
+//! }
+//! impl Stage for Draws {
+//!     const KIND: &'static str = "draws";
+//!     const VERSION: u32 = 1;
+//!     const USES_SEED: bool = true;
+//!     fn validate(&self) -> Result<(), ParamError> { check_range("cells", self.cells, 1, 100) }
+//!     fn tables(&self) -> Vec<TableSpec> { vec![TableSpec::new("draws", &["cell"])] }
+//!     fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> { Ok(self.cells) }
+//!     fn run_unit(&self, ctx: &StageCtx, unit: usize, rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+//!         ctx.tick(1); // sub-unit progress, shown by the progress bar
+//!         let t = TableBuilder::new()
+//!             .column("cell", vec![unit as u32])
+//!             .column("value", vec![rng.random::<f64>()])
+//!             .build()?;
+//!         Ok(Tables::new().with("draws", t))
+//!     }
+//!     // `finalize` defaults to concatenating each table in unit order, with no metrics.
+//! }
+//!
+//! let mut registry = Registry::new();
+//! registry.register::<Draws>();
+//! // The engine parses and validates params through the kind, and fills in defaults:
+//! let kind = registry.get("draws").unwrap();
+//! assert_eq!(kind.build(&serde_json::json!({})).unwrap().params(), serde_json::json!({"cells": 3}));
+//! let err = kind.build(&serde_json::json!({"cells": 0})).err().unwrap();
+//! assert_eq!(err.to_string(), "cells: 0 is out of range; allowed: 1 ..= 100");
+//! // A unit's randomness derives from (run seed, stage key, unit) only:
+//! let key = Key::parse(&"ab".repeat(32)).unwrap();
+//! let ctx = StageCtx::for_test("d", key.clone(), 7);
+//! let a = Draws::default().run_unit(&ctx, 1, &mut unit_rng(7, &key, 1)).unwrap();
+//! let b = Draws::default().run_unit(&ctx, 1, &mut unit_rng(7, &key, 1)).unwrap();
+//! assert_eq!(col_f64(a.get("draws").unwrap(), "value").unwrap().value(0),
+//!            col_f64(b.get("draws").unwrap(), "value").unwrap().value(0));
+//! ```
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
