@@ -115,29 +115,53 @@ impl Tables {
     }
 }
 
-/// Concatenates batches of one table (they must share a schema); zero batches give an error.
+/// Concatenates batches of one table; zero batches give an error. Their fields must agree in
+/// name and type; a field nullable in any batch is nullable in the result.
 pub fn concat(table: &str, batches: &[RecordBatch]) -> Result<RecordBatch, TableError> {
     let first = batches.first().ok_or_else(|| TableError::Mismatch {
         table: table.into(),
         message: "no batches to concatenate".into(),
     })?;
     let schema = first.schema();
+    let mut nullable: Vec<bool> = schema.fields().iter().map(|f| f.is_nullable()).collect();
     for (i, b) in batches.iter().enumerate() {
-        if b.schema().fields() != schema.fields() {
+        let bs = b.schema();
+        let same = bs.fields().len() == schema.fields().len()
+            && bs
+                .fields()
+                .iter()
+                .zip(schema.fields())
+                .all(|(x, y)| x.name() == y.name() && x.data_type() == y.data_type());
+        if !same {
             return Err(TableError::Mismatch {
                 table: table.into(),
                 message: format!(
                     "part {i} has schema {:?}, part 0 has {:?}",
-                    field_list(&b.schema()),
+                    field_list(&bs),
                     field_list(&schema)
                 ),
             });
         }
+        for (n, f) in nullable.iter_mut().zip(bs.fields()) {
+            *n |= f.is_nullable();
+        }
     }
+    let merged = Arc::new(Schema::new(
+        schema
+            .fields()
+            .iter()
+            .zip(&nullable)
+            .map(|(f, &n)| f.as_ref().clone().with_nullable(n))
+            .collect::<Vec<_>>(),
+    ));
+    let batches: Vec<RecordBatch> = batches
+        .iter()
+        .map(|b| RecordBatch::try_new(merged.clone(), b.columns().to_vec()))
+        .collect::<Result<_, _>>()?;
     if batches.len() == 1 {
-        return Ok(first.clone());
+        return Ok(batches.into_iter().next().expect("one"));
     }
-    Ok(arrow_select::concat::concat_batches(&schema, batches)?)
+    Ok(arrow_select::concat::concat_batches(&merged, &batches)?)
 }
 
 fn field_list(s: &Schema) -> Vec<String> {
@@ -149,20 +173,21 @@ fn field_list(s: &Schema) -> Vec<String> {
 
 /// Values that become one Arrow column.
 pub trait IntoColumn {
-    /// The column as an Arrow array.
-    fn into_column(self) -> ArrayRef;
+    /// The column as an Arrow array, and whether its field is nullable (by type, not by data,
+    /// so that every unit of a stage gives the same schema).
+    fn into_column(self) -> (ArrayRef, bool);
 }
 
 macro_rules! into_column {
     ($t:ty, $arr:ty) => {
         impl IntoColumn for Vec<$t> {
-            fn into_column(self) -> ArrayRef {
-                Arc::new(<$arr>::from(self))
+            fn into_column(self) -> (ArrayRef, bool) {
+                (Arc::new(<$arr>::from(self)), false)
             }
         }
         impl IntoColumn for Vec<Option<$t>> {
-            fn into_column(self) -> ArrayRef {
-                Arc::new(<$arr>::from(self))
+            fn into_column(self) -> (ArrayRef, bool) {
+                (Arc::new(<$arr>::from(self)), true)
             }
         }
     };
@@ -177,17 +202,19 @@ into_column!(bool, BooleanArray);
 into_column!(String, StringArray);
 into_column!(&str, StringArray);
 
+/// An array as is: nullable.
 impl IntoColumn for ArrayRef {
-    fn into_column(self) -> ArrayRef {
-        self
+    fn into_column(self) -> (ArrayRef, bool) {
+        (self, true)
     }
 }
 
-/// Builds a [`RecordBatch`] column by column; nullability follows the data (a column with a
-/// null is nullable). Columns must all have the same length (checked by [`TableBuilder::build`]).
+/// Builds a [`RecordBatch`] column by column: `Vec<T>` columns are non-nullable, `Vec<Option<T>>`
+/// and `ArrayRef` columns nullable. Columns must all have the same length (checked by
+/// [`TableBuilder::build`]).
 #[derive(Debug, Default)]
 pub struct TableBuilder {
-    columns: Vec<(String, ArrayRef)>,
+    columns: Vec<(String, ArrayRef, bool)>,
 }
 
 impl TableBuilder {
@@ -197,13 +224,14 @@ impl TableBuilder {
     }
     /// Appends the column `name`.
     pub fn column(mut self, name: &str, values: impl IntoColumn) -> Self {
-        self.columns.push((name.to_string(), values.into_column()));
+        let (array, nullable) = values.into_column();
+        self.columns.push((name.to_string(), array, nullable));
         self
     }
     /// The batch; errors on unequal lengths or duplicate names.
     pub fn build(self) -> Result<RecordBatch, TableError> {
         let mut seen = std::collections::BTreeSet::new();
-        for (n, _) in &self.columns {
+        for (n, _, _) in &self.columns {
             if !seen.insert(n.as_str()) {
                 return Err(TableError::Mismatch {
                     table: "<builder>".into(),
@@ -214,10 +242,10 @@ impl TableBuilder {
         let fields: Vec<Field> = self
             .columns
             .iter()
-            .map(|(n, a)| Field::new(n, a.data_type().clone(), a.null_count() > 0))
+            .map(|(n, a, nullable)| Field::new(n, a.data_type().clone(), *nullable))
             .collect();
-        let rows = self.columns.first().map_or(0, |(_, a)| a.len());
-        let arrays = self.columns.into_iter().map(|(_, a)| a).collect();
+        let rows = self.columns.first().map_or(0, |(_, a, _)| a.len());
+        let arrays = self.columns.into_iter().map(|(_, a, _)| a).collect();
         let opts = RecordBatchOptions::new().with_row_count(Some(rows));
         Ok(RecordBatch::try_new_with_options(
             Arc::new(Schema::new(fields)),
@@ -313,7 +341,7 @@ mod tests {
     }
 
     #[test]
-    fn builder_makes_typed_columns_and_nullability_follows_data() {
+    fn builder_makes_typed_columns_and_nullability_follows_the_type() {
         let b = TableBuilder::new()
             .column("a", vec![1u64, 2])
             .column("b", vec![Some(1.0), None])
@@ -365,6 +393,25 @@ mod tests {
         let t = out.get("t").unwrap();
         let ids: Vec<u32> = col_u32(t, "id").unwrap().values().to_vec();
         assert_eq!(ids, vec![10, 11, 0, 1, 2]);
+    }
+
+    #[test]
+    fn concat_makes_a_field_nullable_if_any_part_is() {
+        let a = TableBuilder::new().column("x", vec![1.0]).build().unwrap();
+        let b = TableBuilder::new()
+            .column("x", vec![None, Some(2.0)])
+            .build()
+            .unwrap();
+        let c = concat("t", &[a, b]).unwrap();
+        assert!(c.schema().field(0).is_nullable());
+        assert_eq!(c.num_rows(), 3);
+        assert!(col_f64(&c, "x").unwrap().is_null(1));
+        // Even when no part has a null: `Vec<Option<_>>` is nullable by type.
+        let d = TableBuilder::new()
+            .column("x", vec![Some(1.0)])
+            .build()
+            .unwrap();
+        assert!(d.schema().field(0).is_nullable());
     }
 
     #[test]
