@@ -159,6 +159,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut failed = false;
     let mut all = parts;
     all.extend(agg_part);
+    // Every run of this invocation is recorded before anything runs, so that a concurrent
+    // `gc` keeps all the artifacts it will use.
+    let mut recs = Vec::new();
     for (i, part) in all.iter().enumerate() {
         let run_id = if n_parts == 1 {
             group.clone()
@@ -167,7 +170,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         } else {
             format!("{group}-p{i}")
         };
-        let mut rec = RunRecord {
+        let rec = RunRecord {
             schema: RUN_SCHEMA,
             run_id: run_id.clone(),
             group: group.clone(),
@@ -204,11 +207,23 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             tool_version: TOOL_VERSION.into(),
             pid: std::process::id(),
         };
-        if failed {
-            // An earlier point failed: aggregates cannot run.
-            break;
-        }
         runs::write_run(&store, &rec).context("recording the run")?;
+        recs.push(rec);
+    }
+    for (part, mut rec) in all.iter().zip(recs) {
+        let run_id = rec.run_id.clone();
+        if failed {
+            // An earlier sweep point failed: later points and aggregates do not run.
+            rec.status = RunStatus::Failed;
+            rec.finished = Some(now_rfc3339());
+            rec.error = Some("not run: an earlier sweep point failed".into());
+            for s in &mut rec.stages {
+                s.status = "skipped".into();
+            }
+            runs::write_run(&store, &rec).context("recording the run")?;
+            continue;
+        }
+        rec.started = now_rfc3339();
         let t0 = Instant::now();
         for (j, ps) in part.plan.stages.iter().enumerate() {
             if failed {
