@@ -320,12 +320,14 @@ fn print_plan(
     for part in parts.iter().chain(agg) {
         for ps in &part.plan.stages {
             let st = executor::plan_status(store, ps);
-            let why = || {
+            let why = |partial: bool| {
                 let r = explain(last_material(prev, &ps.name), &ps.material);
-                if r.is_empty() {
-                    "not in the store (same config as the last run of this stage)".to_string()
-                } else {
+                if !r.is_empty() {
                     r.join("; ")
+                } else if partial {
+                    "resumes an interrupted run (same config as the last recorded run)".to_string()
+                } else {
+                    "not in the store (same config as the last recorded run; removed?)".to_string()
                 }
             };
             let status = if force.contains(&ps.name) {
@@ -336,9 +338,9 @@ fn print_plan(
                     PlanStatus::Partial { done, total } => format!(
                         "partial ({done} of {} units): {}",
                         total.map_or("?".into(), |t| t.to_string()),
-                        why()
+                        why(true)
                     ),
-                    PlanStatus::ToRun => format!("to run: {}", why()),
+                    PlanStatus::ToRun => format!("to run: {}", why(false)),
                     PlanStatus::Corrupt(r) => format!("corrupt, will recompute: {r}"),
                 }
             };

@@ -113,6 +113,7 @@ fn done_units(store: &Path, stage: &str) -> usize {
             fs::read_dir(k.path().join("units"))
                 .map(|rd| {
                     rd.filter_map(Result::ok)
+                        .filter(|u| !u.file_name().to_string_lossy().starts_with('.'))
                         .filter(|u| u.path().join("unit.json").exists())
                         .count()
                 })
