@@ -450,6 +450,45 @@ mod tests {
     }
 
     #[test]
+    fn aggregates_bind_a_stage_of_every_point_in_order_and_hash_all_their_keys() {
+        let r = reg();
+        let point = |seed| {
+            let mut p = pipe(vec![
+                stage("s", "toy_sample", json!({}), &[]),
+                stage("m", "toy_map", json!({}), &[("source", "s")]),
+            ]);
+            p.seed = seed;
+            (
+                BTreeMap::from([("seed".to_string(), json!(seed))]),
+                plan_pipeline(&p, &r).unwrap(),
+            )
+        };
+        let points = vec![point(1), point(2), point(3)];
+        let agg = vec![stage("all", "toy_aggregate", json!({}), &[("each", "m")])];
+        let plan = plan_aggregates(&agg, &points, 9, &r).unwrap();
+        let a = &plan.stages[0];
+        let keys: Vec<Key> = points
+            .iter()
+            .map(|(_, p)| p.get("m").unwrap().key.clone())
+            .collect();
+        assert_eq!(a.material.inputs["each"], keys);
+        assert_eq!(a.inputs["each"][2].sweep_point["seed"], json!(3));
+        // One point fewer, or in another order: another key.
+        let fewer = plan_aggregates(&agg, &points[..2], 9, &r).unwrap();
+        assert_ne!(fewer.stages[0].key, a.key);
+        let rev: Vec<_> = points.iter().rev().cloned().collect();
+        assert_ne!(
+            plan_aggregates(&agg, &rev, 9, &r).unwrap().stages[0].key,
+            a.key
+        );
+        // toy_aggregate does not use randomness: the base seed does not matter.
+        assert_eq!(
+            plan_aggregates(&agg, &points, 10, &r).unwrap().stages[0].key,
+            a.key
+        );
+    }
+
+    #[test]
     fn until_keeps_only_ancestors() {
         let p = pipe(vec![
             stage("s", "toy_sample", json!({}), &[]),

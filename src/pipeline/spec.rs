@@ -676,6 +676,9 @@ mod tests {
             t.aggregates[0].inputs,
             vec![("each".to_string(), "b".to_string())]
         );
+        let t2 = load_target(&f, &["aggregate.all.params.column=y".into()]).unwrap();
+        assert_eq!(t2.aggregates[0].params, serde_json::json!({"column": "y"}));
+        assert_eq!(t2.points, t.points);
         let f2 = write(d.path(), "experiments/bad.yaml", "pipeline: ../pipelines/p.yaml\naggregate:\n  all: {kind: toy_aggregate, inputs: {each: nope}}\n");
         assert!(load_target(&f2, &[])
             .unwrap_err()
