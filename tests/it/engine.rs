@@ -113,6 +113,7 @@ fn done_units(store: &Path, stage: &str) -> usize {
             fs::read_dir(k.path().join("units"))
                 .map(|rd| {
                     rd.filter_map(Result::ok)
+                        .filter(|u| !u.file_name().to_string_lossy().starts_with('.'))
                         .filter(|u| u.path().join("unit.json").exists())
                         .count()
                 })
@@ -300,7 +301,7 @@ fn sigkill_mid_stage_then_rerun_computes_only_missing_units_byte_identically_wha
     assert!(!entry(&store, "sample").join("manifest.json").exists());
     let plan = p.ok(&["run", "p.yaml", "--dry-run"]);
     assert!(
-        plan.contains(&format!("partial ({done} of 12 units)")),
+        plan.contains(&format!("partial ({done} of 12 units): resumes an interrupted run")),
         "{plan}"
     );
     let runs = p.ok(&["runs"]);
