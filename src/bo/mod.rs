@@ -13,7 +13,9 @@ mod state;
 pub mod warp;
 
 pub use halton::ScrambledHalton;
-pub use settings::{BoSettings, Incumbent, InitialDesign, OutputWarping, ReturnRule};
+pub use settings::{
+    BoSettings, Incumbent, InitialDesign, OutputWarping, ReturnRule, WarpSelection,
+};
 pub use state::{BestPoint, Bo, IterationRecord, Observation, Phase};
 
 use crate::gp::GpError;

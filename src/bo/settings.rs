@@ -45,6 +45,17 @@ pub enum OutputWarping {
     NormalScores,
 }
 
+/// How `auto` warping compares the candidate warps (both in the observations' units, warp
+/// Jacobian included).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WarpSelection {
+    /// GP marginal likelihood.
+    Evidence,
+    /// Closed-form leave-one-out log predictive density.
+    LeaveOneOut,
+}
+
 /// Which evaluated point a run reports as its result.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -76,6 +87,9 @@ pub struct BoSettings {
     pub gp: GpSettings,
     /// Transform of the observations the GP is fitted to.
     pub output_warping: OutputWarping,
+    /// Criterion of the `auto` warping (on `mpcbo bench bo`, leave-one-out did better on
+    /// Rosenbrock, 0.066 vs 0.24, and worse on noisy Branin, 0.061 vs 0.030).
+    pub warp_selection: WarpSelection,
     /// Quasi-random candidates at which log-EI is evaluated.
     pub candidates: usize,
     /// Best candidates (plus the incumbent point) refined by local optimisation of log-EI.
@@ -94,6 +108,7 @@ impl Default for BoSettings {
             initial_design: InitialDesign::Uniform,
             gp: GpSettings::default(),
             output_warping: OutputWarping::Auto,
+            warp_selection: WarpSelection::Evidence,
             candidates: 1024,
             refine: 5,
             incumbent: Incumbent::BestObserved,

@@ -10,6 +10,7 @@ use super::acquisition::{log_expected_improvement, log_expected_improvement_grad
 use super::warp::Warp;
 use super::{
     BoError, BoSettings, Incumbent, InitialDesign, OutputWarping, ReturnRule, ScrambledHalton,
+    WarpSelection,
 };
 use crate::gp::optimize::{minimize_box, BoxOptions};
 use crate::gp::{Gp, GpHyperparameters};
@@ -338,8 +339,18 @@ impl Bo {
                 None => y.clone(),
             };
             let gp = Gp::fit(&self.settings.gp, &self.bounds, &x, &yw, &mut r)?;
-            let evidence =
-                gp.log_marginal_likelihood() + warp.as_ref().map_or(0.0, |w| w.log_jacobian(&y));
+            let fit_score = match self.settings.warp_selection {
+                WarpSelection::Evidence => gp.log_marginal_likelihood(),
+                WarpSelection::LeaveOneOut => gp
+                    .loo_residuals()
+                    .iter()
+                    .map(|l| {
+                        -0.5 * (2.0 * std::f64::consts::PI * l.variance).ln()
+                            - 0.5 * l.residual * l.residual / l.variance
+                    })
+                    .sum(),
+            };
+            let evidence = fit_score + warp.as_ref().map_or(0.0, |w| w.log_jacobian(&y));
             if best.as_ref().is_none_or(|b| evidence > b.0) {
                 best = Some((evidence, gp, warp, yw));
             }
@@ -520,6 +531,32 @@ mod tests {
         assert_eq!(back, bo);
         assert_eq!(back.ask().unwrap(), pending);
         assert_eq!(run(&mut back), full);
+    }
+
+    #[test]
+    fn auto_warping_picks_the_log_for_an_exponential_objective() {
+        // ln f is linear, so the Box-Cox (lambda ~ 0) GP explains the data far better than
+        // a GP on f itself; both selection criteria must see it.
+        for sel in [WarpSelection::Evidence, WarpSelection::LeaveOneOut] {
+            let settings = BoSettings {
+                j_init: 12,
+                j_max: 1,
+                warp_selection: sel,
+                ..BoSettings::default()
+            };
+            let mut bo = Bo::new(settings, vec![(0.0, 1.0), (0.0, 1.0)], 4).unwrap();
+            while !bo.is_done() {
+                let x = bo.ask().unwrap();
+                let y = (4.0 * x[0] + 3.0 * x[1]).exp();
+                bo.tell(x, y).unwrap();
+            }
+            match bo.records()[12].warp {
+                Some(Warp::BoxCox { lambda, .. }) => {
+                    assert!(lambda.abs() < 0.2, "{sel:?}: lambda {lambda}")
+                }
+                ref other => panic!("{sel:?}: expected Box-Cox, got {other:?}"),
+            }
+        }
     }
 
     #[test]

@@ -149,9 +149,8 @@ impl Warp {
                 }
             }
             OutputWarping::NormalScores => Some(Warp::NormalScores),
-            OutputWarping::Auto => {
-                panic!("Warp::fit(Auto): the caller chooses among the candidates")
-            }
+            // The choice among fitted warps is the BO state machine's; alone, it is no warp.
+            OutputWarping::Auto => None,
         }
     }
 

@@ -37,6 +37,9 @@ struct BoArgs {
     /// BO settings file (YAML or JSON, keys of `BoSettings`); defaults otherwise.
     #[arg(long)]
     settings: Option<PathBuf>,
+    /// Run only these functions (repeatable; e.g. `--function rosenbrock`); all by default.
+    #[arg(long = "function", value_name = "NAME")]
+    functions: Vec<String>,
 }
 
 /// Median regrets of the best of BoTorch and scikit-optimize at 30 evaluations (same protocol).
@@ -84,7 +87,24 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
             s
         }
     };
-    let jobs: Vec<(TestFunction, u64)> = TestFunction::ALL
+    let mut chosen: Vec<TestFunction> = Vec::new();
+    for name in &a.functions {
+        match TestFunction::ALL.iter().find(|f| f.name() == name) {
+            Some(f) => chosen.push(*f),
+            None => {
+                let names: Vec<&str> = TestFunction::ALL.iter().map(|f| f.name()).collect();
+                return Err(UserError(format!(
+                    "--function {name}: unknown; one of {}",
+                    names.join(", ")
+                ))
+                .into());
+            }
+        }
+    }
+    if chosen.is_empty() {
+        chosen = TestFunction::ALL.to_vec();
+    }
+    let jobs: Vec<(TestFunction, u64)> = chosen
         .iter()
         .flat_map(|&f| (0..a.seeds).map(move |s| (f, s)))
         .collect();
@@ -108,7 +128,7 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
             "function", "median", "q25", "q75", "target", "status", "returned_med", "wall_ms"
         );
     }
-    for (k, f) in TestFunction::ALL.iter().enumerate() {
+    for (k, f) in chosen.iter().enumerate() {
         let chunk = &results[k * a.seeds as usize..(k + 1) * a.seeds as usize];
         let sorted = |v: Vec<f64>| {
             let mut v = v;
