@@ -560,6 +560,53 @@ mod tests {
     }
 
     #[test]
+    fn degenerate_objectives_and_other_dimensions_run_to_the_end() {
+        // Constant values, a huge outlier, negative values, 1-D and 3-D boxes.
+        let cases: Vec<(Vec<(f64, f64)>, Box<dyn Fn(&[f64]) -> f64>)> = vec![
+            (vec![(0.0, 1.0), (0.0, 1.0)], Box::new(|_| 7.0)),
+            (
+                vec![(0.0, 1.0), (0.0, 1.0)],
+                Box::new(|x| if x[0] > 0.9 { 1e12 } else { x[1] }),
+            ),
+            (vec![(-1.0, 1.0)], Box::new(|x| (x[0] - 0.3).powi(2) - 5.0)),
+            (
+                vec![(-1.0, 1.0); 3],
+                Box::new(|x| x.iter().map(|v| v * v).sum()),
+            ),
+        ];
+        for (k, (dom, f)) in cases.into_iter().enumerate() {
+            let mut bo = Bo::new(small(), dom, 1).unwrap();
+            while !bo.is_done() {
+                let x = bo.ask().unwrap();
+                let y = f(&x);
+                bo.tell(x, y).unwrap();
+            }
+            let best = bo.best().unwrap();
+            let min_y = bo
+                .records()
+                .iter()
+                .map(|r| r.y)
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                best.y.is_finite() && (k == 0 || best.y < min_y + 1.0),
+                "case {k}: {best:?}"
+            );
+        }
+        // The 1-D quadratic is found to within 0.05 in 12 evaluations.
+        let mut bo = Bo::new(small(), vec![(-1.0, 1.0)], 2).unwrap();
+        while !bo.is_done() {
+            let x = bo.ask().unwrap();
+            let y = (x[0] - 0.3).powi(2);
+            bo.tell(x, y).unwrap();
+        }
+        assert!(
+            bo.records().iter().any(|r| (r.x[0] - 0.3).abs() < 0.05),
+            "{:?}",
+            bo.records()
+        );
+    }
+
+    #[test]
     fn bad_calls_are_errors() {
         let dom = TestFunction::Branin.domain();
         let mut bo = Bo::new(
