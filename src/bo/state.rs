@@ -559,10 +559,12 @@ mod tests {
         }
     }
 
+    type Objective = Box<dyn Fn(&[f64]) -> f64>;
+
     #[test]
     fn degenerate_objectives_and_other_dimensions_run_to_the_end() {
         // Constant values, a huge outlier, negative values, 1-D and 3-D boxes.
-        let cases: Vec<(Vec<(f64, f64)>, Box<dyn Fn(&[f64]) -> f64>)> = vec![
+        let cases: Vec<(Vec<(f64, f64)>, Objective)> = vec![
             (vec![(0.0, 1.0), (0.0, 1.0)], Box::new(|_| 7.0)),
             (
                 vec![(0.0, 1.0), (0.0, 1.0)],
