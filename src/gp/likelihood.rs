@@ -10,7 +10,7 @@
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
 use super::kernel::scaled_r2;
-use super::linalg::{inverse_from_lower_inverse, lower_inverse};
+use super::linalg::{inverse_from_columns, lower_inverse_columns};
 use super::{GpError, Kernel, MeanKind};
 
 /// Value, gradient in `theta` and fitted mean constant at one hyperparameter vector.
@@ -135,7 +135,7 @@ pub fn log_marginal_likelihood(
     let value =
         -0.5 * r.dot(&alpha) - 0.5 * log_det - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
     // W = a a' - K^-1; d log p = 1/2 sum_ab W_ab dK_ab.
-    let kinv = inverse_from_lower_inverse(&lower_inverse(f.chol.l_dirty()), n);
+    let kinv = inverse_from_columns(&lower_inverse_columns(f.chol.l_dirty()), n);
     let w = |a: usize, b: usize| alpha[a] * alpha[b] - kinv[a * n + b];
     let mut gradient = vec![0.0; d + 2];
     for a in 0..n {

@@ -4,33 +4,53 @@
 //! forward substitution for the many candidate predictions of an acquisition search.
 use nalgebra::DMatrix;
 
-/// `L^-1` (row-major, zero above the diagonal) of a lower-triangular `l` with a positive
-/// diagonal, by forward substitution on the unit vectors.
-pub(crate) fn lower_inverse(l: &DMatrix<f64>) -> Vec<f64> {
+/// Columns of `L^-1` (column `j` at `[j * n..]`, zero above the diagonal) of a
+/// lower-triangular `l` with a positive diagonal: forward substitution on the unit vectors,
+/// with contiguous column updates (nalgebra stores `l` column-major).
+pub(crate) fn lower_inverse_columns(l: &DMatrix<f64>) -> Vec<f64> {
     let n = l.nrows();
-    let mut inv = vec![0.0; n * n];
+    let ls = l.as_slice();
+    let mut cols = vec![0.0; n * n];
     for j in 0..n {
-        inv[j * n + j] = 1.0 / l[(j, j)];
-        for i in j + 1..n {
-            let mut s = 0.0;
-            for k in j..i {
-                s += l[(i, k)] * inv[k * n + j];
+        let x = &mut cols[j * n..(j + 1) * n];
+        x[j] = 1.0;
+        for k in j..n {
+            let xk = x[k] / ls[k * n + k];
+            x[k] = xk;
+            if xk != 0.0 {
+                for (xi, lik) in x[k + 1..].iter_mut().zip(&ls[k * n + k + 1..(k + 1) * n]) {
+                    *xi -= lik * xk;
+                }
             }
-            inv[i * n + j] = -s / l[(i, i)];
         }
     }
-    inv
+    cols
 }
 
-/// `K^-1 = L^-T L^-1` (full, row-major) from `L^-1`.
-pub(crate) fn inverse_from_lower_inverse(linv: &[f64], n: usize) -> Vec<f64> {
+/// `L^-1` row-major (zero above the diagonal), for the matrix-vector products below.
+pub(crate) fn lower_inverse(l: &DMatrix<f64>) -> Vec<f64> {
+    let n = l.nrows();
+    let cols = lower_inverse_columns(l);
+    let mut rows = vec![0.0; n * n];
+    for j in 0..n {
+        for i in j..n {
+            rows[i * n + j] = cols[j * n + i];
+        }
+    }
+    rows
+}
+
+/// `K^-1 = L^-T L^-1` (full, row-major) from the columns of `L^-1`:
+/// `(K^-1)_ab = col_a . col_b`.
+pub(crate) fn inverse_from_columns(cols: &[f64], n: usize) -> Vec<f64> {
     let mut out = vec![0.0; n * n];
     for a in 0..n {
         for b in 0..=a {
-            let mut s = 0.0;
-            for i in a..n {
-                s += linv[i * n + a] * linv[i * n + b];
-            }
+            let s: f64 = cols[a * n + a..(a + 1) * n]
+                .iter()
+                .zip(&cols[b * n + a..(b + 1) * n])
+                .map(|(p, q)| p * q)
+                .sum();
             out[a * n + b] = s;
             out[b * n + a] = s;
         }
@@ -76,7 +96,7 @@ mod tests {
         let chol = nalgebra::Cholesky::new(a.clone()).unwrap();
         let l = chol.l();
         let linv = lower_inverse(&l);
-        let kinv = inverse_from_lower_inverse(&linv, n);
+        let kinv = inverse_from_columns(&lower_inverse_columns(&l), n);
         let want = a.try_inverse().unwrap();
         for i in 0..n {
             for j in 0..n {
