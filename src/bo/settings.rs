@@ -94,6 +94,9 @@ pub struct BoSettings {
     pub candidates: usize,
     /// Best candidates (plus the incumbent point) refined by local optimisation of log-EI.
     pub refine: usize,
+    /// Smallest distance (in the unit box of the bounds) of a proposal from every evaluated
+    /// point; the best acquisition value that keeps it wins.
+    pub min_distance: f64,
     /// Value EI improves on.
     pub incumbent: Incumbent,
     /// Point reported by [`super::Bo::best`].
@@ -111,6 +114,7 @@ impl Default for BoSettings {
             warp_selection: WarpSelection::Evidence,
             candidates: 1024,
             refine: 5,
+            min_distance: 1e-3,
             incumbent: Incumbent::BestObserved,
             return_rule: ReturnRule::BestPosteriorMean,
         }
@@ -138,6 +142,13 @@ impl BoSettings {
         }
         if self.refine > self.candidates || self.refine > 1000 {
             return bad("refine", self.refine, "need 0..=min(candidates, 1000)");
+        }
+        if !(0.0..=0.5).contains(&self.min_distance) {
+            return Err(BoError::InvalidSetting {
+                field: "min_distance",
+                value: self.min_distance.to_string(),
+                allowed: "need 0 <= min_distance <= 0.5",
+            });
         }
         self.gp.validate().map_err(BoError::Gp)
     }

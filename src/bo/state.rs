@@ -401,7 +401,7 @@ impl Bo {
             let ib = (0..ys.len()).fold(0, |b, i| if ys[i] < ys[b] { i } else { b });
             starts.push(self.records[ib].x.clone());
         }
-        let (mut best_x, mut best_v) = (cands[0].1.clone(), cands[0].0);
+        let mut options: Vec<(f64, Vec<f64>)> = Vec::new();
         // Local search in unit-box coordinates, so one tolerance fits every axis.
         let lo: Vec<f64> = self.bounds.iter().map(|b| b.0).collect();
         let span: Vec<f64> = self.bounds.iter().map(|b| b.1 - b.0).collect();
@@ -427,11 +427,24 @@ impl Bo {
                 }
             };
             let m = minimize_box(objective, &u0, &vec![0.0; d], &vec![1.0; d], &opts);
-            if m.value.is_finite() && -m.value > best_v {
-                best_v = -m.value;
-                best_x = to_box(&m.x);
+            if m.value.is_finite() {
+                options.push((-m.value, to_box(&m.x)));
             }
         }
+        // The best refined point or candidate that is not (nearly) a repeat of an evaluated
+        // point: repeats teach a noise-free model nothing, and a GP that has grown too smooth
+        // would otherwise keep proposing its incumbent.
+        options.extend(cands);
+        options.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let min_d2 = self.settings.min_distance * self.settings.min_distance;
+        let fresh = |x: &[f64]| {
+            self.records.iter().all(|r| {
+                let d2: f64 = (0..d).map(|i| ((x[i] - r.x[i]) / span[i]).powi(2)).sum();
+                d2 >= min_d2
+            })
+        };
+        let pick = options.iter().position(|o| fresh(&o.1)).unwrap_or(0);
+        let (best_v, mut best_x) = options.swap_remove(pick);
         // Clamp against rounding at the box edges.
         for (v, (l, h)) in best_x.iter_mut().zip(&self.bounds) {
             *v = v.clamp(*l, *h);
@@ -489,6 +502,15 @@ mod tests {
         assert!(a
             .iter()
             .all(|r| r.x.iter().zip(&dom).all(|(v, (l, h))| l <= v && v <= h)));
+        // No EI proposal repeats an evaluated point (min_distance in the unit box).
+        for (k, r) in a.iter().enumerate().skip(4) {
+            for q in &a[..k] {
+                let d2: f64 = (0..2)
+                    .map(|i| ((r.x[i] - q.x[i]) / (dom[i].1 - dom[i].0)).powi(2))
+                    .sum();
+                assert!(d2.sqrt() >= 1e-3, "record {k} repeats {q:?}");
+            }
+        }
     }
 
     #[test]
@@ -606,6 +628,29 @@ mod tests {
             "{:?}",
             bo.records()
         );
+    }
+
+    #[test]
+    fn regression_over_smooth_gp_kept_proposing_its_incumbent_on_branin_seed_0() {
+        // Before `min_distance`, seed 0 re-evaluated the corner (10, 0) 22 times (regret 10.6).
+        let f = TestFunction::Branin;
+        let mut bo = Bo::new(BoSettings::default(), f.domain(), 0).unwrap();
+        while !bo.is_done() {
+            let x = bo.ask().unwrap();
+            let y = f.value(&x);
+            bo.tell(x, y).unwrap();
+        }
+        let r = bo.records();
+        let repeats = (1..r.len())
+            .filter(|&k| r[..k].iter().any(|q| q.x == r[k].x))
+            .count();
+        assert_eq!(repeats, 0);
+        let regret = r
+            .iter()
+            .map(|q| f.value(&q.x))
+            .fold(f64::INFINITY, f64::min)
+            - f.optimum();
+        assert!(regret < 0.1, "regret {regret}");
     }
 
     #[test]
