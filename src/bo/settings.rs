@@ -69,11 +69,12 @@ pub enum ReturnRule {
 /// BO settings. Defaults: 5 uniform initial points + 25 EI steps (SPEC sec. 7.2), GP
 /// defaults (Matern 5/2 ARD, constant mean), output warping chosen by evidence at every step
 /// (`auto`), EI on the best observed value, 1024 scrambled-Halton candidates with the best 5
-/// (and the incumbent) refined by quasi-Newton on log-EI, and the best posterior mean among
-/// evaluated points reported. The warping and return rule were chosen on `mpcbo bench bo`:
-/// warping cut the median regret on Goldstein-Price from 26 to < 0.01 and on Six-Hump Camel
-/// from 0.038 to 0.001; the posterior-mean return rule cut the true regret of the reported
-/// point on noisy Branin from 0.23 to 0.07-0.10 (same on the noise-free functions).
+/// (and the incumbent) refined by quasi-Newton on log-EI, no proposal within 1e-3 (unit box)
+/// of an evaluated point, and the best posterior mean among evaluated points reported.
+/// Warping and return rule were chosen on `mpcbo bench bo` (50 seeds): without warping the
+/// median regret on Goldstein-Price is 19.7 (3.4e-3 with), on Six-Hump Camel 0.022 (2.0e-4);
+/// the posterior-mean rule cuts the true regret of the reported point on noisy Branin from
+/// 0.17 (best observed) to 0.09 and changes the noise-free functions by < 3e-4.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BoSettings {
@@ -87,8 +88,9 @@ pub struct BoSettings {
     pub gp: GpSettings,
     /// Transform of the observations the GP is fitted to.
     pub output_warping: OutputWarping,
-    /// Criterion of the `auto` warping (on `mpcbo bench bo`, leave-one-out did better on
-    /// Rosenbrock, 0.066 vs 0.24, and worse on noisy Branin, 0.061 vs 0.030).
+    /// Criterion of the `auto` warping (on `mpcbo bench bo`, 30 seeds, leave-one-out did
+    /// better on Rosenbrock, median regret 0.069 vs 0.18-0.29, and worse on noisy Branin,
+    /// 0.049 vs 0.030-0.033).
     pub warp_selection: WarpSelection,
     /// Quasi-random candidates at which log-EI is evaluated.
     pub candidates: usize,
