@@ -70,7 +70,8 @@ pub struct BestPoint {
     pub x: Vec<f64>,
     /// Observed value at `x`.
     pub y: f64,
-    /// Posterior mean at `x` ([`ReturnRule::BestPosteriorMean`] only).
+    /// Posterior mean at `x` of the GP that chose it ([`ReturnRule::BestPosteriorMean`]
+    /// only), in that GP's units: those of the output warp if `auto` chose one.
     pub posterior_mean: Option<f64>,
 }
 
