@@ -444,6 +444,7 @@ impl Gp {
 
     /// Posterior mean and latent variance at `x` (must have [`Gp::dim`] coordinates).
     pub fn predict(&self, x: &[f64]) -> Prediction {
+        assert_eq!(x.len(), self.dim(), "point of the wrong dimension");
         let xs = self.scaling.x(x);
         let (k, _) = self.cross(&xs);
         let mean_s = self.mean_s + k.dot(&self.alpha);
@@ -459,6 +460,7 @@ impl Gp {
 
     /// Posterior mean and latent variance at `x` with their gradients in `x`.
     pub fn predict_gradient(&self, x: &[f64]) -> PredictionGradient {
+        assert_eq!(x.len(), self.dim(), "point of the wrong dimension");
         let xs = self.scaling.x(x);
         let (k, slope) = self.cross(&xs);
         let d = xs.len();
