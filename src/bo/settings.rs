@@ -45,6 +45,17 @@ pub enum OutputWarping {
     NormalScores,
 }
 
+/// How `auto` warping compares the candidate warps (both in the observations' units, warp
+/// Jacobian included).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WarpSelection {
+    /// GP marginal likelihood.
+    Evidence,
+    /// Closed-form leave-one-out log predictive density.
+    LeaveOneOut,
+}
+
 /// Which evaluated point a run reports as its result.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -55,8 +66,15 @@ pub enum ReturnRule {
     BestPosteriorMean,
 }
 
-/// BO settings. Defaults: 5 initial points + 25 EI steps (SPEC sec. 7.2), GP defaults,
-/// 1024 scrambled-Halton candidates, the best 5 refined by quasi-Newton on log-EI.
+/// BO settings. Defaults: 5 uniform initial points + 25 EI steps (SPEC sec. 7.2), GP
+/// defaults (Matern 5/2 ARD, constant mean), output warping chosen by evidence at every step
+/// (`auto`), EI on the best observed value, 1024 scrambled-Halton candidates with the best 5
+/// (and the incumbent) refined by quasi-Newton on log-EI, no proposal within 1e-3 (unit box)
+/// of an evaluated point, and the best posterior mean among evaluated points reported.
+/// Warping and return rule were chosen on `mpcbo bench bo` (50 seeds): without warping the
+/// median regret on Goldstein-Price is 19.7 (3.4e-3 with), on Six-Hump Camel 0.022 (2.0e-4);
+/// the posterior-mean rule cuts the true regret of the reported point on noisy Branin from
+/// 0.17 (best observed) to 0.09 and changes the noise-free functions by < 3e-4.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BoSettings {
@@ -70,10 +88,17 @@ pub struct BoSettings {
     pub gp: GpSettings,
     /// Transform of the observations the GP is fitted to.
     pub output_warping: OutputWarping,
+    /// Criterion of the `auto` warping (on `mpcbo bench bo`, 30 seeds, leave-one-out did
+    /// better on Rosenbrock, median regret 0.069 vs 0.18-0.29, and worse on noisy Branin,
+    /// 0.049 vs 0.030-0.033).
+    pub warp_selection: WarpSelection,
     /// Quasi-random candidates at which log-EI is evaluated.
     pub candidates: usize,
     /// Best candidates (plus the incumbent point) refined by local optimisation of log-EI.
     pub refine: usize,
+    /// Smallest distance (in the unit box of the bounds) of a proposal from every evaluated
+    /// point; the best acquisition value that keeps it wins.
+    pub min_distance: f64,
     /// Value EI improves on.
     pub incumbent: Incumbent,
     /// Point reported by [`super::Bo::best`].
@@ -88,8 +113,10 @@ impl Default for BoSettings {
             initial_design: InitialDesign::Uniform,
             gp: GpSettings::default(),
             output_warping: OutputWarping::Auto,
+            warp_selection: WarpSelection::Evidence,
             candidates: 1024,
             refine: 5,
+            min_distance: 1e-3,
             incumbent: Incumbent::BestObserved,
             return_rule: ReturnRule::BestPosteriorMean,
         }
@@ -117,6 +144,13 @@ impl BoSettings {
         }
         if self.refine > self.candidates || self.refine > 1000 {
             return bad("refine", self.refine, "need 0..=min(candidates, 1000)");
+        }
+        if !(0.0..=0.5).contains(&self.min_distance) {
+            return Err(BoError::InvalidSetting {
+                field: "min_distance",
+                value: self.min_distance.to_string(),
+                allowed: "need 0 <= min_distance <= 0.5",
+            });
         }
         self.gp.validate().map_err(BoError::Gp)
     }

@@ -10,6 +10,7 @@ use super::acquisition::{log_expected_improvement, log_expected_improvement_grad
 use super::warp::Warp;
 use super::{
     BoError, BoSettings, Incumbent, InitialDesign, OutputWarping, ReturnRule, ScrambledHalton,
+    WarpSelection,
 };
 use crate::gp::optimize::{minimize_box, BoxOptions};
 use crate::gp::{Gp, GpHyperparameters};
@@ -69,7 +70,8 @@ pub struct BestPoint {
     pub x: Vec<f64>,
     /// Observed value at `x`.
     pub y: f64,
-    /// Posterior mean at `x` ([`ReturnRule::BestPosteriorMean`] only).
+    /// Posterior mean at `x` of the GP that chose it ([`ReturnRule::BestPosteriorMean`]
+    /// only), in that GP's units: those of the output warp if `auto` chose one.
     pub posterior_mean: Option<f64>,
 }
 
@@ -338,8 +340,18 @@ impl Bo {
                 None => y.clone(),
             };
             let gp = Gp::fit(&self.settings.gp, &self.bounds, &x, &yw, &mut r)?;
-            let evidence =
-                gp.log_marginal_likelihood() + warp.as_ref().map_or(0.0, |w| w.log_jacobian(&y));
+            let fit_score = match self.settings.warp_selection {
+                WarpSelection::Evidence => gp.log_marginal_likelihood(),
+                WarpSelection::LeaveOneOut => gp
+                    .loo_residuals()
+                    .iter()
+                    .map(|l| {
+                        -0.5 * (2.0 * std::f64::consts::PI * l.variance).ln()
+                            - 0.5 * l.residual * l.residual / l.variance
+                    })
+                    .sum(),
+            };
+            let evidence = fit_score + warp.as_ref().map_or(0.0, |w| w.log_jacobian(&y));
             if best.as_ref().is_none_or(|b| evidence > b.0) {
                 best = Some((evidence, gp, warp, yw));
             }
@@ -390,7 +402,7 @@ impl Bo {
             let ib = (0..ys.len()).fold(0, |b, i| if ys[i] < ys[b] { i } else { b });
             starts.push(self.records[ib].x.clone());
         }
-        let (mut best_x, mut best_v) = (cands[0].1.clone(), cands[0].0);
+        let mut options: Vec<(f64, Vec<f64>)> = Vec::new();
         // Local search in unit-box coordinates, so one tolerance fits every axis.
         let lo: Vec<f64> = self.bounds.iter().map(|b| b.0).collect();
         let span: Vec<f64> = self.bounds.iter().map(|b| b.1 - b.0).collect();
@@ -416,11 +428,24 @@ impl Bo {
                 }
             };
             let m = minimize_box(objective, &u0, &vec![0.0; d], &vec![1.0; d], &opts);
-            if m.value.is_finite() && -m.value > best_v {
-                best_v = -m.value;
-                best_x = to_box(&m.x);
+            if m.value.is_finite() {
+                options.push((-m.value, to_box(&m.x)));
             }
         }
+        // The best refined point or candidate that is not (nearly) a repeat of an evaluated
+        // point: repeats teach a noise-free model nothing, and a GP that has grown too smooth
+        // would otherwise keep proposing its incumbent.
+        options.extend(cands);
+        options.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let min_d2 = self.settings.min_distance * self.settings.min_distance;
+        let fresh = |x: &[f64]| {
+            self.records.iter().all(|r| {
+                let d2: f64 = (0..d).map(|i| ((x[i] - r.x[i]) / span[i]).powi(2)).sum();
+                d2 >= min_d2
+            })
+        };
+        let pick = options.iter().position(|o| fresh(&o.1)).unwrap_or(0);
+        let (best_v, mut best_x) = options.swap_remove(pick);
         // Clamp against rounding at the box edges.
         for (v, (l, h)) in best_x.iter_mut().zip(&self.bounds) {
             *v = v.clamp(*l, *h);
@@ -478,6 +503,15 @@ mod tests {
         assert!(a
             .iter()
             .all(|r| r.x.iter().zip(&dom).all(|(v, (l, h))| l <= v && v <= h)));
+        // No EI proposal repeats an evaluated point (min_distance in the unit box).
+        for (k, r) in a.iter().enumerate().skip(4) {
+            for q in &a[..k] {
+                let d2: f64 = (0..2)
+                    .map(|i| ((r.x[i] - q.x[i]) / (dom[i].1 - dom[i].0)).powi(2))
+                    .sum();
+                assert!(d2.sqrt() >= 1e-3, "record {k} repeats {q:?}");
+            }
+        }
     }
 
     #[test]
@@ -520,6 +554,104 @@ mod tests {
         assert_eq!(back, bo);
         assert_eq!(back.ask().unwrap(), pending);
         assert_eq!(run(&mut back), full);
+    }
+
+    #[test]
+    fn auto_warping_picks_the_log_for_an_exponential_objective() {
+        // ln f is linear, so the Box-Cox (lambda ~ 0) GP explains the data far better than
+        // a GP on f itself; both selection criteria must see it.
+        for sel in [WarpSelection::Evidence, WarpSelection::LeaveOneOut] {
+            let settings = BoSettings {
+                j_init: 12,
+                j_max: 1,
+                warp_selection: sel,
+                ..BoSettings::default()
+            };
+            let mut bo = Bo::new(settings, vec![(0.0, 1.0), (0.0, 1.0)], 4).unwrap();
+            while !bo.is_done() {
+                let x = bo.ask().unwrap();
+                let y = (4.0 * x[0] + 3.0 * x[1]).exp();
+                bo.tell(x, y).unwrap();
+            }
+            match bo.records()[12].warp {
+                Some(Warp::BoxCox { lambda, .. }) => {
+                    assert!(lambda.abs() < 0.2, "{sel:?}: lambda {lambda}")
+                }
+                ref other => panic!("{sel:?}: expected Box-Cox, got {other:?}"),
+            }
+        }
+    }
+
+    type Objective = Box<dyn Fn(&[f64]) -> f64>;
+
+    #[test]
+    fn degenerate_objectives_and_other_dimensions_run_to_the_end() {
+        // Constant values, a huge outlier, negative values, 1-D and 3-D boxes.
+        let cases: Vec<(Vec<(f64, f64)>, Objective)> = vec![
+            (vec![(0.0, 1.0), (0.0, 1.0)], Box::new(|_| 7.0)),
+            (
+                vec![(0.0, 1.0), (0.0, 1.0)],
+                Box::new(|x| if x[0] > 0.9 { 1e12 } else { x[1] }),
+            ),
+            (vec![(-1.0, 1.0)], Box::new(|x| (x[0] - 0.3).powi(2) - 5.0)),
+            (
+                vec![(-1.0, 1.0); 3],
+                Box::new(|x| x.iter().map(|v| v * v).sum()),
+            ),
+        ];
+        for (k, (dom, f)) in cases.into_iter().enumerate() {
+            let mut bo = Bo::new(small(), dom, 1).unwrap();
+            while !bo.is_done() {
+                let x = bo.ask().unwrap();
+                let y = f(&x);
+                bo.tell(x, y).unwrap();
+            }
+            let best = bo.best().unwrap();
+            let min_y = bo
+                .records()
+                .iter()
+                .map(|r| r.y)
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                best.y.is_finite() && (k == 0 || best.y < min_y + 1.0),
+                "case {k}: {best:?}"
+            );
+        }
+        // The 1-D quadratic is found to within 0.05 in 12 evaluations.
+        let mut bo = Bo::new(small(), vec![(-1.0, 1.0)], 2).unwrap();
+        while !bo.is_done() {
+            let x = bo.ask().unwrap();
+            let y = (x[0] - 0.3).powi(2);
+            bo.tell(x, y).unwrap();
+        }
+        assert!(
+            bo.records().iter().any(|r| (r.x[0] - 0.3).abs() < 0.05),
+            "{:?}",
+            bo.records()
+        );
+    }
+
+    #[test]
+    fn regression_over_smooth_gp_kept_proposing_its_incumbent_on_branin_seed_0() {
+        // Before `min_distance`, seed 0 re-evaluated the corner (10, 0) 22 times (regret 10.6).
+        let f = TestFunction::Branin;
+        let mut bo = Bo::new(BoSettings::default(), f.domain(), 0).unwrap();
+        while !bo.is_done() {
+            let x = bo.ask().unwrap();
+            let y = f.value(&x);
+            bo.tell(x, y).unwrap();
+        }
+        let r = bo.records();
+        let repeats = (1..r.len())
+            .filter(|&k| r[..k].iter().any(|q| q.x == r[k].x))
+            .count();
+        assert_eq!(repeats, 0);
+        let regret = r
+            .iter()
+            .map(|q| f.value(&q.x))
+            .fold(f64::INFINITY, f64::min)
+            - f.optimum();
+        assert!(regret < 0.1, "regret {regret}");
     }
 
     #[test]
