@@ -55,6 +55,7 @@ enum Command {
 /// Parses the command line, runs the subcommand and maps errors to exit codes: errors print
 /// their whole chain; user-input errors exit with [`EXIT_USAGE`].
 pub fn main() -> ExitCode {
+    quiet_broken_pipe();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
@@ -100,3 +101,21 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct UserError(pub String);
+
+/// `mpcbo ... | head` closes stdout early; Rust's `println!` then panics. Treat that as the
+/// reader having had enough: exit quietly instead of printing a panic.
+fn quiet_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.contains("Broken pipe") {
+            std::process::exit(0);
+        }
+        default(info);
+    }));
+}

@@ -64,7 +64,7 @@ pub enum SolverArg {
 pub struct Args {
     /// Batch mode: JSONL file, one run per line with strategy, p1, v1, p2, v2, omega2, optional
     /// omega1 (known and fixed), hdv ("irl" or "true", fixed only) and steps_max.
-    #[arg(long, conflicts_with_all = ["strategy", "p1", "v1", "p2", "v2", "omega1", "omega2", "trajectory", "hdv_belief"])]
+    #[arg(long, conflicts_with_all = ["strategy", "p1", "v1", "p2", "v2", "omega1", "omega2", "trajectory", "plot", "hdv_belief"])]
     pub input: Option<PathBuf>,
     /// Batch mode: output JSONL file (stdout if absent).
     #[arg(long, requires = "input")]
@@ -104,6 +104,9 @@ pub struct Args {
     /// Write the single run's trajectory to this Parquet file.
     #[arg(long)]
     pub trajectory: Option<PathBuf>,
+    /// Draw the single run's speeds, positions and separation to this PNG file.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// MPC solver.
     #[arg(long, value_enum, default_value = "dense")]
     pub solver: SolverArg,
@@ -258,7 +261,7 @@ fn run_single(args: &Args) -> anyhow::Result<ExitCode> {
         *slot = value.ok_or_else(|| user(format!("--{flag} is required")))?;
     }
     let mut settings = SimSettings {
-        record_trajectory: args.trajectory.is_some(),
+        record_trajectory: args.trajectory.is_some() || args.plot.is_some(),
         ..SimSettings::default()
     };
     if let Some(n) = args.steps_max {
@@ -289,6 +292,17 @@ fn run_single(args: &Args) -> anyhow::Result<ExitCode> {
     if let (Some(path), Some(tr)) = (&args.trajectory, &run.trajectory) {
         sim_io::write_trajectory_parquet(path, tr)
             .with_context(|| format!("writing the trajectory to {}", path.display()))?;
+    }
+    if let (Some(path), Some(tr)) = (&args.plot, &run.trajectory) {
+        let label = format!(
+            "{} (omega2 = {}, {})",
+            strategy.name(),
+            omega2[0],
+            omega2[1]
+        );
+        let lines = crate::analysis::report::trajectory_lines(&label, &tr.rows);
+        crate::plot::trajectories(path, &[lines], sc.r)
+            .with_context(|| format!("drawing {}", path.display()))?;
     }
     println!("{}", serde_json::to_string_pretty(&run.outcome)?);
     Ok(ExitCode::SUCCESS)
