@@ -268,3 +268,82 @@ pub fn map_from_tables(
     let a_u = gps.pop().expect("two outputs");
     Ok(GpMap { a_u, a_v })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::table::TableBuilder;
+    use crate::sim::WeightMap;
+    use rand::SeedableRng;
+
+    #[test]
+    fn the_map_reloaded_from_its_tables_predicts_as_the_fitted_gps() {
+        // A smooth known map on a 5x5 grid stands in for the BO results.
+        let f = |u: f64, v: f64| [0.5 * u - 0.2 * v * v, (u * v).sin()];
+        let (mut hu, mut hv, mut au, mut av) = (vec![], vec![], vec![], vec![]);
+        for j in 0..5 {
+            for i in 0..5 {
+                let (u, v) = (-2.0 + i as f64, -2.0 + j as f64);
+                hu.push(u);
+                hv.push(v);
+                au.push(f(u, v)[0]);
+                av.push(f(u, v)[1]);
+            }
+        }
+        let x: Vec<Vec<f64>> = hu.iter().zip(&hv).map(|(a, b)| vec![*a, *b]).collect();
+        let stage = GpMapStage::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let dom = vec![(-2.0, 2.0); 2];
+        let gu = Gp::fit(&stage.gp, &dom, &x, &au, &mut rng).unwrap();
+        let gv = Gp::fit(&stage.gp, &dom, &x, &av, &mut rng).unwrap();
+        let training = TableBuilder::new()
+            .column("log10_h_u", hu)
+            .column("log10_h_v", hv)
+            .column("log10_a_u", au)
+            .column("log10_a_v", av)
+            .build()
+            .unwrap();
+        let h = [gu.hyperparameters(), gv.hyperparameters()];
+        let hyper = TableBuilder::new()
+            .column("output", OUTPUTS.to_vec())
+            .column(
+                "lengthscale_h_u",
+                h.iter().map(|h| h.lengthscales[0]).collect::<Vec<_>>(),
+            )
+            .column(
+                "lengthscale_h_v",
+                h.iter().map(|h| h.lengthscales[1]).collect::<Vec<_>>(),
+            )
+            .column(
+                "signal_variance",
+                h.iter().map(|h| h.signal_variance).collect::<Vec<_>>(),
+            )
+            .column(
+                "noise_variance",
+                h.iter().map(|h| h.noise_variance).collect::<Vec<_>>(),
+            )
+            .column("mean", h.iter().map(|h| h.mean).collect::<Vec<_>>())
+            .build()
+            .unwrap();
+        let map = map_from_tables(&stage, &training, &hyper).unwrap();
+        let mut worst_fit = 0.0f64;
+        for k in 0..50 {
+            let p = [
+                -2.0 + 4.0 * ((k * 7) % 50) as f64 / 49.0,
+                -2.0 + 4.0 * k as f64 / 49.0,
+            ];
+            let got = map.log10_cav_weights(p);
+            let want = [gu.predict(&p).mean, gv.predict(&p).mean];
+            assert!(
+                (got[0] - want[0]).abs() < 1e-6 && (got[1] - want[1]).abs() < 1e-6,
+                "{p:?}"
+            );
+            worst_fit = worst_fit.max((got[0] - f(p[0], p[1])[0]).abs());
+        }
+        // The regression also interpolates the smooth first output well between nodes.
+        assert!(
+            worst_fit < 0.2,
+            "worst error of the a_u map against the true function {worst_fit}"
+        );
+    }
+}

@@ -213,3 +213,104 @@ impl Stage for SampleScenarios {
 fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
     lo + (hi - lo) * rng.random::<f64>()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::hash::hash_canonical;
+    use crate::pipeline::table::col_f64;
+    use crate::pipeline::{unit_rng, Key};
+
+    fn test_key() -> Key {
+        hash_canonical(&serde_json::json!("test"))
+    }
+
+    fn ctx() -> StageCtx {
+        StageCtx::for_test("s", test_key(), 1)
+    }
+
+    #[test]
+    fn random_design_is_in_range_and_a_larger_sample_extends_a_smaller_one() {
+        let key = test_key();
+        let small = SampleInitialConditions {
+            n: 50,
+            ..Default::default()
+        };
+        let large = SampleInitialConditions {
+            n: 400,
+            ..Default::default()
+        };
+        let a = small
+            .run_unit(&ctx(), 0, &mut unit_rng(1, &key, 0))
+            .unwrap();
+        let b = large
+            .run_unit(&ctx(), 0, &mut unit_rng(1, &key, 0))
+            .unwrap();
+        let (a, b) = (
+            a.get("initial_conditions").unwrap(),
+            b.get("initial_conditions").unwrap(),
+        );
+        for col in ["p1", "v1", "p2", "v2"] {
+            let (x, y) = (col_f64(a, col).unwrap(), col_f64(b, col).unwrap());
+            assert_eq!(&x.values()[..], &y.values()[..50], "{col}: prefix property");
+            assert!(
+                y.values().iter().all(|v| (0.0..=10.0).contains(v)),
+                "{col} in [0, 10]"
+            );
+            // U[0, 10] over 400 draws: mean 5 +- 3 standard errors (sd 10/sqrt(12)/sqrt(400)).
+            let m = y.values().iter().sum::<f64>() / 400.0;
+            assert!((m - 5.0).abs() < 3.0 * 2.887 / 20.0, "{col} mean {m}");
+        }
+    }
+
+    #[test]
+    fn grid_design_is_the_full_factorial() {
+        let s = SampleInitialConditions {
+            design: Design::Grid,
+            ..Default::default()
+        };
+        let t = s
+            .run_unit(&ctx(), 0, &mut unit_rng(1, &test_key(), 0))
+            .unwrap();
+        let t = t.get("initial_conditions").unwrap();
+        assert_eq!(t.num_rows(), 81);
+        let rows: std::collections::BTreeSet<[u64; 4]> = (0..81)
+            .map(|i| ["p1", "v1", "p2", "v2"].map(|c| col_f64(t, c).unwrap().value(i).to_bits()))
+            .collect();
+        assert_eq!(rows.len(), 81, "all 3^4 combinations, none twice");
+    }
+
+    #[test]
+    fn scenarios_follow_the_spec_ranges() {
+        let s = SampleScenarios {
+            n: 300,
+            ..Default::default()
+        };
+        let t = s
+            .run_unit(&ctx(), 0, &mut unit_rng(3, &test_key(), 0))
+            .unwrap();
+        let t = t.get("scenarios").unwrap();
+        let within = |c: &str, lo: f64, hi: f64| {
+            col_f64(t, c)
+                .unwrap()
+                .values()
+                .iter()
+                .all(|v| (lo..=hi).contains(v))
+        };
+        assert!(within("p1", 0.0, 0.0) && within("v1", 10.0, 10.0));
+        assert!(within("p2", -10.0, 10.0) && within("v2", 5.0, 12.0));
+        assert!(within("log10_h_u", -2.0, 2.0) && within("log10_h_v", -2.0, 2.0));
+        assert!(SampleScenarios {
+            v2_range: [12.0, 5.0],
+            ..Default::default()
+        }
+        .validate()
+        .is_err());
+        assert!(SampleScenarios {
+            n: 0,
+            ..Default::default()
+        }
+        .validate()
+        .is_err());
+    }
+}

@@ -2,4 +2,5 @@
 mod bo;
 mod engine;
 mod mpc;
+mod paper;
 mod sim;

@@ -1,0 +1,201 @@
+//! The science pipeline end to end through the real binary, at a tiny size: every stage kind
+//! runs, the report and figures appear, Table I agrees with an independent recount from the
+//! `evaluate` table, and the artifacts do not depend on the thread count.
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use arrow_array::Array;
+use mpcbo::pipeline::store::read_parquet;
+use mpcbo::pipeline::table::{col_bool, col_f64, col_str, col_u32};
+
+const BIN: &str = env!("CARGO_BIN_EXE_mpcbo");
+
+/// The stages of pipelines/quick.yaml, shrunk to seconds: 2x2 grid, 3 initial conditions,
+/// 2 + 1 BO evaluations, 12 scenarios in shards of 5, four strategies.
+const TINY: &str = r#"
+seed: 11
+stages:
+  initial_conditions: {kind: sample_initial_conditions, params: {n: 3}}
+  bo:
+    kind: bo_grid
+    inputs: {initial_conditions: initial_conditions}
+    params: {grid: {lo: -1, hi: 1, n: 2}, bo: {j_init: 2, j_max: 1}, sim: {steps_max: 150}}
+  map: {kind: gp_map, inputs: {cells: bo}, params: {prediction_grid: {lo: -2, hi: 2, n: 5}}}
+  scenarios: {kind: sample_scenarios, params: {n: 12}}
+  evaluation:
+    kind: evaluate
+    inputs: {scenarios: scenarios, map: map}
+    params:
+      strategies: [bayopt, svo, oracle, {fixed: {log10_omega1: [0, 0]}}]
+      shard_size: 5
+      sim: {steps_max: 150}
+  statistics: {kind: statistics, inputs: {evaluation: evaluation}, params: {bootstrap_resamples: 200}}
+"#;
+
+fn run(dir: &Path, store: &str, jobs: &str) -> String {
+    let o = Command::new(BIN)
+        .args(["run", "tiny.yaml", "--store", store, "--jobs", jobs])
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        o.status.success(),
+        "run failed: {}\n{out}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+/// Every Parquet file under `root` (relative path -> bytes), reports and run records excluded.
+fn parquet_files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<PathBuf, Vec<u8>>) {
+        for e in fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            let rel = p.strip_prefix(root).unwrap().to_path_buf();
+            if rel.starts_with("runs") || rel.starts_with("reports") {
+                continue;
+            }
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else if p.extension().is_some_and(|x| x == "parquet") {
+                out.insert(rel, fs::read(&p).unwrap());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(root, root, &mut out);
+    out
+}
+
+fn only_entry(store: &Path, stage: &str) -> PathBuf {
+    let mut dirs: Vec<PathBuf> = fs::read_dir(store.join(stage))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(dirs.len(), 1, "one artifact of {stage}");
+    dirs.pop().unwrap()
+}
+
+#[test]
+fn tiny_science_pipeline_runs_reports_and_is_thread_count_independent() {
+    let dir = tempfile::tempdir().unwrap();
+    fs::write(dir.path().join("tiny.yaml"), TINY).unwrap();
+    let out = run(dir.path(), "s1", "1");
+    assert!(out.contains("report "), "report path printed: {out}");
+    run(dir.path(), "s2", "2");
+    let (a, b) = (
+        parquet_files(&dir.path().join("s1")),
+        parquet_files(&dir.path().join("s2")),
+    );
+    assert!(
+        a.len() >= 10,
+        "tables of six stages and their units: {:?}",
+        a.keys()
+    );
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in &a {
+        assert!(
+            v == &b[k],
+            "{} differs between --jobs 1 and --jobs 2",
+            k.display()
+        );
+    }
+
+    let store = dir.path().join("s1");
+    // The report and figures exist and are non-trivial.
+    let reports: Vec<PathBuf> = fs::read_dir(store.join("reports"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(reports.len(), 1);
+    let md = fs::read_to_string(reports[0].join("report.md")).unwrap();
+    assert!(
+        md.contains("## Table I") && md.contains("4983"),
+        "report.md: {md}"
+    );
+    for f in [
+        "fig2_log10_a_u.png",
+        "fig2_log10_a_v.png",
+        "fig3_improvement.png",
+        "trajectories.png",
+    ] {
+        let len = fs::metadata(reports[0].join(f))
+            .map(|m| m.len())
+            .unwrap_or(0);
+        assert!(len > 5_000, "{f}: {len} bytes");
+    }
+
+    // BO: one cell per grid point, every cell's result is one of its evaluated points.
+    let bo = only_entry(&store, "bo");
+    let (cells, _) = read_parquet(&bo.join("cells.parquet")).unwrap();
+    let (trace, _) = read_parquet(&bo.join("trace.parquet")).unwrap();
+    assert_eq!(cells.num_rows(), 4);
+    assert_eq!(trace.num_rows(), 4 * 3);
+    let (cu, tu, tc) = (
+        col_f64(&cells, "log10_a_u").unwrap(),
+        col_f64(&trace, "log10_a_u").unwrap(),
+        col_u32(&trace, "cell").unwrap(),
+    );
+    for c in 0..4u32 {
+        let evaluated: Vec<f64> = (0..trace.num_rows())
+            .filter(|&i| tc.value(i) == c)
+            .map(|i| tu.value(i))
+            .collect();
+        assert!(evaluated.contains(&cu.value(c as usize)), "cell {c}");
+        assert!(evaluated.iter().all(|x| (-2.0..=2.0).contains(x)));
+    }
+
+    // Table I recounted independently from the evaluate table.
+    let (runs, _) = read_parquet(&only_entry(&store, "evaluation").join("runs.parquet")).unwrap();
+    assert_eq!(runs.num_rows(), 12 * 4);
+    let (sc, st, safe, cost) = (
+        col_u32(&runs, "scenario").unwrap(),
+        col_str(&runs, "strategy").unwrap(),
+        col_bool(&runs, "safe").unwrap(),
+        col_f64(&runs, "cost").unwrap(),
+    );
+    let mut by: BTreeMap<(String, u32), (bool, f64)> = BTreeMap::new();
+    for i in 0..runs.num_rows() {
+        assert!(!safe.is_null(i), "no run errored");
+        by.insert(
+            (st.value(i).to_string(), sc.value(i)),
+            (safe.value(i), cost.value(i)),
+        );
+    }
+    let strategies: BTreeSet<String> = by.keys().map(|k| k.0.clone()).collect();
+    assert_eq!(strategies.len(), 4);
+    let (t1, _) = read_parquet(&only_entry(&store, "statistics").join("table1.parquet")).unwrap();
+    let (names, t1_safe, lower, both) = (
+        col_str(&t1, "strategy").unwrap(),
+        col_u32(&t1, "safe").unwrap(),
+        col_u32(&t1, "lower_cost").unwrap(),
+        col_u32(&t1, "both_safe").unwrap(),
+    );
+    for i in 0..t1.num_rows() {
+        let s = names.value(i);
+        let want_safe = (0..12u32).filter(|&k| by[&(s.to_string(), k)].0).count() as u32;
+        assert_eq!(t1_safe.value(i), want_safe, "{s}");
+        if s == "svo" {
+            assert!(lower.is_null(i));
+            continue;
+        }
+        let pairs: Vec<(f64, f64)> = (0..12u32)
+            .map(|k| (by[&(s.to_string(), k)], by[&("svo".to_string(), k)]))
+            .filter(|(a, b)| a.0 && b.0)
+            .map(|(a, b)| (a.1, b.1))
+            .collect();
+        assert_eq!(both.value(i), pairs.len() as u32, "{s}");
+        assert_eq!(
+            lower.value(i),
+            pairs.iter().filter(|(a, b)| a < b).count() as u32,
+            "{s}"
+        );
+    }
+
+    // A rerun is fully cached.
+    let again = run(dir.path(), "s1", "2");
+    assert!(again.contains("0 computed, 6 cached"), "{again}");
+}
