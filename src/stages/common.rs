@@ -69,3 +69,16 @@ pub fn validate_science(
     sim.validate()
         .map_err(|e| ParamError::new(format!("sim.{}", e.field), e.to_string()))
 }
+
+/// The tables of a stage that has exactly one unit (its `finalize` adds metrics only).
+pub fn single_unit(
+    kind: &str,
+    mut units: Vec<crate::pipeline::Tables>,
+) -> Result<crate::pipeline::Tables, crate::pipeline::StageError> {
+    match (units.pop(), units.is_empty()) {
+        (Some(t), true) => Ok(t),
+        _ => Err(crate::pipeline::StageError::msg(format!(
+            "{kind} expects exactly one unit"
+        ))),
+    }
+}

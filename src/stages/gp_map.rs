@@ -202,11 +202,9 @@ impl Stage for GpMapStage {
     fn finalize(
         &self,
         _ctx: &StageCtx,
-        mut units: Vec<Tables>,
+        units: Vec<Tables>,
     ) -> Result<(Tables, Metrics), StageError> {
-        let t = units
-            .pop()
-            .ok_or_else(|| StageError::msg("gp_map has no unit"))?;
+        let t = super::common::single_unit(Self::KIND, units)?;
         let loo = t
             .get("loo")
             .ok_or_else(|| StageError::msg("missing loo table"))?;

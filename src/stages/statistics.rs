@@ -228,11 +228,9 @@ impl Stage for Statistics {
     fn finalize(
         &self,
         _ctx: &StageCtx,
-        mut units: Vec<Tables>,
+        units: Vec<Tables>,
     ) -> Result<(Tables, Metrics), StageError> {
-        let t = units
-            .pop()
-            .ok_or_else(|| StageError::msg("statistics has no unit"))?;
+        let t = super::common::single_unit(Self::KIND, units)?;
         let mut m = Metrics::new();
         let t1 = t
             .get("table1")
