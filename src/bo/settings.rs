@@ -71,6 +71,12 @@ pub enum ReturnRule {
 /// (`auto`), EI on the best observed value, 1024 scrambled-Halton candidates with the best 5
 /// (and the incumbent) refined by quasi-Newton on log-EI, no proposal within 1e-3 (unit box)
 /// of an evaluated point, and the best posterior mean among evaluated points reported.
+/// The last 3 of the 25 steps minimise the lower confidence bound `mu - 0.5 sigma` and the
+/// warp powers are searched in [0, 2] (no warp stronger than a logarithm); on `mpcbo bench
+/// bo`, 50 seeds, this moved the median regret from (Branin, Six-Hump, Goldstein-Price, log
+/// GP, Rosenbrock, noisy Branin) = (3.7e-4, 2.0e-4, 3.4e-3, 1.4e-3, 0.29, 0.033) to
+/// (1.0e-4, 4.3e-4, 5.5e-3, 7.3e-4, 0.17, 0.025), the upper quartile of Goldstein-Price
+/// from 0.62 to 0.033; Rosenbrock still misses its 0.046 target (see the fields' docs).
 /// Warping and return rule were chosen on `mpcbo bench bo` (50 seeds): without warping the
 /// median regret on Goldstein-Price is 19.7 (3.4e-3 with), on Six-Hump Camel 0.022 (2.0e-4);
 /// the posterior-mean rule cuts the true regret of the reported point on noisy Branin from
@@ -92,6 +98,23 @@ pub struct BoSettings {
     /// better on Rosenbrock, median regret 0.069 vs 0.18-0.29, and worse on noisy Branin,
     /// 0.049 vs 0.030-0.033).
     pub warp_selection: WarpSelection,
+    /// Warps `auto` chooses among (each of `none`, `yeo_johnson`, `power_transform`,
+    /// `log_shift`). Default all but `log_shift`; (20 seeds) without `power_transform`
+    /// noisy Branin fails (0.072), adding `log_shift` makes it 0.041.
+    pub auto_warps: Vec<OutputWarping>,
+    /// Log-evidence (nats) a warped GP must beat the unwarped one by to be chosen by `auto`:
+    /// a prior preferring no warp. Default 0: (20 seeds) 50 fixes Rosenbrock (0.040) but
+    /// noisy Branin fails (0.055) and Goldstein-Price nears its target (3.9); 2-20 kept
+    /// Rosenbrock at 0.05-0.17 and put noisy Branin at 0.042-0.055.
+    pub warp_penalty: f64,
+    /// Smallest power of the Yeo-Johnson and Box-Cox warps (searched up to 2): 0 allows a
+    /// logarithm, larger values milder compressions. Default 0: negative powers turn the
+    /// smallest observations (the region BO cares about) into a funnel steeper than a log;
+    /// on Rosenbrock (minimum 0) the GP then explained the funnel as noise (fitted noise
+    /// variance ~ the signal's). Bench, 50 seeds, with the default exploitation: Rosenbrock
+    /// median 0.29 -> 0.17, Goldstein-Price upper quartile 0.38 -> 0.033; 0.25 and 0.5 were
+    /// worse (20 seeds: Rosenbrock 0.17, 0.12; Goldstein-Price 0.011, 0.26).
+    pub warp_lambda_min: f64,
     /// Quasi-random candidates at which log-EI is evaluated.
     pub candidates: usize,
     /// Best candidates (plus the incumbent point) refined by local optimisation of log-EI.
@@ -103,6 +126,25 @@ pub struct BoSettings {
     pub incumbent: Incumbent,
     /// Point reported by [`super::Bo::best`].
     pub return_rule: ReturnRule,
+    /// Extra candidates drawn around the best evaluated points (trust-region style, as in
+    /// TuRBO / BoTorch's local raw samples): Gaussian perturbations in the unit box with a
+    /// standard deviation log-uniform in `local_sd`, scored by the acquisition like the
+    /// quasi-random ones. Default 0: 256-512 of them (1 or 3 centres) left Rosenbrock at
+    /// 0.19-0.20 and moved the others little (20 seeds).
+    pub local_candidates: usize,
+    /// Evaluated points (lowest posterior mean first) the local candidates are centred on.
+    pub local_centres: usize,
+    /// [smallest, largest] standard deviation of the local perturbations (unit box).
+    pub local_sd: [f64; 2],
+    /// The last `exploit_steps` acquisition steps minimise the lower confidence bound
+    /// `mu - exploit_beta * sigma` instead of maximising EI (0: EI throughout). Default 3
+    /// (beta 0.5): spending the end of the budget where the model is confident improves the
+    /// best evaluated point; with the old warp range, 50 seeds, noisy Branin 0.033 -> 0.024,
+    /// Branin 3.7e-4 -> 1.1e-4, Six-Hump 2.0e-4 -> 8.3e-5. (20 seeds: 2 steps at beta 0,
+    /// 5 at 0, 8 at 0.5, 10 at 1 gave Rosenbrock 0.15-0.23, no better.)
+    pub exploit_steps: usize,
+    /// Exploration weight of those final steps (0: the posterior mean).
+    pub exploit_beta: f64,
 }
 
 impl Default for BoSettings {
@@ -114,11 +156,23 @@ impl Default for BoSettings {
             gp: GpSettings::default(),
             output_warping: OutputWarping::Auto,
             warp_selection: WarpSelection::Evidence,
+            auto_warps: vec![
+                OutputWarping::None,
+                OutputWarping::YeoJohnson,
+                OutputWarping::PowerTransform,
+            ],
+            warp_penalty: 0.0,
+            warp_lambda_min: 0.0,
             candidates: 1024,
             refine: 5,
             min_distance: 1e-3,
             incumbent: Incumbent::BestObserved,
             return_rule: ReturnRule::BestPosteriorMean,
+            local_candidates: 0,
+            local_centres: 1,
+            local_sd: [1e-3, 0.1],
+            exploit_steps: 3,
+            exploit_beta: 0.5,
         }
     }
 }
@@ -150,6 +204,61 @@ impl BoSettings {
                 field: "min_distance",
                 value: self.min_distance.to_string(),
                 allowed: "need 0 <= min_distance <= 0.5",
+            });
+        }
+        if self.auto_warps.is_empty()
+            || self.auto_warps.len() > 8
+            || self
+                .auto_warps
+                .iter()
+                .any(|w| matches!(w, OutputWarping::Auto | OutputWarping::NormalScores))
+        {
+            return Err(BoError::InvalidSetting {
+                field: "auto_warps",
+                value: format!("{:?}", self.auto_warps),
+                allowed: "need 1 to 8 of none, yeo_johnson, power_transform, log_shift",
+            });
+        }
+        if !(self.warp_penalty.is_finite() && (-1e3..=1e3).contains(&self.warp_penalty)) {
+            return Err(BoError::InvalidSetting {
+                field: "warp_penalty",
+                value: self.warp_penalty.to_string(),
+                allowed: "need -1000 <= warp_penalty <= 1000",
+            });
+        }
+        if !(self.warp_lambda_min.is_finite() && (-2.0..=1.9).contains(&self.warp_lambda_min)) {
+            return Err(BoError::InvalidSetting {
+                field: "warp_lambda_min",
+                value: self.warp_lambda_min.to_string(),
+                allowed: "need -2 <= warp_lambda_min <= 1.9",
+            });
+        }
+        if self.local_candidates > 1_000_000 {
+            return bad(
+                "local_candidates",
+                self.local_candidates,
+                "need 0..=1000000",
+            );
+        }
+        if !(1..=1000).contains(&self.local_centres) {
+            return bad("local_centres", self.local_centres, "need 1..=1000");
+        }
+        let [a, b] = self.local_sd;
+        if !(a.is_finite() && b.is_finite() && 0.0 < a && a <= b && b <= 1.0) {
+            return Err(BoError::InvalidSetting {
+                field: "local_sd",
+                value: format!("{:?}", self.local_sd),
+                allowed: "need 0 < smallest <= largest <= 1",
+            });
+        }
+        if self.exploit_steps > 100_000 {
+            return bad("exploit_steps", self.exploit_steps, "need 0..=100000");
+        }
+        if !(self.exploit_beta.is_finite() && (0.0..=100.0).contains(&self.exploit_beta)) {
+            return Err(BoError::InvalidSetting {
+                field: "exploit_beta",
+                value: self.exploit_beta.to_string(),
+                allowed: "need 0 <= exploit_beta <= 100",
             });
         }
         self.gp.validate().map_err(BoError::Gp)

@@ -28,7 +28,8 @@ pub struct Observation {
 pub enum Phase {
     /// One of the `j_init` initial points.
     Initial,
-    /// Maximiser of Expected Improvement.
+    /// Acquisition step: maximiser of Expected Improvement, or, in the last
+    /// `BoSettings::exploit_steps`, minimiser of the lower confidence bound.
     ExpectedImprovement,
     /// Told without being asked (e.g. a replay of a foreign trace).
     External,
@@ -315,11 +316,7 @@ impl Bo {
         let x: Vec<Vec<f64>> = self.records.iter().map(|r| r.x.clone()).collect();
         let y: Vec<f64> = self.records.iter().map(|r| r.y).collect();
         let kinds: &[OutputWarping] = match self.settings.output_warping {
-            OutputWarping::Auto => &[
-                OutputWarping::None,
-                OutputWarping::YeoJohnson,
-                OutputWarping::PowerTransform,
-            ],
+            OutputWarping::Auto => &self.settings.auto_warps,
             ref k => std::slice::from_ref(k),
         };
         let mut best: Option<(f64, Gp, Option<Warp>, Vec<f64>)> = None;
@@ -327,9 +324,13 @@ impl Bo {
         for (i, &kind) in kinds.iter().enumerate() {
             // Every candidate sees the same random restarts.
             let mut r = start.clone();
-            let warp = Warp::fit(kind, &y);
+            let warp = Warp::fit_in(
+                kind,
+                &y,
+                (self.settings.warp_lambda_min, super::warp::LAMBDA_RANGE.1),
+            );
             if i > 0
-                && kinds.len() > 1
+                && kinds.contains(&OutputWarping::YeoJohnson)
                 && kind == OutputWarping::PowerTransform
                 && !matches!(warp, Some(Warp::BoxCox { .. }))
             {
@@ -351,7 +352,15 @@ impl Bo {
                     })
                     .sum(),
             };
-            let evidence = fit_score + warp.as_ref().map_or(0.0, |w| w.log_jacobian(&y));
+            let evidence = fit_score
+                + warp.as_ref().map_or(0.0, |w| {
+                    w.log_jacobian(&y)
+                        - if kinds.len() > 1 {
+                            self.settings.warp_penalty
+                        } else {
+                            0.0
+                        }
+                });
             if best.as_ref().is_none_or(|b| evidence > b.0) {
                 best = Some((evidence, gp, warp, yw));
             }
@@ -379,9 +388,18 @@ impl Bo {
                 .map(|(u, (l, h))| l + (h - l) * u)
                 .collect()
         };
+        // The last `exploit_steps` steps minimise the lower confidence bound instead of
+        // maximising EI (see `BoSettings::exploit_steps`).
+        let budget_end = self.settings.j_init + self.settings.j_max;
+        let exploit = t + self.settings.exploit_steps.min(self.settings.j_max) >= budget_end;
+        let beta = self.settings.exploit_beta;
         let score = |x: &[f64]| {
             let p = gp.predict(x);
-            log_expected_improvement(p.mean, p.variance.sqrt(), incumbent)
+            if exploit {
+                -(p.mean - beta * p.variance.max(0.0).sqrt())
+            } else {
+                log_expected_improvement(p.mean, p.variance.sqrt(), incumbent)
+            }
         };
         let halton = ScrambledHalton::new(self.bounds.len(), &mut rng);
         let mut cands: Vec<(f64, Vec<f64>)> = (0..self.settings.candidates as u64)
@@ -390,6 +408,31 @@ impl Bo {
                 (score(&x), x)
             })
             .collect();
+        if self.settings.local_candidates > 0 {
+            // Centres: the evaluated points of lowest posterior mean.
+            let means: Vec<f64> = self.records.iter().map(|r| gp.predict(&r.x).mean).collect();
+            let mut order: Vec<usize> = (0..means.len()).collect();
+            order.sort_by(|&a, &b| means[a].total_cmp(&means[b]));
+            let centres = &order[..self.settings.local_centres.min(order.len())];
+            let (ln_a, ln_b) = (
+                self.settings.local_sd[0].ln(),
+                self.settings.local_sd[1].ln(),
+            );
+            let d = self.bounds.len();
+            for k in 0..self.settings.local_candidates {
+                let c = &self.records[centres[k % centres.len()]].x;
+                let sd = (ln_a + (ln_b - ln_a) * rng.random::<f64>()).exp();
+                let u: Vec<f64> = (0..d)
+                    .map(|i| {
+                        let (l, h) = self.bounds[i];
+                        let uc = (c[i] - l) / (h - l);
+                        (uc + sd * super::benchmark::standard_normal(&mut rng)).clamp(0.0, 1.0)
+                    })
+                    .collect();
+                let x = to_box(&u);
+                cands.push((score(&x), x));
+            }
+        }
         cands.sort_by(|a, b| b.0.total_cmp(&a.0));
         // Starts: the best candidates and the best evaluated point.
         let mut starts: Vec<Vec<f64>> = cands
@@ -416,8 +459,16 @@ impl Bo {
             let u0: Vec<f64> = (0..d).map(|i| (s[i] - lo[i]) / span[i]).collect();
             let objective = |u: &[f64], g: &mut [f64]| {
                 let x: Vec<f64> = (0..d).map(|i| lo[i] + span[i] * u[i]).collect();
-                let (v, grad) =
-                    log_expected_improvement_gradient(&gp.predict_gradient(&x), incumbent);
+                let p = gp.predict_gradient(&x);
+                let (v, grad) = if exploit {
+                    let sd = p.variance.max(1e-300).sqrt();
+                    let grad: Vec<f64> = (0..d)
+                        .map(|i| -(p.d_mean[i] - beta * p.d_variance[i] / (2.0 * sd)))
+                        .collect();
+                    (-(p.mean - beta * sd), grad)
+                } else {
+                    log_expected_improvement_gradient(&p, incumbent)
+                };
                 for i in 0..d {
                     g[i] = -grad[i] * span[i];
                 }
@@ -450,13 +501,19 @@ impl Bo {
         for (v, (l, h)) in best_x.iter_mut().zip(&self.bounds) {
             *v = v.clamp(*l, *h);
         }
+        let log_ei = if exploit {
+            let p = gp.predict(&best_x);
+            log_expected_improvement(p.mean, p.variance.sqrt(), incumbent)
+        } else {
+            best_v
+        };
         Ok(Pending {
             x: best_x,
             phase: Phase::ExpectedImprovement,
             hyperparameters: Some(gp.hyperparameters()),
             warp,
             incumbent: Some(incumbent),
-            log_ei: Some(best_v),
+            log_ei: Some(log_ei),
         })
     }
 }
@@ -536,6 +593,99 @@ mod tests {
             let xs = |r: &[IterationRecord]| r.iter().map(|r| r.x.clone()).collect::<Vec<_>>();
             assert_eq!(xs(&rest), xs(&full), "cut at {cut}");
             assert_eq!(rest[cut..], full[cut..], "records after the cut at {cut}");
+        }
+    }
+
+    #[test]
+    fn local_candidates_and_final_exploitation_keep_resume_exact_and_exploit_the_mean() {
+        let settings = BoSettings {
+            local_candidates: 64,
+            local_centres: 2,
+            exploit_steps: 2,
+            exploit_beta: 0.0,
+            ..small()
+        };
+        let dom = TestFunction::Branin.domain();
+        let full = run(&mut Bo::new(settings.clone(), dom.clone(), 11).unwrap());
+        let obs: Vec<Observation> = full
+            .iter()
+            .map(|r| Observation {
+                x: r.x.clone(),
+                y: r.y,
+            })
+            .collect();
+        for cut in [4, 7, 10, 11] {
+            let mut bo = Bo::replay(settings.clone(), dom.clone(), 11, &obs[..cut]).unwrap();
+            assert_eq!(run(&mut bo)[cut..], full[cut..], "cut at {cut}");
+        }
+        // The last step (beta = 0) proposes a point whose posterior mean is no larger than
+        // that of any evaluated point or of a dense grid point away from them, under the GP
+        // that proposed it (refitted with the same stream; means in that GP's warped units).
+        let last = &full[11];
+        let mut bo = Bo::replay(settings.clone(), dom.clone(), 11, &obs[..11]).unwrap();
+        let (gp, _, _) = bo.fit(&mut rng_for(11, 12)).unwrap();
+        assert_eq!(bo.ask().unwrap(), last.x);
+        let m = gp.predict(&last.x).mean;
+        let span: Vec<f64> = dom.iter().map(|b| b.1 - b.0).collect();
+        let mut lowest_grid = f64::INFINITY;
+        for i in 0..=60 {
+            for j in 0..=60 {
+                let x = [
+                    dom[0].0 + span[0] * i as f64 / 60.0,
+                    dom[1].0 + span[1] * j as f64 / 60.0,
+                ];
+                lowest_grid = lowest_grid.min(gp.predict(&x).mean);
+            }
+        }
+        let sd = gp.predict(&last.x).variance.max(0.0).sqrt();
+        assert!(
+            m <= lowest_grid + 1e-6 * (1.0 + lowest_grid.abs()) + sd,
+            "exploitation step mean {m} vs grid minimum {lowest_grid}"
+        );
+        assert!(last.log_ei.is_some_and(|v| !v.is_nan()));
+    }
+
+    #[test]
+    fn new_settings_are_validated_by_name() {
+        for (s, field) in [
+            (
+                BoSettings {
+                    local_sd: [0.2, 0.1],
+                    ..BoSettings::default()
+                },
+                "local_sd",
+            ),
+            (
+                BoSettings {
+                    local_centres: 0,
+                    ..BoSettings::default()
+                },
+                "local_centres",
+            ),
+            (
+                BoSettings {
+                    exploit_beta: -1.0,
+                    ..BoSettings::default()
+                },
+                "exploit_beta",
+            ),
+            (
+                BoSettings {
+                    auto_warps: vec![OutputWarping::Auto],
+                    ..BoSettings::default()
+                },
+                "auto_warps",
+            ),
+            (
+                BoSettings {
+                    warp_penalty: f64::NAN,
+                    ..BoSettings::default()
+                },
+                "warp_penalty",
+            ),
+        ] {
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{e}");
         }
     }
 

@@ -15,8 +15,8 @@ pub struct YeoJohnson {
     pub scale: f64,
 }
 
-/// Range searched for the power.
-const LAMBDA_RANGE: (f64, f64) = (-2.0, 2.0);
+/// Default range searched for the power.
+pub const LAMBDA_RANGE: (f64, f64) = (-2.0, 2.0);
 
 /// The Yeo-Johnson transform of `v` with power `lambda`.
 pub fn yeo_johnson(v: f64, lambda: f64) -> f64 {
@@ -50,13 +50,18 @@ impl YeoJohnson {
     /// Fits scale (standard deviation of `y`) and power (grid of 41 values on [-2, 2], then
     /// golden-section refinement around the best).
     pub fn fit(y: &[f64]) -> YeoJohnson {
+        Self::fit_in(y, LAMBDA_RANGE)
+    }
+
+    /// [`YeoJohnson::fit`] with the power searched in `range`.
+    pub fn fit_in(y: &[f64], range: (f64, f64)) -> YeoJohnson {
         let n = y.len() as f64;
         let m = y.iter().sum::<f64>() / n;
         let sd = (y.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt();
         let scale = if sd > 0.0 && sd.is_finite() { sd } else { 1.0 };
         let v: Vec<f64> = y.iter().map(|x| x / scale).collect();
         YeoJohnson {
-            lambda: maximise_on_lambda(|l| profile_log_likelihood(&v, l)),
+            lambda: maximise_on_lambda(|l| profile_log_likelihood(&v, l), range),
             scale,
         }
     }
@@ -90,17 +95,14 @@ fn box_cox_log_likelihood(v: &[f64], lambda: f64) -> f64 {
 
 /// Maximiser of `ll` over [-2, 2]: grid of 41 values, then golden-section refinement around
 /// the best.
-fn maximise_on_lambda(ll: impl Fn(f64) -> f64) -> f64 {
+fn maximise_on_lambda(ll: impl Fn(f64) -> f64, range: (f64, f64)) -> f64 {
     {
         let steps = 40;
-        let h = (LAMBDA_RANGE.1 - LAMBDA_RANGE.0) / steps as f64;
-        let grid = |i: usize| LAMBDA_RANGE.0 + h * i as f64;
+        let h = (range.1 - range.0) / steps as f64;
+        let grid = |i: usize| range.0 + h * i as f64;
         let vals: Vec<f64> = (0..=steps).map(|i| ll(grid(i))).collect();
         let best = (0..=steps).fold(0, |b, i| if vals[i] > vals[b] { i } else { b });
-        let (mut a, mut b) = (
-            (grid(best) - h).max(LAMBDA_RANGE.0),
-            (grid(best) + h).min(LAMBDA_RANGE.1),
-        );
+        let (mut a, mut b) = ((grid(best) - h).max(range.0), (grid(best) + h).min(range.1));
         let g = 0.5 * (5f64.sqrt() - 1.0);
         for _ in 0..30 {
             let (c, d) = (b - g * (b - a), a + g * (b - a));
@@ -131,15 +133,20 @@ pub enum Warp {
 impl Warp {
     /// Fits the warp of kind `kind` to the observations (`None` for no warping).
     pub fn fit(kind: OutputWarping, y: &[f64]) -> Option<Warp> {
+        Self::fit_in(kind, y, LAMBDA_RANGE)
+    }
+
+    /// [`Warp::fit`] with the power of Yeo-Johnson and Box-Cox searched in `range`.
+    pub fn fit_in(kind: OutputWarping, y: &[f64], range: (f64, f64)) -> Option<Warp> {
         match kind {
             OutputWarping::None => None,
-            OutputWarping::YeoJohnson => Some(Warp::YeoJohnson(YeoJohnson::fit(y))),
+            OutputWarping::YeoJohnson => Some(Warp::YeoJohnson(YeoJohnson::fit_in(y, range))),
             OutputWarping::LogShift => Some(fit_log_shift(y)),
             OutputWarping::PowerTransform => {
-                let w = YeoJohnson::fit(y);
+                let w = YeoJohnson::fit_in(y, range);
                 if y.iter().all(|&v| v > 0.0) {
                     let v: Vec<f64> = y.iter().map(|x| x / w.scale).collect();
-                    let lambda = maximise_on_lambda(|l| box_cox_log_likelihood(&v, l));
+                    let lambda = maximise_on_lambda(|l| box_cox_log_likelihood(&v, l), range);
                     Some(Warp::BoxCox {
                         lambda,
                         scale: w.scale,
