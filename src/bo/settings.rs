@@ -141,7 +141,9 @@ pub struct BoSettings {
     /// (beta 0.5): spending the end of the budget where the model is confident improves the
     /// best evaluated point; with the old warp range, 50 seeds, noisy Branin 0.033 -> 0.024,
     /// Branin 3.7e-4 -> 1.1e-4, Six-Hump 2.0e-4 -> 8.3e-5. (20 seeds: 2 steps at beta 0,
-    /// 5 at 0, 8 at 0.5, 10 at 1 gave Rosenbrock 0.15-0.23, no better.)
+    /// 5 at 0, 8 at 0.5, 10 at 1 gave Rosenbrock 0.15-0.23, no better. With the [0, 2] warp
+    /// range, 50 seeds, 4/5/6/8 steps at beta 0.5 gave Rosenbrock 0.17/0.21/0.18/0.20 and
+    /// noisy Branin 0.026/0.025/0.025/0.027: 3 is as good and keeps more of the budget for EI.)
     pub exploit_steps: usize,
     /// Exploration weight of those final steps (0: the posterior mean).
     pub exploit_beta: f64,
