@@ -15,7 +15,8 @@ use crate::sim::GpMap;
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GpMapStage {
-    /// GP settings of both regressions (Matern 5/2 ARD, constant mean, noise).
+    /// GP settings of both regressions (Matern 5/2 ARD, constant mean, noise; lengthscales
+    /// at least 0.1 of the domain's width).
     pub gp: GpSettings,
     /// Box of log10 omega_2 the inputs are scaled from. Default [-2, 2]^2.
     pub domain: [f64; 2],
@@ -26,7 +27,13 @@ pub struct GpMapStage {
 impl Default for GpMapStage {
     fn default() -> Self {
         GpMapStage {
-            gp: GpSettings::default(),
+            // Lengthscales below the grid spacing (0.5 of a width of 4) cannot be told from
+            // noise with one point per cell; without this bound the fit of the noisy a_u
+            // results interpolated them in stripes.
+            gp: GpSettings {
+                lengthscale_bounds: [0.1, 20.0],
+                ..GpSettings::default()
+            },
             domain: [-2.0, 2.0],
             prediction_grid: Axis {
                 lo: -2.0,
