@@ -24,7 +24,10 @@ pub enum ReportError {
     #[error(transparent)]
     Plot(#[from] plot::PlotError),
     #[error("writing {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
 }
 
 /// The paper's Table I and Fig. 3 headline (SPEC sec. 8).
@@ -47,7 +50,10 @@ impl Art {
     }
     fn table(&self, name: &str) -> Result<RecordBatch, ReportError> {
         let info = self.manifest.tables.get(name).ok_or_else(|| {
-            ReportError::Read(format!("artifact {} has no table `{name}`", self.dir.display()))
+            ReportError::Read(format!(
+                "artifact {} has no table `{name}`",
+                self.dir.display()
+            ))
         })?;
         read_parquet(&self.dir.join(&info.file))
             .map(|(b, _)| b)
@@ -59,7 +65,10 @@ fn stage_of_kind<'a>(run: &'a RunRecord, kind: &'static str) -> Result<&'a Stage
     run.stages
         .iter()
         .find(|s| s.kind == kind)
-        .ok_or_else(|| ReportError::NoStage { run: run.run_id.clone(), kind })
+        .ok_or_else(|| ReportError::NoStage {
+            run: run.run_id.clone(),
+            kind,
+        })
 }
 
 fn read_err(e: impl std::fmt::Display) -> ReportError {
@@ -68,23 +77,45 @@ fn read_err(e: impl std::fmt::Display) -> ReportError {
 
 /// Writes the figures of `run` into `out`; returns the files written. Figures whose stage is
 /// not in the run are skipped.
-pub fn write_figures(store: &Store, run: &RunRecord, out: &Path) -> Result<Vec<PathBuf>, ReportError> {
-    std::fs::create_dir_all(out).map_err(|source| ReportError::Io { path: out.display().to_string(), source })?;
+pub fn write_figures(
+    store: &Store,
+    run: &RunRecord,
+    out: &Path,
+) -> Result<Vec<PathBuf>, ReportError> {
+    std::fs::create_dir_all(out).map_err(|source| ReportError::Io {
+        path: out.display().to_string(),
+        source,
+    })?;
     let mut files = Vec::new();
     if let Ok(s) = stage_of_kind(run, "gp_map") {
         let art = Art::open(store, s)?;
         let pred = art.table("prediction")?;
         let train = art.table("training")?;
-        let (hu, hv) = (col_f64(&pred, "log10_h_u").map_err(read_err)?, col_f64(&pred, "log10_h_v").map_err(read_err)?);
+        let (hu, hv) = (
+            col_f64(&pred, "log10_h_u").map_err(read_err)?,
+            col_f64(&pred, "log10_h_v").map_err(read_err)?,
+        );
         let n = (pred.num_rows() as f64).sqrt().round() as usize;
         let range = |a: &arrow_array::Float64Array| {
-            a.values().iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)))
+            a.values()
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+                    (l.min(v), h.max(v))
+                })
         };
         let points: Vec<(f64, f64)> = {
-            let (tu, tv) = (col_f64(&train, "log10_h_u").map_err(read_err)?, col_f64(&train, "log10_h_v").map_err(read_err)?);
-            (0..train.num_rows()).map(|i| (tu.value(i), tv.value(i))).collect()
+            let (tu, tv) = (
+                col_f64(&train, "log10_h_u").map_err(read_err)?,
+                col_f64(&train, "log10_h_v").map_err(read_err)?,
+            );
+            (0..train.num_rows())
+                .map(|i| (tu.value(i), tv.value(i)))
+                .collect()
         };
-        for (col, title) in [("log10_a_u", "GP map: log10 a_u (CAV acceleration weight)"), ("log10_a_v", "GP map: log10 a_v (CAV speed weight)")] {
+        for (col, title) in [
+            ("log10_a_u", "GP map: log10 a_u (CAV acceleration weight)"),
+            ("log10_a_v", "GP map: log10 a_v (CAV speed weight)"),
+        ] {
             let field = GridField {
                 x: range(hu),
                 y: range(hv),
@@ -116,7 +147,12 @@ pub fn write_figures(store: &Store, run: &RunRecord, out: &Path) -> Result<Vec<P
                 counts,
             };
             let path = out.join("fig3_improvement.png");
-            plot::histogram(&path, "Improvement of BayOpt over SVO per run (both safe)", "100 (J_svo - J_bayopt) / J_svo (%)", &hist)?;
+            plot::histogram(
+                &path,
+                "Improvement of BayOpt over SVO per run (both safe)",
+                "100 (J_svo - J_bayopt) / J_svo (%)",
+                &hist,
+            )?;
             files.push(path);
         }
     }
@@ -124,15 +160,24 @@ pub fn write_figures(store: &Store, run: &RunRecord, out: &Path) -> Result<Vec<P
 }
 
 fn map_from(art: &Art) -> Result<GpMap, ReportError> {
-    let params: crate::stages::gp_map::GpMapStage = serde_json::from_value(art.manifest.params.clone()).map_err(read_err)?;
-    crate::stages::gp_map::map_from_tables(&params, &art.table("training")?, &art.table("hyperparameters")?).map_err(read_err)
+    let params: crate::stages::gp_map::GpMapStage =
+        serde_json::from_value(art.manifest.params.clone()).map_err(read_err)?;
+    crate::stages::gp_map::map_from_tables(
+        &params,
+        &art.table("training")?,
+        &art.table("hyperparameters")?,
+    )
+    .map_err(read_err)
 }
 
 /// Humans for the trajectory figure: log10 (h_u, h_v). As in the SVO parametrisation
 /// (own weights cot phi), an altruistic human puts little weight on its own effort and speed
 /// against the shared safety term, an egoistic one much.
 const HUMANS: [(&str, [f64; 2]); 2] = [
-    ("altruistic human (log10 h_u = log10 h_v = -1.5)", [-1.5, -1.5]),
+    (
+        "altruistic human (log10 h_u = log10 h_v = -1.5)",
+        [-1.5, -1.5],
+    ),
     ("egoistic human (log10 h_u = log10 h_v = 1.5)", [1.5, 1.5]),
 ];
 
@@ -141,13 +186,33 @@ const HUMANS: [(&str, [f64; 2]); 2] = [
 fn trajectory_figure(path: &Path, map: &GpMap) -> Result<(), ReportError> {
     let sc = crate::model::Scenario::default();
     let mut mpc = Mpc::new(sc, MpcSettings::default());
-    let settings = SimSettings { steps_max: 200, record_trajectory: true, ..SimSettings::default() };
-    let x0 = InitialState { p1: 0.0, v1: 10.0, p2: 0.0, v2: 10.0 };
+    let settings = SimSettings {
+        steps_max: 200,
+        record_trajectory: true,
+        ..SimSettings::default()
+    };
+    let x0 = InitialState {
+        p1: 0.0,
+        v1: 10.0,
+        p2: 0.0,
+        v2: 10.0,
+    };
     let mut lines = Vec::new();
     for (label, l) in HUMANS {
-        let run = simulate(&sc, &mut mpc, &Strategy::Bayopt, Some(map), &x0, [10f64.powf(l[0]), 10f64.powf(l[1])], &settings)
-            .map_err(read_err)?;
-        lines.push(trajectory_lines(label, run.trajectory.as_ref().map_or(&[][..], |t| &t.rows[..])));
+        let run = simulate(
+            &sc,
+            &mut mpc,
+            &Strategy::Bayopt,
+            Some(map),
+            &x0,
+            [10f64.powf(l[0]), 10f64.powf(l[1])],
+            &settings,
+        )
+        .map_err(read_err)?;
+        lines.push(trajectory_lines(
+            label,
+            run.trajectory.as_ref().map_or(&[][..], |t| &t.rows[..]),
+        ));
     }
     plot::trajectories(path, &lines, sc.r)?;
     Ok(())
@@ -171,13 +236,33 @@ pub fn trajectory_lines(label: &str, rows: &[crate::sim::TrajectoryRow]) -> Traj
 pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportError> {
     let mut md = String::new();
     let _ = writeln!(md, "# Reproduction report: run {}\n", run.run_id);
-    let _ = writeln!(md, "Pipeline `{}`{}, seed {}, {}.\n", run.pipeline, run.experiment.as_ref().map(|e| format!(" (experiment `{e}`)")).unwrap_or_default(), run.seed, run.tool_version);
+    let _ = writeln!(
+        md,
+        "Pipeline `{}`{}, seed {}, {}.\n",
+        run.pipeline,
+        run.experiment
+            .as_ref()
+            .map(|e| format!(" (experiment `{e}`)"))
+            .unwrap_or_default(),
+        run.seed,
+        run.tool_version
+    );
     let stats = Art::open(store, stage_of_kind(run, "statistics")?)?;
     let t1 = stats.table("table1")?;
     let names = col_str(&t1, "strategy").map_err(read_err)?;
-    let (runs, safe, safe_pct) = (col_u32(&t1, "runs").map_err(read_err)?, col_u32(&t1, "safe").map_err(read_err)?, col_f64(&t1, "safe_pct").map_err(read_err)?);
-    let (lower, lower_pct) = (col_u32(&t1, "lower_cost").map_err(read_err)?, col_f64(&t1, "lower_cost_pct").map_err(read_err)?);
-    let (blower, blower_pct) = (col_u32(&t1, "baseline_lower_cost").map_err(read_err)?, col_f64(&t1, "baseline_lower_cost_pct").map_err(read_err)?);
+    let (runs, safe, safe_pct) = (
+        col_u32(&t1, "runs").map_err(read_err)?,
+        col_u32(&t1, "safe").map_err(read_err)?,
+        col_f64(&t1, "safe_pct").map_err(read_err)?,
+    );
+    let (lower, lower_pct) = (
+        col_u32(&t1, "lower_cost").map_err(read_err)?,
+        col_f64(&t1, "lower_cost_pct").map_err(read_err)?,
+    );
+    let (blower, blower_pct) = (
+        col_u32(&t1, "baseline_lower_cost").map_err(read_err)?,
+        col_f64(&t1, "baseline_lower_cost_pct").map_err(read_err)?,
+    );
     let both = col_u32(&t1, "both_safe").map_err(read_err)?;
     let row = |n: &str| (0..t1.num_rows()).find(|&i| names.value(i) == n);
     let params = &stats.manifest.params;
@@ -225,10 +310,28 @@ pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportE
         let _ = writeln!(
             md,
             "| {s} | {} ({:.1} %) | {} ({:.1} %) | {} ({:.1} %) | {} | {} | {} | {} |",
-            safe.value(i), safe_pct.value(i), lower.value(i), lower_pct.value(i), blower.value(i), blower_pct.value(i), both.value(i),
-            j.map(|j| format!("{:.1} % ({:.1} to {:.1})", mean.value(j), lo.value(j), hi.value(j))).unwrap_or_default(),
-            j.map(|j| format!("{:.1} %", med.value(j))).unwrap_or_default(),
-            j.map(|j| if p.is_null(j) { "n/a".into() } else { format!("{:.2e}", p.value(j)) }).unwrap_or_default(),
+            safe.value(i),
+            safe_pct.value(i),
+            lower.value(i),
+            lower_pct.value(i),
+            blower.value(i),
+            blower_pct.value(i),
+            both.value(i),
+            j.map(|j| format!(
+                "{:.1} % ({:.1} to {:.1})",
+                mean.value(j),
+                lo.value(j),
+                hi.value(j)
+            ))
+            .unwrap_or_default(),
+            j.map(|j| format!("{:.1} %", med.value(j)))
+                .unwrap_or_default(),
+            j.map(|j| if p.is_null(j) {
+                "n/a".into()
+            } else {
+                format!("{:.2e}", p.value(j))
+            })
+            .unwrap_or_default(),
         );
         let _ = n;
     }
@@ -245,23 +348,38 @@ pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportE
             sf.values().iter().copied().fold(f64::INFINITY, f64::min));
     }
     if let Ok(s) = stage_of_kind(run, "gp_map") {
-        let _ = writeln!(md, "\nGP map leave-one-out RMSE (log10 units): a_u {:.3}, a_v {:.3}.",
-            s.metrics.get("loo_rmse_a_u").copied().unwrap_or(f64::NAN), s.metrics.get("loo_rmse_a_v").copied().unwrap_or(f64::NAN));
+        let _ = writeln!(
+            md,
+            "\nGP map leave-one-out RMSE (log10 units): a_u {:.3}, a_v {:.3}.",
+            s.metrics.get("loo_rmse_a_u").copied().unwrap_or(f64::NAN),
+            s.metrics.get("loo_rmse_a_v").copied().unwrap_or(f64::NAN)
+        );
     }
     let _ = writeln!(md, "\n## Time per stage (this run; cached stages took 0)\n\n| stage | kind | units computed / total | wall (s) |\n|---|---|---|---|");
     for s in &run.stages {
-        let _ = writeln!(md, "| {} | {} | {} / {} | {:.1} |", s.name, s.kind, s.units_computed, s.units_total, s.duration_s);
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} / {} | {:.1} |",
+            s.name, s.kind, s.units_computed, s.units_total, s.duration_s
+        );
     }
     let _ = writeln!(md, "\nFigures: `fig2_log10_a_u.png`, `fig2_log10_a_v.png` (Fig. 2), `fig3_improvement.png` (Fig. 3), `trajectories.png`.");
     Ok(md)
 }
 
 /// Writes `report.md` and the figures of `run` into `out`.
-pub fn write_report(store: &Store, run: &RunRecord, out: &Path) -> Result<Vec<PathBuf>, ReportError> {
+pub fn write_report(
+    store: &Store,
+    run: &RunRecord,
+    out: &Path,
+) -> Result<Vec<PathBuf>, ReportError> {
     let md = report_markdown(store, run)?;
     let mut files = write_figures(store, run, out)?;
     let path = out.join("report.md");
-    std::fs::write(&path, md).map_err(|source| ReportError::Io { path: path.display().to_string(), source })?;
+    std::fs::write(&path, md).map_err(|source| ReportError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
     files.insert(0, path);
     Ok(files)
 }

@@ -13,6 +13,7 @@ mod runs;
 mod show;
 mod simulate;
 mod solve_mpc;
+mod work;
 
 /// Exit code for bad user input (config, flags, files): nothing was computed or lost.
 pub const EXIT_USAGE: u8 = 2;
@@ -50,6 +51,8 @@ enum Command {
     Plot(report::Args),
     /// Benchmarks that are commands (e.g. `bench bo`).
     Bench(bench::Args),
+    /// Compute units of a planned stage into a shared store (what a Slurm array task runs).
+    Work(work::Args),
 }
 
 /// Parses the command line, runs the subcommand and maps errors to exit codes: errors print
@@ -77,6 +80,7 @@ pub fn main() -> ExitCode {
         Command::Report(a) => report::run(a),
         Command::Plot(a) => report::plot(a),
         Command::Bench(a) => bench::run(a),
+        Command::Work(a) => work::run(a),
     };
     match result {
         Ok(code) => code,

@@ -29,12 +29,22 @@ fn find_run(store: &Store, what: Option<&str>, kinds: &[&str]) -> anyhow::Result
     runs.sort_by(|a, b| a.started.cmp(&b.started).then(a.run_id.cmp(&b.run_id)));
     let has = |r: &RunRecord| r.stages.iter().any(|s| kinds.contains(&s.kind.as_str()));
     let hits: Vec<RunRecord> = match what {
-        Some(w) => runs.into_iter().filter(|r| r.run_id.starts_with(w)).collect(),
-        None => runs.into_iter().filter(|r| has(r) && r.status.as_str() == "ok").collect(),
+        Some(w) => runs
+            .into_iter()
+            .filter(|r| r.run_id.starts_with(w))
+            .collect(),
+        None => runs
+            .into_iter()
+            .filter(|r| has(r) && r.status.as_str() == "ok")
+            .collect(),
     };
     match (what, hits.len()) {
-        (Some(w), 0) => Err(UserError(format!("no run `{w}` in {}", store.root().display())).into()),
-        (Some(w), n) if n > 1 => Err(UserError(format!("run prefix `{w}` is ambiguous ({n} runs)")).into()),
+        (Some(w), 0) => {
+            Err(UserError(format!("no run `{w}` in {}", store.root().display())).into())
+        }
+        (Some(w), n) if n > 1 => {
+            Err(UserError(format!("run prefix `{w}` is ambiguous ({n} runs)")).into())
+        }
         (None, 0) => Err(UserError(format!(
             "no finished run in {} has a stage of kind {}",
             store.root().display(),
@@ -53,7 +63,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let store = Store::new(&args.store);
     let run = find_run(&store, args.run.as_deref(), &["statistics"])?;
     let out = out_dir(&store, &run, args.out);
-    for f in write_report(&store, &run, &out).with_context(|| format!("report of run {}", run.run_id))? {
+    for f in
+        write_report(&store, &run, &out).with_context(|| format!("report of run {}", run.run_id))?
+    {
         println!("{}", f.display());
     }
     Ok(ExitCode::SUCCESS)
@@ -63,7 +75,9 @@ pub fn plot(args: Args) -> anyhow::Result<ExitCode> {
     let store = Store::new(&args.store);
     let run = find_run(&store, args.run.as_deref(), &["gp_map", "statistics"])?;
     let out = out_dir(&store, &run, args.out);
-    for f in write_figures(&store, &run, &out).with_context(|| format!("figures of run {}", run.run_id))? {
+    for f in write_figures(&store, &run, &out)
+        .with_context(|| format!("figures of run {}", run.run_id))?
+    {
         println!("{}", f.display());
     }
     Ok(ExitCode::SUCCESS)
@@ -79,5 +93,9 @@ pub fn after_run(store: &Store, run: &RunRecord) -> Option<Result<PathBuf, anyho
     if md.exists() {
         return Some(Ok(md));
     }
-    Some(write_report(store, run, &dir).map(|_| md).with_context(|| format!("writing the report into {}", Path::new(&dir).display())))
+    Some(
+        write_report(store, run, &dir)
+            .map(|_| md)
+            .with_context(|| format!("writing the report into {}", Path::new(&dir).display())),
+    )
 }

@@ -1,12 +1,14 @@
 //! `mpcbo run FILE`: plans a pipeline or experiment, runs its stages in dependency order
 //! (units in parallel), records each run under `<store>/runs/`, prints progress and results.
+//! With `--executor slurm` each stage's units run as a Slurm job array instead of threads of
+//! this process.
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -18,6 +20,7 @@ use crate::pipeline::executor::{
 };
 use crate::pipeline::plan::{self, explain, Plan};
 use crate::pipeline::runs::{self, last_material, RunRecord, RunStatus, StageRun, RUN_SCHEMA};
+use crate::pipeline::slurm::{self, SlurmObserver, SlurmOptions, Submission, TaskEnd};
 use crate::pipeline::spec::{self, resolve_target_path};
 use crate::pipeline::store::{Store, TOOL_VERSION};
 use crate::pipeline::time::now_rfc3339;
@@ -53,6 +56,157 @@ pub struct Args {
     /// No progress bars and no per-stage lines (errors and warnings still go to stderr).
     #[arg(long, short = 'q')]
     pub quiet: bool,
+    /// Where units run: `local` (threads of this process) or `slurm` (one job array per stage;
+    /// the store must be on a file system every node sees at the same path).
+    #[arg(long, value_enum, default_value_t = Executor::Local)]
+    pub executor: Executor,
+    /// Slurm partition (default: the cluster's default).
+    #[arg(long, value_name = "P")]
+    pub slurm_partition: Option<String>,
+    /// At most N array tasks of a stage run at once (`--array=0-M%N`; default: no limit).
+    #[arg(long, value_name = "N")]
+    pub slurm_max_tasks: Option<usize>,
+    /// Units per array task (default 1, or more to keep an array within 1000 tasks).
+    #[arg(long, value_name = "K")]
+    pub slurm_units_per_task: Option<usize>,
+    /// An extra sbatch argument, verbatim, e.g. --slurm-arg=--time=02:00:00 or
+    /// --slurm-arg=--cpus-per-task=4 (tasks then use 4 threads). Repeatable.
+    #[arg(long = "slurm-arg", value_name = "ARG", allow_hyphen_values = true)]
+    pub slurm_arg: Vec<String>,
+    /// Resubmissions of units still missing after a job ended (failed or cancelled tasks).
+    #[arg(long, value_name = "R", default_value_t = 2)]
+    pub slurm_retries: u32,
+    /// Seconds between progress checks (store scan and squeue).
+    #[arg(long, value_name = "SECS", default_value_t = 2.0)]
+    pub slurm_poll: f64,
+}
+
+/// Where a stage's units are computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Executor {
+    /// Threads of this process.
+    Local,
+    /// A Slurm job array per stage.
+    Slurm,
+}
+
+/// Whether `program` is an executable file in a directory of PATH.
+fn on_path(program: &str) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    std::env::var_os("PATH").is_some_and(|p| {
+        std::env::split_paths(&p).any(|d| {
+            std::fs::metadata(d.join(program))
+                .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+        })
+    })
+}
+
+/// The Slurm settings from the flags (`None` for the local executor); checks them.
+fn slurm_options(args: &Args) -> anyhow::Result<Option<SlurmOptions>> {
+    if args.executor == Executor::Local {
+        let given = [
+            ("--slurm-partition", args.slurm_partition.is_some()),
+            ("--slurm-max-tasks", args.slurm_max_tasks.is_some()),
+            (
+                "--slurm-units-per-task",
+                args.slurm_units_per_task.is_some(),
+            ),
+            ("--slurm-arg", !args.slurm_arg.is_empty()),
+        ];
+        if let Some((flag, _)) = given.iter().find(|(_, g)| *g) {
+            return Err(user(format!("{flag}: only with --executor slurm")));
+        }
+        return Ok(None);
+    }
+    if args.slurm_max_tasks == Some(0) {
+        return Err(user("--slurm-max-tasks: must be at least 1"));
+    }
+    if args.slurm_units_per_task == Some(0) {
+        return Err(user("--slurm-units-per-task: must be at least 1"));
+    }
+    if args.slurm_retries > 100 {
+        return Err(user(format!(
+            "--slurm-retries {}: out of range; allowed: 0 ..= 100",
+            args.slurm_retries
+        )));
+    }
+    if !(0.05..=600.0).contains(&args.slurm_poll) {
+        return Err(user(format!(
+            "--slurm-poll {}: out of range; allowed: 0.05 ..= 600 seconds",
+            args.slurm_poll
+        )));
+    }
+    let exe = std::env::current_exe()
+        .and_then(std::fs::canonicalize)
+        .context("--executor slurm: finding this binary's path")?;
+    let mut o = SlurmOptions::new(exe);
+    o.partition = args.slurm_partition.clone();
+    o.max_tasks = args.slurm_max_tasks;
+    o.units_per_task = args.slurm_units_per_task;
+    o.extra_args = args.slurm_arg.clone();
+    o.retries = args.slurm_retries;
+    o.poll = Duration::from_secs_f64(args.slurm_poll);
+    Ok(Some(o))
+}
+
+/// Prints the Slurm executor's events (stdout; periodic progress on stderr when no bar shows).
+struct SlurmLog {
+    quiet: bool,
+    label: String,
+    last_progress: Mutex<Option<Instant>>,
+}
+
+impl SlurmObserver for SlurmLog {
+    fn submitted(&self, stage: &str, s: &Submission) {
+        if !self.quiet {
+            println!(
+                "{}{stage}: submitted Slurm job {} ({} tasks, {} units{}); script {}",
+                self.label,
+                s.job_id,
+                s.tasks.len(),
+                s.units,
+                if s.attempt > 0 { ", resubmission" } else { "" },
+                s.script.display()
+            );
+        }
+    }
+    fn adopted(&self, stage: &str, s: &Submission) {
+        if !self.quiet {
+            println!(
+                "{}{stage}: Slurm job {} of an earlier run is still queued or running: waiting for it",
+                self.label, s.job_id
+            );
+        }
+    }
+    fn progress(&self, stage: &str, job: &str, done: usize, total: usize, running: usize) {
+        if self.quiet || std::io::stderr().is_terminal() {
+            return;
+        }
+        let mut last = self.last_progress.lock().expect("progress");
+        if last.is_some_and(|t| t.elapsed() < Duration::from_secs(10)) {
+            return;
+        }
+        *last = Some(Instant::now());
+        eprintln!(
+            "{}{stage}: {done}/{total} units stored, {running} tasks of job {job} running",
+            self.label
+        );
+    }
+    fn job_ended(&self, stage: &str, job: &str, missing: usize, failed: &[TaskEnd]) {
+        let tasks: Vec<String> = failed
+            .iter()
+            .map(|t| format!("{job}_{} {}", t.task, t.state))
+            .collect();
+        eprintln!(
+            "warning: {}{stage}: Slurm job {job} ended with {missing} units not stored{}",
+            self.label,
+            if tasks.is_empty() {
+                String::new()
+            } else {
+                format!(" (tasks {})", tasks.join(", "))
+            }
+        );
+    }
 }
 
 /// One sweep point's plan (or the aggregates).
@@ -142,9 +296,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let store = Store::new(&args.store);
     let (prev_runs, _) = runs::read_runs(&store);
+    let slurm_opts = slurm_options(&args)?;
     if args.dry_run {
         print_plan(&store, &parts, agg_part.as_ref(), &prev_runs, &args.force);
         return Ok(ExitCode::SUCCESS);
+    }
+    if slurm_opts.is_some() {
+        for prog in ["sbatch", "squeue"] {
+            if !on_path(prog) {
+                return Err(user(format!(
+                    "--executor slurm: `{prog}` is not on PATH (run on a Slurm login node, or use --executor local)"
+                )));
+            }
+        }
     }
 
     // Phase 2: run.
@@ -160,6 +324,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let group = runs::new_run_id();
     let n_parts = parts.len() + usize::from(agg_part.is_some());
     let mut failed = false;
+    let mut slurm_rejected = false;
     let mut all = parts;
     all.extend(agg_part);
     // Every run of this invocation is recorded before anything runs, so that a concurrent
@@ -234,7 +399,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 continue;
             }
             bars.set_prefix(&format!("{}{}", part.label, ps.name));
-            let out = executor::run_stage(&store, ps, args.force.contains(&ps.name), &opts, &obs);
+            let force = args.force.contains(&ps.name);
+            let out = match &slurm_opts {
+                None => executor::run_stage(&store, ps, force, &opts, &obs),
+                Some(so) => {
+                    let log = SlurmLog {
+                        quiet: args.quiet,
+                        label: part.label.clone(),
+                        last_progress: Mutex::new(None),
+                    };
+                    let r = slurm::run_stage(&store, ps, force, &opts, so, &obs, &log);
+                    slurm_rejected |= r.rejected;
+                    r.outcome
+                }
+            };
             let sr = &mut rec.stages[j];
             sr.status = out.status.as_str().into();
             sr.duration_s = out.duration_s;
@@ -285,7 +463,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    Ok(if failed {
+    Ok(if slurm_rejected {
+        ExitCode::from(super::EXIT_USAGE)
+    } else if failed {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS

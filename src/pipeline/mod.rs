@@ -11,12 +11,14 @@
 //! - [`claim`]: unit claims between processes;
 //! - [`executor`]: parallel execution, resume, finalisation, the `work` primitive;
 //! - [`runs`]: run records;
+//! - [`slurm`]: a stage's work units as a Slurm job array;
 //! - [`toy`]: toy stage kinds for tests.
 pub mod claim;
 pub mod executor;
 pub mod hash;
 pub mod plan;
 pub mod runs;
+pub mod slurm;
 pub mod spec;
 pub mod stage;
 pub mod store;

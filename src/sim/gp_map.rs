@@ -12,6 +12,9 @@ pub struct GpMap {
 
 impl WeightMap for GpMap {
     fn log10_cav_weights(&self, log10_hdv: [f64; 2]) -> [f64; 2] {
-        [self.a_u.predict(&log10_hdv).mean, self.a_v.predict(&log10_hdv).mean]
+        [
+            self.a_u.predict(&log10_hdv).mean,
+            self.a_v.predict(&log10_hdv).mean,
+        ]
     }
 }

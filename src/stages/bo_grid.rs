@@ -6,9 +6,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::common::{check_axis, validate_science, Axis};
+use crate::bo::{Bo, BoSettings, Phase};
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
-use crate::bo::{Bo, BoSettings, Phase};
 use crate::pipeline::table::{col_f64, TableBuilder, TableSpec, Tables};
 use crate::pipeline::{check_finite_range, ParamError, Stage, StageCtx, StageError};
 use crate::sim::{simulate_many, InitialState, Job, SimSettings, Strategy};
@@ -52,9 +52,19 @@ pub const INITIAL_CONDITIONS: &str = "initial_conditions";
 /// Reads the common initial conditions.
 pub fn initial_conditions(ctx: &StageCtx) -> Result<Vec<InitialState>, StageError> {
     let t = ctx.input(INITIAL_CONDITIONS)?.table(INITIAL_CONDITIONS)?;
-    let (p1, v1, p2, v2) = (col_f64(&t, "p1")?, col_f64(&t, "v1")?, col_f64(&t, "p2")?, col_f64(&t, "v2")?);
+    let (p1, v1, p2, v2) = (
+        col_f64(&t, "p1")?,
+        col_f64(&t, "v1")?,
+        col_f64(&t, "p2")?,
+        col_f64(&t, "v2")?,
+    );
     Ok((0..t.num_rows())
-        .map(|i| InitialState { p1: p1.value(i), v1: v1.value(i), p2: p2.value(i), v2: v2.value(i) })
+        .map(|i| InitialState {
+            p1: p1.value(i),
+            v1: v1.value(i),
+            p2: p2.value(i),
+            v2: v2.value(i),
+        })
         .collect())
 }
 
@@ -86,7 +96,9 @@ impl Stage for BoGrid {
         if self.search.lo >= self.search.hi {
             return Err(ParamError::new("search", "needs lo < hi"));
         }
-        self.bo.validate().map_err(|e| ParamError::new("bo", e.to_string()))?;
+        self.bo
+            .validate()
+            .map_err(|e| ParamError::new("bo", e.to_string()))?;
         validate_science(&self.scenario, &self.mpc, &self.sim)
     }
 
@@ -101,7 +113,12 @@ impl Stage for BoGrid {
         Ok(self.grid.n * self.grid.n)
     }
 
-    fn run_unit(&self, ctx: &StageCtx, cell: usize, rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+    fn run_unit(
+        &self,
+        ctx: &StageCtx,
+        cell: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError> {
         let ics = initial_conditions(ctx)?;
         if ics.is_empty() {
             return Err(StageError::msg("input `initial_conditions` has no rows"));
@@ -120,7 +137,12 @@ impl Stage for BoGrid {
             let omega1 = [10f64.powf(x[0]), 10f64.powf(x[1])];
             let jobs: Vec<Job> = ics
                 .iter()
-                .map(|x0| Job { strategy: Strategy::Known { omega1 }, x0: *x0, omega2_true: omega2, settings })
+                .map(|x0| Job {
+                    strategy: Strategy::Known { omega1 },
+                    x0: *x0,
+                    omega2_true: omega2,
+                    settings,
+                })
                 .collect();
             let runs = simulate_many(&self.scenario, &planner, None, &jobs);
             let mut e = Evaluation::default();
@@ -139,7 +161,10 @@ impl Stage for BoGrid {
                 e.solver_iterations += o.solver_iterations;
             }
             e.cost_bo_mean = costs.iter().sum::<f64>() / n;
-            e.cost_bo_sd = (costs.iter().map(|c| (c - e.cost_bo_mean).powi(2)).sum::<f64>()
+            e.cost_bo_sd = (costs
+                .iter()
+                .map(|c| (c - e.cost_bo_mean).powi(2))
+                .sum::<f64>()
                 / (n - 1.0).max(1.0))
             .sqrt();
             bo.tell(x, e.cost_bo_mean).map_err(StageError::other)?;
@@ -150,13 +175,18 @@ impl Stage for BoGrid {
         let recs = bo.records();
         let k = recs.len();
         let hyper = |f: &dyn Fn(&crate::gp::GpHyperparameters) -> f64| -> Vec<Option<f64>> {
-            recs.iter().map(|r| r.hyperparameters.as_ref().map(f)).collect()
+            recs.iter()
+                .map(|r| r.hyperparameters.as_ref().map(f))
+                .collect()
         };
         let trace = TableBuilder::new()
             .column("cell", vec![cell as u32; k])
             .column("log10_h_u", vec![log10_h[0]; k])
             .column("log10_h_v", vec![log10_h[1]; k])
-            .column("iteration", recs.iter().map(|r| r.iteration as u32).collect::<Vec<_>>())
+            .column(
+                "iteration",
+                recs.iter().map(|r| r.iteration as u32).collect::<Vec<_>>(),
+            )
             .column(
                 "phase",
                 recs.iter()
@@ -169,16 +199,49 @@ impl Stage for BoGrid {
             )
             .column("log10_a_u", recs.iter().map(|r| r.x[0]).collect::<Vec<_>>())
             .column("log10_a_v", recs.iter().map(|r| r.x[1]).collect::<Vec<_>>())
-            .column("cost_bo_mean", evals.iter().map(|e| e.cost_bo_mean).collect::<Vec<_>>())
-            .column("cost_bo_sd", evals.iter().map(|e| e.cost_bo_sd).collect::<Vec<_>>())
-            .column("cost_mean", evals.iter().map(|e| e.cost_mean).collect::<Vec<_>>())
-            .column("safe_fraction", evals.iter().map(|e| e.safe_fraction).collect::<Vec<_>>())
-            .column("exited_fraction", evals.iter().map(|e| e.exited_fraction).collect::<Vec<_>>())
-            .column("t_f_mean", evals.iter().map(|e| e.t_f_mean).collect::<Vec<_>>())
-            .column("energy_mean", evals.iter().map(|e| e.energy_mean).collect::<Vec<_>>())
-            .column("elastic_solves", evals.iter().map(|e| e.elastic_solves).collect::<Vec<_>>())
-            .column("failed_solves", evals.iter().map(|e| e.failed_solves).collect::<Vec<_>>())
-            .column("solver_iterations", evals.iter().map(|e| e.solver_iterations).collect::<Vec<_>>())
+            .column(
+                "cost_bo_mean",
+                evals.iter().map(|e| e.cost_bo_mean).collect::<Vec<_>>(),
+            )
+            .column(
+                "cost_bo_sd",
+                evals.iter().map(|e| e.cost_bo_sd).collect::<Vec<_>>(),
+            )
+            .column(
+                "cost_mean",
+                evals.iter().map(|e| e.cost_mean).collect::<Vec<_>>(),
+            )
+            .column(
+                "safe_fraction",
+                evals.iter().map(|e| e.safe_fraction).collect::<Vec<_>>(),
+            )
+            .column(
+                "exited_fraction",
+                evals.iter().map(|e| e.exited_fraction).collect::<Vec<_>>(),
+            )
+            .column(
+                "t_f_mean",
+                evals.iter().map(|e| e.t_f_mean).collect::<Vec<_>>(),
+            )
+            .column(
+                "energy_mean",
+                evals.iter().map(|e| e.energy_mean).collect::<Vec<_>>(),
+            )
+            .column(
+                "elastic_solves",
+                evals.iter().map(|e| e.elastic_solves).collect::<Vec<_>>(),
+            )
+            .column(
+                "failed_solves",
+                evals.iter().map(|e| e.failed_solves).collect::<Vec<_>>(),
+            )
+            .column(
+                "solver_iterations",
+                evals
+                    .iter()
+                    .map(|e| e.solver_iterations)
+                    .collect::<Vec<_>>(),
+            )
             .column("gp_lengthscale_u", hyper(&|h| h.lengthscales[0]))
             .column("gp_lengthscale_v", hyper(&|h| h.lengthscales[1]))
             .column("gp_signal_variance", hyper(&|h| h.signal_variance))
@@ -200,7 +263,10 @@ impl Stage for BoGrid {
             .column("safe_fraction", vec![e.safe_fraction])
             .column("t_f_mean", vec![e.t_f_mean])
             .column("energy_mean", vec![e.energy_mean])
-            .column("min_observed_cost_bo", vec![recs.iter().map(|r| r.y).fold(f64::INFINITY, f64::min)])
+            .column(
+                "min_observed_cost_bo",
+                vec![recs.iter().map(|r| r.y).fold(f64::INFINITY, f64::min)],
+            )
             .build()?;
         Ok(Tables::new().with("trace", trace).with("cells", cells))
     }

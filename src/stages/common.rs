@@ -19,7 +19,11 @@ pub struct Axis {
 impl Default for Axis {
     /// The paper's grid of log10 omega_2: -2, -1.5, ..., 2.
     fn default() -> Self {
-        Axis { lo: -2.0, hi: 2.0, n: 9 }
+        Axis {
+            lo: -2.0,
+            hi: 2.0,
+            n: 9,
+        }
     }
 }
 
@@ -39,13 +43,20 @@ pub fn check_axis(path: &str, a: &Axis) -> Result<(), ParamError> {
     check_finite_range(&format!("{path}.lo"), a.lo, -8.0, 8.0)?;
     check_finite_range(&format!("{path}.hi"), a.hi, -8.0, 8.0)?;
     if a.lo > a.hi || (a.n > 1 && a.lo == a.hi) {
-        return Err(ParamError::new(path, format!("needs lo < hi, got lo = {}, hi = {}", a.lo, a.hi)));
+        return Err(ParamError::new(
+            path,
+            format!("needs lo < hi, got lo = {}, hi = {}", a.lo, a.hi),
+        ));
     }
     Ok(())
 }
 
 /// Validates the embedded scenario, MPC and closed-loop settings, naming the offending field.
-pub fn validate_science(sc: &Scenario, mpc: &MpcSettings, sim: &SimSettings) -> Result<(), ParamError> {
+pub fn validate_science(
+    sc: &Scenario,
+    mpc: &MpcSettings,
+    sim: &SimSettings,
+) -> Result<(), ParamError> {
     check_finite_range("scenario.dt", sc.dt, 1e-3, 10.0)?;
     check_range("scenario.horizon", sc.horizon, 10, 10)?;
     check_finite_range("scenario.r", sc.r, 0.0, 1e3)?;
@@ -53,6 +64,8 @@ pub fn validate_science(sc: &Scenario, mpc: &MpcSettings, sim: &SimSettings) -> 
     check_finite_range("scenario.v_max", sc.v_max, 0.1, 100.0)?;
     check_finite_range("scenario.a_min", sc.a_min, -100.0, -1e-3)?;
     check_finite_range("scenario.a_max", sc.a_max, 1e-3, 100.0)?;
-    mpc.validate().map_err(|e| ParamError::new("mpc", e.to_string()))?;
-    sim.validate().map_err(|e| ParamError::new(format!("sim.{}", e.field), e.to_string()))
+    mpc.validate()
+        .map_err(|e| ParamError::new("mpc", e.to_string()))?;
+    sim.validate()
+        .map_err(|e| ParamError::new(format!("sim.{}", e.field), e.to_string()))
 }

@@ -9,7 +9,9 @@ use super::gp_map::load_map;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::pipeline::table::{col_f64, col_u32, TableBuilder, TableSpec, Tables};
-use crate::pipeline::{check_finite_range, check_range, Metrics, ParamError, Stage, StageCtx, StageError};
+use crate::pipeline::{
+    check_finite_range, check_range, Metrics, ParamError, Stage, StageCtx, StageError,
+};
 use crate::sim::{simulate_many, HdvBelief, InitialState, Job, SimSettings, Strategy, WeightMap};
 
 /// A strategy as the evaluation names it.
@@ -44,9 +46,15 @@ impl EvalStrategy {
             EvalStrategy::Svo => Strategy::Svo,
             EvalStrategy::Oracle => {
                 let clamped = log10_h.map(|v| v.clamp(range[0], range[1]));
-                Strategy::Fixed { omega1: exp(map.log10_cav_weights(clamped)), hdv: HdvBelief::True }
+                Strategy::Fixed {
+                    omega1: exp(map.log10_cav_weights(clamped)),
+                    hdv: HdvBelief::True,
+                }
             }
-            EvalStrategy::Fixed { log10_omega1 } => Strategy::Fixed { omega1: exp(log10_omega1), hdv: HdvBelief::Irl },
+            EvalStrategy::Fixed { log10_omega1 } => Strategy::Fixed {
+                omega1: exp(log10_omega1),
+                hdv: HdvBelief::Irl,
+            },
         }
     }
 }
@@ -72,7 +80,10 @@ impl Default for Evaluate {
             shard_size: 250,
             scenario: Scenario::default(),
             mpc: MpcSettings::default(),
-            sim: SimSettings { steps_max: 200, ..SimSettings::default() },
+            sim: SimSettings {
+                steps_max: 200,
+                ..SimSettings::default()
+            },
         }
     }
 }
@@ -92,11 +103,23 @@ fn scenarios(ctx: &StageCtx) -> Result<Vec<ScenarioRow>, StageError> {
     let t = ctx.input(SCENARIOS)?.table("scenarios")?;
     let id = col_u32(&t, "id")?;
     let c = |n: &str| col_f64(&t, n);
-    let (p1, v1, p2, v2, hu, hv) = (c("p1")?, c("v1")?, c("p2")?, c("v2")?, c("log10_h_u")?, c("log10_h_v")?);
+    let (p1, v1, p2, v2, hu, hv) = (
+        c("p1")?,
+        c("v1")?,
+        c("p2")?,
+        c("v2")?,
+        c("log10_h_u")?,
+        c("log10_h_v")?,
+    );
     Ok((0..t.num_rows())
         .map(|i| ScenarioRow {
             id: id.value(i),
-            x0: InitialState { p1: p1.value(i), v1: v1.value(i), p2: p2.value(i), v2: v2.value(i) },
+            x0: InitialState {
+                p1: p1.value(i),
+                v1: v1.value(i),
+                p2: p2.value(i),
+                v2: v2.value(i),
+            },
             log10_h: [hu.value(i), hv.value(i)],
         })
         .collect())
@@ -113,11 +136,19 @@ impl Stage for Evaluate {
         for (i, s) in self.strategies.iter().enumerate() {
             if let EvalStrategy::Fixed { log10_omega1 } = s {
                 for (j, v) in log10_omega1.iter().enumerate() {
-                    check_finite_range(&format!("strategies[{i}].fixed.log10_omega1[{j}]"), *v, -8.0, 8.0)?;
+                    check_finite_range(
+                        &format!("strategies[{i}].fixed.log10_omega1[{j}]"),
+                        *v,
+                        -8.0,
+                        8.0,
+                    )?;
                 }
             }
             if self.strategies[..i].iter().any(|t| t.name() == s.name()) {
-                return Err(ParamError::new(format!("strategies[{i}]"), format!("`{}` is listed twice", s.name())));
+                return Err(ParamError::new(
+                    format!("strategies[{i}]"),
+                    format!("`{}` is listed twice", s.name()),
+                ));
             }
         }
         check_range("shard_size", self.shard_size, 1, 100_000)?;
@@ -133,7 +164,12 @@ impl Stage for Evaluate {
         Ok(n.div_ceil(self.shard_size))
     }
 
-    fn run_unit(&self, ctx: &StageCtx, unit: usize, _rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+    fn run_unit(
+        &self,
+        ctx: &StageCtx,
+        unit: usize,
+        _rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError> {
         let all = scenarios(ctx)?;
         let map = load_map(ctx.input(MAP)?)?;
         let lo = unit * self.shard_size;
@@ -158,17 +194,29 @@ impl Stage for Evaluate {
         let mut b = Rows::default();
         for (i, run) in runs.into_iter().enumerate() {
             let s = &shard[i / k];
-            b.push(s, self.strategies[i % k].name(), run.map(|r| r.outcome).map_err(|e| e.to_string()));
+            b.push(
+                s,
+                self.strategies[i % k].name(),
+                run.map(|r| r.outcome).map_err(|e| e.to_string()),
+            );
         }
         Ok(Tables::new().with("runs", b.build()?))
     }
 
-    fn finalize(&self, _ctx: &StageCtx, units: Vec<Tables>) -> Result<(Tables, Metrics), StageError> {
+    fn finalize(
+        &self,
+        _ctx: &StageCtx,
+        units: Vec<Tables>,
+    ) -> Result<(Tables, Metrics), StageError> {
         let t = Tables::concat_units(&self.tables(), &units)?;
-        let runs = t.get("runs").ok_or_else(|| StageError::msg("missing runs table"))?;
+        let runs = t
+            .get("runs")
+            .ok_or_else(|| StageError::msg("missing runs table"))?;
         let mut m = Metrics::new();
         m.insert("runs".into(), runs.num_rows() as f64);
-        let errors = runs.column_by_name("error").map_or(0, |c| c.len() - c.null_count());
+        let errors = runs
+            .column_by_name("error")
+            .map_or(0, |c| c.len() - c.null_count());
         m.insert("errored_runs".into(), errors as f64);
         Ok((t, m))
     }
@@ -207,7 +255,12 @@ struct Rows {
 }
 
 impl Rows {
-    fn push(&mut self, s: &ScenarioRow, strategy: &'static str, r: Result<crate::sim::Outcome, String>) {
+    fn push(
+        &mut self,
+        s: &ScenarioRow,
+        strategy: &'static str,
+        r: Result<crate::sim::Outcome, String>,
+    ) {
         self.scenario.push(s.id);
         self.strategy.push(strategy);
         self.p1.push(s.x0.p1);
@@ -229,7 +282,8 @@ impl Rows {
         self.elastic_solves.push(o.map(|o| o.elastic_solves));
         self.failed_solves.push(o.map(|o| o.failed_solves));
         self.solver_iterations.push(o.map(|o| o.solver_iterations));
-        self.estimator_iterations.push(o.map(|o| o.estimator_iterations));
+        self.estimator_iterations
+            .push(o.map(|o| o.estimator_iterations));
         self.a_u.push(o.map(|o| o.a_u));
         self.a_v.push(o.map(|o| o.a_v));
         self.h_u.push(o.map(|o| o.h_u));

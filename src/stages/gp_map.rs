@@ -25,7 +25,15 @@ pub struct GpMapStage {
 
 impl Default for GpMapStage {
     fn default() -> Self {
-        GpMapStage { gp: GpSettings::default(), domain: [-2.0, 2.0], prediction_grid: Axis { lo: -2.0, hi: 2.0, n: 41 } }
+        GpMapStage {
+            gp: GpSettings::default(),
+            domain: [-2.0, 2.0],
+            prediction_grid: Axis {
+                lo: -2.0,
+                hi: 2.0,
+                n: 41,
+            },
+        }
     }
 }
 
@@ -40,8 +48,13 @@ impl Stage for GpMapStage {
     const INPUTS: &'static [&'static str] = &[CELLS];
 
     fn validate(&self) -> Result<(), ParamError> {
-        self.gp.validate().map_err(|e| ParamError::new("gp", e.to_string()))?;
-        if !(self.domain[0].is_finite() && self.domain[1].is_finite() && self.domain[0] < self.domain[1]) {
+        self.gp
+            .validate()
+            .map_err(|e| ParamError::new("gp", e.to_string()))?;
+        if !(self.domain[0].is_finite()
+            && self.domain[1].is_finite()
+            && self.domain[0] < self.domain[1])
+        {
             return Err(ParamError::new("domain", "needs finite lo < hi"));
         }
         check_axis("prediction_grid", &self.prediction_grid)
@@ -60,11 +73,18 @@ impl Stage for GpMapStage {
         Ok(1)
     }
 
-    fn run_unit(&self, ctx: &StageCtx, _unit: usize, rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+    fn run_unit(
+        &self,
+        ctx: &StageCtx,
+        _unit: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError> {
         let cells = ctx.input(CELLS)?.table("cells")?;
         let hu = col_f64(&cells, "log10_h_u")?;
         let hv = col_f64(&cells, "log10_h_v")?;
-        let x: Vec<Vec<f64>> = (0..cells.num_rows()).map(|i| vec![hu.value(i), hv.value(i)]).collect();
+        let x: Vec<Vec<f64>> = (0..cells.num_rows())
+            .map(|i| vec![hu.value(i), hv.value(i)])
+            .collect();
         let domain = vec![(self.domain[0], self.domain[1]); 2];
         let mut gps = Vec::new();
         for out in OUTPUTS {
@@ -84,25 +104,64 @@ impl Stage for GpMapStage {
         let hyper: Vec<GpHyperparameters> = gps.iter().map(Gp::hyperparameters).collect();
         let hyperparameters = TableBuilder::new()
             .column("output", OUTPUTS.to_vec())
-            .column("lengthscale_h_u", hyper.iter().map(|h| h.lengthscales[0]).collect::<Vec<_>>())
-            .column("lengthscale_h_v", hyper.iter().map(|h| h.lengthscales[1]).collect::<Vec<_>>())
-            .column("signal_variance", hyper.iter().map(|h| h.signal_variance).collect::<Vec<_>>())
-            .column("noise_variance", hyper.iter().map(|h| h.noise_variance).collect::<Vec<_>>())
+            .column(
+                "lengthscale_h_u",
+                hyper.iter().map(|h| h.lengthscales[0]).collect::<Vec<_>>(),
+            )
+            .column(
+                "lengthscale_h_v",
+                hyper.iter().map(|h| h.lengthscales[1]).collect::<Vec<_>>(),
+            )
+            .column(
+                "signal_variance",
+                hyper.iter().map(|h| h.signal_variance).collect::<Vec<_>>(),
+            )
+            .column(
+                "noise_variance",
+                hyper.iter().map(|h| h.noise_variance).collect::<Vec<_>>(),
+            )
             .column("mean", hyper.iter().map(|h| h.mean).collect::<Vec<_>>())
-            .column("log_marginal_likelihood", gps.iter().map(Gp::log_marginal_likelihood).collect::<Vec<_>>())
+            .column(
+                "log_marginal_likelihood",
+                gps.iter()
+                    .map(Gp::log_marginal_likelihood)
+                    .collect::<Vec<_>>(),
+            )
             .build()?;
 
         let g = &self.prediction_grid;
-        let pts: Vec<[f64; 2]> = (0..g.n).flat_map(|iy| (0..g.n).map(move |ix| [g.value(ix), g.value(iy)])).collect();
-        let preds: Vec<[crate::gp::Prediction; 2]> =
-            pts.iter().map(|p| [gps[0].predict(p), gps[1].predict(p)]).collect();
+        let pts: Vec<[f64; 2]> = (0..g.n)
+            .flat_map(|iy| (0..g.n).map(move |ix| [g.value(ix), g.value(iy)]))
+            .collect();
+        let preds: Vec<[crate::gp::Prediction; 2]> = pts
+            .iter()
+            .map(|p| [gps[0].predict(p), gps[1].predict(p)])
+            .collect();
         let prediction = TableBuilder::new()
             .column("log10_h_u", pts.iter().map(|p| p[0]).collect::<Vec<_>>())
             .column("log10_h_v", pts.iter().map(|p| p[1]).collect::<Vec<_>>())
-            .column("log10_a_u", preds.iter().map(|p| p[0].mean).collect::<Vec<_>>())
-            .column("log10_a_v", preds.iter().map(|p| p[1].mean).collect::<Vec<_>>())
-            .column("sd_a_u", preds.iter().map(|p| p[0].variance.max(0.0).sqrt()).collect::<Vec<_>>())
-            .column("sd_a_v", preds.iter().map(|p| p[1].variance.max(0.0).sqrt()).collect::<Vec<_>>())
+            .column(
+                "log10_a_u",
+                preds.iter().map(|p| p[0].mean).collect::<Vec<_>>(),
+            )
+            .column(
+                "log10_a_v",
+                preds.iter().map(|p| p[1].mean).collect::<Vec<_>>(),
+            )
+            .column(
+                "sd_a_u",
+                preds
+                    .iter()
+                    .map(|p| p[0].variance.max(0.0).sqrt())
+                    .collect::<Vec<_>>(),
+            )
+            .column(
+                "sd_a_v",
+                preds
+                    .iter()
+                    .map(|p| p[1].variance.max(0.0).sqrt())
+                    .collect::<Vec<_>>(),
+            )
             .build()?;
 
         let loo: Vec<Vec<crate::gp::LooResidual>> = gps.iter().map(Gp::loo_residuals).collect();
@@ -110,10 +169,28 @@ impl Stage for GpMapStage {
             .column("cell", (0..n as u32).collect::<Vec<_>>())
             .column("log10_h_u", x.iter().map(|p| p[0]).collect::<Vec<_>>())
             .column("log10_h_v", x.iter().map(|p| p[1]).collect::<Vec<_>>())
-            .column("residual_a_u", loo[0].iter().map(|r| r.residual).collect::<Vec<_>>())
-            .column("residual_a_v", loo[1].iter().map(|r| r.residual).collect::<Vec<_>>())
-            .column("sd_a_u", loo[0].iter().map(|r| r.variance.max(0.0).sqrt()).collect::<Vec<_>>())
-            .column("sd_a_v", loo[1].iter().map(|r| r.variance.max(0.0).sqrt()).collect::<Vec<_>>())
+            .column(
+                "residual_a_u",
+                loo[0].iter().map(|r| r.residual).collect::<Vec<_>>(),
+            )
+            .column(
+                "residual_a_v",
+                loo[1].iter().map(|r| r.residual).collect::<Vec<_>>(),
+            )
+            .column(
+                "sd_a_u",
+                loo[0]
+                    .iter()
+                    .map(|r| r.variance.max(0.0).sqrt())
+                    .collect::<Vec<_>>(),
+            )
+            .column(
+                "sd_a_v",
+                loo[1]
+                    .iter()
+                    .map(|r| r.variance.max(0.0).sqrt())
+                    .collect::<Vec<_>>(),
+            )
             .build()?;
         Ok(Tables::new()
             .with("training", training.build()?)
@@ -122,13 +199,22 @@ impl Stage for GpMapStage {
             .with("loo", loo_table))
     }
 
-    fn finalize(&self, _ctx: &StageCtx, mut units: Vec<Tables>) -> Result<(Tables, Metrics), StageError> {
-        let t = units.pop().ok_or_else(|| StageError::msg("gp_map has no unit"))?;
-        let loo = t.get("loo").ok_or_else(|| StageError::msg("missing loo table"))?;
+    fn finalize(
+        &self,
+        _ctx: &StageCtx,
+        mut units: Vec<Tables>,
+    ) -> Result<(Tables, Metrics), StageError> {
+        let t = units
+            .pop()
+            .ok_or_else(|| StageError::msg("gp_map has no unit"))?;
+        let loo = t
+            .get("loo")
+            .ok_or_else(|| StageError::msg("missing loo table"))?;
         let mut m = Metrics::new();
         for (out, col) in [("a_u", "residual_a_u"), ("a_v", "residual_a_v")] {
             let r = col_f64(loo, col)?;
-            let rmse = (r.values().iter().map(|v| v * v).sum::<f64>() / r.len().max(1) as f64).sqrt();
+            let rmse =
+                (r.values().iter().map(|v| v * v).sum::<f64>() / r.len().max(1) as f64).sqrt();
             m.insert(format!("loo_rmse_{out}"), rmse);
         }
         Ok((t, m))
@@ -138,23 +224,39 @@ impl Stage for GpMapStage {
 /// Rebuilds the map from a `gp_map` artifact (training data + hyperparameters), without
 /// refitting: predictions equal those of the fitted GPs.
 pub fn load_map(art: &InputArtifact) -> Result<GpMap, StageError> {
-    let params: GpMapStage = serde_json::from_value(art.params().clone()).map_err(StageError::other)?;
-    map_from_tables(&params, &art.table("training")?, &art.table("hyperparameters")?)
+    let params: GpMapStage =
+        serde_json::from_value(art.params().clone()).map_err(StageError::other)?;
+    map_from_tables(
+        &params,
+        &art.table("training")?,
+        &art.table("hyperparameters")?,
+    )
 }
 
 /// [`load_map`] from the two tables.
-pub fn map_from_tables(params: &GpMapStage, training: &RecordBatch, hyper: &RecordBatch) -> Result<GpMap, StageError> {
+pub fn map_from_tables(
+    params: &GpMapStage,
+    training: &RecordBatch,
+    hyper: &RecordBatch,
+) -> Result<GpMap, StageError> {
     let hu = col_f64(training, "log10_h_u")?;
     let hv = col_f64(training, "log10_h_v")?;
-    let x: Vec<Vec<f64>> = (0..training.num_rows()).map(|i| vec![hu.value(i), hv.value(i)]).collect();
+    let x: Vec<Vec<f64>> = (0..training.num_rows())
+        .map(|i| vec![hu.value(i), hv.value(i)])
+        .collect();
     let names = col_str(hyper, "output")?;
     let mut gps = Vec::new();
     for out in OUTPUTS {
         let row = (0..hyper.num_rows())
             .find(|&i| names.value(i) == out)
-            .ok_or_else(|| StageError::msg(format!("gp_map artifact has no hyperparameters for {out}")))?;
+            .ok_or_else(|| {
+                StageError::msg(format!("gp_map artifact has no hyperparameters for {out}"))
+            })?;
         let h = GpHyperparameters {
-            lengthscales: vec![col_f64(hyper, "lengthscale_h_u")?.value(row), col_f64(hyper, "lengthscale_h_v")?.value(row)],
+            lengthscales: vec![
+                col_f64(hyper, "lengthscale_h_u")?.value(row),
+                col_f64(hyper, "lengthscale_h_v")?.value(row),
+            ],
             signal_variance: col_f64(hyper, "signal_variance")?.value(row),
             noise_variance: col_f64(hyper, "noise_variance")?.value(row),
             mean: col_f64(hyper, "mean")?.value(row),

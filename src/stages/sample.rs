@@ -52,7 +52,10 @@ fn check_interval(path: &str, r: [f64; 2], lo: f64, hi: f64) -> Result<(), Param
     check_finite_range(&format!("{path}[0]"), r[0], lo, hi)?;
     check_finite_range(&format!("{path}[1]"), r[1], lo, hi)?;
     if r[0] > r[1] {
-        return Err(ParamError::new(path, format!("[{}, {}] is empty; need lower <= upper", r[0], r[1])));
+        return Err(ParamError::new(
+            path,
+            format!("[{}, {}] is empty; need lower <= upper", r[0], r[1]),
+        ));
     }
     Ok(())
 }
@@ -88,7 +91,12 @@ impl Stage for SampleInitialConditions {
     fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
         Ok(1)
     }
-    fn run_unit(&self, _ctx: &StageCtx, _unit: usize, rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+    fn run_unit(
+        &self,
+        _ctx: &StageCtx,
+        _unit: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError> {
         let rows: Vec<[f64; 4]> = match self.design {
             Design::Random => (0..self.n)
                 .map(|_| {
@@ -174,7 +182,12 @@ impl Stage for SampleScenarios {
     fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
         Ok(1)
     }
-    fn run_unit(&self, _ctx: &StageCtx, _unit: usize, rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+    fn run_unit(
+        &self,
+        _ctx: &StageCtx,
+        _unit: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError> {
         let mut cols: [Vec<f64>; 4] = Default::default();
         for _ in 0..self.n {
             cols[0].push(uniform(rng, self.p2_range));

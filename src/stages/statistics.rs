@@ -9,8 +9,12 @@ use arrow_array::Array;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::table::{col_bool, col_f64, col_str, col_u32, TableBuilder, TableSpec, Tables};
-use crate::pipeline::{check_finite_range, check_range, Metrics, ParamError, Stage, StageCtx, StageError};
+use crate::pipeline::table::{
+    col_bool, col_f64, col_str, col_u32, TableBuilder, TableSpec, Tables,
+};
+use crate::pipeline::{
+    check_finite_range, check_range, Metrics, ParamError, Stage, StageCtx, StageError,
+};
 use crate::stats::{bootstrap_mean_ci, median, wilcoxon_signed_rank, Histogram};
 
 /// `statistics` params.
@@ -51,11 +55,18 @@ type Column = BTreeMap<u32, Option<(bool, f64)>>;
 
 fn read_runs(ctx: &StageCtx) -> Result<BTreeMap<String, Column>, StageError> {
     let t = ctx.input(EVALUATION)?.table("runs")?;
-    let (sc, st, safe, cost) = (col_u32(&t, "scenario")?, col_str(&t, "strategy")?, col_bool(&t, "safe")?, col_f64(&t, "cost")?);
+    let (sc, st, safe, cost) = (
+        col_u32(&t, "scenario")?,
+        col_str(&t, "strategy")?,
+        col_bool(&t, "safe")?,
+        col_f64(&t, "cost")?,
+    );
     let mut by: BTreeMap<String, Column> = BTreeMap::new();
     for i in 0..t.num_rows() {
         let v = (!safe.is_null(i) && !cost.is_null(i)).then(|| (safe.value(i), cost.value(i)));
-        by.entry(st.value(i).to_string()).or_default().insert(sc.value(i), v);
+        by.entry(st.value(i).to_string())
+            .or_default()
+            .insert(sc.value(i), v);
     }
     Ok(by)
 }
@@ -69,7 +80,12 @@ struct Paired {
 }
 
 fn paired(s: &Column, b: &Column) -> Paired {
-    let mut p = Paired { both_safe: 0, s_lower: 0, b_lower: 0, improvement: Vec::new() };
+    let mut p = Paired {
+        both_safe: 0,
+        s_lower: 0,
+        b_lower: 0,
+        improvement: Vec::new(),
+    };
     for (id, v) in s {
         if let (Some((true, js)), Some(Some((true, jb)))) = (v, b.get(id)) {
             p.both_safe += 1;
@@ -91,7 +107,12 @@ impl Stage for Statistics {
         if self.candidate == self.baseline {
             return Err(ParamError::new("candidate", "must differ from baseline"));
         }
-        check_range("bootstrap_resamples", self.bootstrap_resamples, 100, 1_000_000)?;
+        check_range(
+            "bootstrap_resamples",
+            self.bootstrap_resamples,
+            100,
+            1_000_000,
+        )?;
         check_finite_range("level", self.level, 0.5, 0.999)?;
         check_finite_range("histogram_range[0]", self.histogram_range[0], -1e4, 1e4)?;
         check_finite_range("histogram_range[1]", self.histogram_range[1], -1e4, 1e4)?;
@@ -113,10 +134,19 @@ impl Stage for Statistics {
         Ok(1)
     }
 
-    fn run_unit(&self, ctx: &StageCtx, _unit: usize, rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+    fn run_unit(
+        &self,
+        ctx: &StageCtx,
+        _unit: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError> {
         let by = read_runs(ctx)?;
         let base = by.get(&self.baseline).ok_or_else(|| {
-            StageError::msg(format!("baseline `{}` not in the evaluation (strategies: {:?})", self.baseline, by.keys()))
+            StageError::msg(format!(
+                "baseline `{}` not in the evaluation (strategies: {:?})",
+                self.baseline,
+                by.keys()
+            ))
         })?;
         if !by.contains_key(&self.candidate) {
             return Err(StageError::msg(format!(
@@ -132,8 +162,14 @@ impl Stage for Statistics {
         for (name, col) in &by {
             let runs = col.len();
             let errored = col.values().filter(|v| v.is_none()).count();
-            let safe = col.values().filter(|v| matches!(v, Some((true, _)))).count();
-            let safe_costs: Vec<f64> = col.values().filter_map(|v| v.filter(|v| v.0).map(|v| v.1)).collect();
+            let safe = col
+                .values()
+                .filter(|v| matches!(v, Some((true, _))))
+                .count();
+            let safe_costs: Vec<f64> = col
+                .values()
+                .filter_map(|v| v.filter(|v| v.0).map(|v| v.1))
+                .collect();
             t1.strategy.push(name.clone());
             t1.runs.push(runs as u32);
             t1.errored.push(errored as u32);
@@ -169,19 +205,38 @@ impl Stage for Statistics {
         let h = hist.expect("candidate present");
         let histogram = TableBuilder::new()
             .column("bin", (0..h.counts.len() as u32).collect::<Vec<_>>())
-            .column("lo", (0..h.counts.len()).map(|i| h.edge(i)).collect::<Vec<_>>())
-            .column("hi", (0..h.counts.len()).map(|i| h.edge(i + 1)).collect::<Vec<_>>())
+            .column(
+                "lo",
+                (0..h.counts.len()).map(|i| h.edge(i)).collect::<Vec<_>>(),
+            )
+            .column(
+                "hi",
+                (0..h.counts.len())
+                    .map(|i| h.edge(i + 1))
+                    .collect::<Vec<_>>(),
+            )
             .column("count", h.counts.clone())
             .column("below_range", vec![h.below; h.counts.len()])
             .column("above_range", vec![h.above; h.counts.len()])
             .build()?;
-        Ok(Tables::new().with("table1", t1.build()?).with("improvement", imp.build()?).with("histogram", histogram))
+        Ok(Tables::new()
+            .with("table1", t1.build()?)
+            .with("improvement", imp.build()?)
+            .with("histogram", histogram))
     }
 
-    fn finalize(&self, _ctx: &StageCtx, mut units: Vec<Tables>) -> Result<(Tables, Metrics), StageError> {
-        let t = units.pop().ok_or_else(|| StageError::msg("statistics has no unit"))?;
+    fn finalize(
+        &self,
+        _ctx: &StageCtx,
+        mut units: Vec<Tables>,
+    ) -> Result<(Tables, Metrics), StageError> {
+        let t = units
+            .pop()
+            .ok_or_else(|| StageError::msg("statistics has no unit"))?;
         let mut m = Metrics::new();
-        let t1 = t.get("table1").ok_or_else(|| StageError::msg("missing table1"))?;
+        let t1 = t
+            .get("table1")
+            .ok_or_else(|| StageError::msg("missing table1"))?;
         let names = col_str(t1, "strategy")?;
         let safe = col_u32(t1, "safe")?;
         let lower = col_u32(t1, "lower_cost")?;
@@ -191,11 +246,20 @@ impl Stage for Statistics {
             m.insert(format!("safe_{n}"), f64::from(safe.value(i)));
             if n == self.candidate {
                 m.insert(format!("lower_cost_{n}"), f64::from(lower.value(i)));
-                m.insert(format!("lower_cost_{}", self.baseline), f64::from(base_lower.value(i)));
+                m.insert(
+                    format!("lower_cost_{}", self.baseline),
+                    f64::from(base_lower.value(i)),
+                );
             }
         }
-        let imp = t.get("improvement").ok_or_else(|| StageError::msg("missing improvement"))?;
-        let (names, mean, med) = (col_str(imp, "strategy")?, col_f64(imp, "mean")?, col_f64(imp, "median")?);
+        let imp = t
+            .get("improvement")
+            .ok_or_else(|| StageError::msg("missing improvement"))?;
+        let (names, mean, med) = (
+            col_str(imp, "strategy")?,
+            col_f64(imp, "mean")?,
+            col_f64(imp, "median")?,
+        );
         for i in 0..imp.num_rows() {
             if names.value(i) == self.candidate {
                 m.insert("mean_improvement_pct".into(), mean.value(i));
@@ -293,12 +357,20 @@ impl Stage for SeedSummary {
     const INPUTS: &'static [&'static str] = &[EACH];
 
     fn tables(&self) -> Vec<TableSpec> {
-        vec![TableSpec::new("per_run", &["point", "metric"]), TableSpec::new("summary", &["metric"])]
+        vec![
+            TableSpec::new("per_run", &["point", "metric"]),
+            TableSpec::new("summary", &["metric"]),
+        ]
     }
     fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
         Ok(1)
     }
-    fn run_unit(&self, ctx: &StageCtx, _unit: usize, _rng: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+    fn run_unit(
+        &self,
+        ctx: &StageCtx,
+        _unit: usize,
+        _rng: &mut ChaCha8Rng,
+    ) -> Result<Tables, StageError> {
         let arts = ctx.inputs(EACH)?;
         let (mut point, mut label, mut metric, mut value) = (vec![], vec![], vec![], vec![]);
         let mut by: BTreeMap<String, Vec<f64>> = BTreeMap::new();
@@ -321,16 +393,25 @@ impl Stage for SeedSummary {
         let stat = |f: &dyn Fn(&[f64]) -> f64| by.values().map(|v| f(v)).collect::<Vec<f64>>();
         let sd = |v: &[f64]| {
             let m = crate::stats::mean(v);
-            (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() as f64 - 1.0).max(1.0)).sqrt()
+            (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() as f64 - 1.0).max(1.0))
+                .sqrt()
         };
         let summary = TableBuilder::new()
             .column("metric", by.keys().cloned().collect::<Vec<_>>())
             .column("n", by.values().map(|v| v.len() as u32).collect::<Vec<_>>())
             .column("mean", stat(&|v| crate::stats::mean(v)))
             .column("sd", stat(&sd))
-            .column("min", stat(&|v| v.iter().copied().fold(f64::INFINITY, f64::min)))
-            .column("max", stat(&|v| v.iter().copied().fold(f64::NEG_INFINITY, f64::max)))
+            .column(
+                "min",
+                stat(&|v| v.iter().copied().fold(f64::INFINITY, f64::min)),
+            )
+            .column(
+                "max",
+                stat(&|v| v.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
+            )
             .build()?;
-        Ok(Tables::new().with("per_run", per_run).with("summary", summary))
+        Ok(Tables::new()
+            .with("per_run", per_run)
+            .with("summary", summary))
     }
 }
