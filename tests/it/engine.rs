@@ -301,7 +301,9 @@ fn sigkill_mid_stage_then_rerun_computes_only_missing_units_byte_identically_wha
     assert!(!entry(&store, "sample").join("manifest.json").exists());
     let plan = p.ok(&["run", "p.yaml", "--dry-run"]);
     assert!(
-        plan.contains(&format!("partial ({done} of 12 units): resumes an interrupted run")),
+        plan.contains(&format!(
+            "partial ({done} of 12 units): resumes an interrupted run"
+        )),
         "{plan}"
     );
     let runs = p.ok(&["runs"]);

@@ -1,5 +1,6 @@
 //! The single integration-test binary: one module per area, each driving the real `mpcbo`.
+mod bo;
 mod engine;
 mod mpc;
 mod sim;
-mod bo;
+mod slurm;
