@@ -550,3 +550,46 @@ fn a_cancelled_array_task_is_resubmitted_and_the_artifacts_still_match() {
     r.ok(&["run", "p", "-q"]);
     assert_same_parquet(&p.path().join("artifacts"), &r.path().join("artifacts"));
 }
+
+/// `--set`s that shrink pipelines/quick.yaml to a few seconds.
+const TINY_QUICK: [&str; 12] = [
+    "--set",
+    "stages.bo.params.grid.n=2",
+    "--set",
+    "stages.initial_conditions.params.n=4",
+    "--set",
+    "stages.bo.params.bo.j_init=2",
+    "--set",
+    "stages.bo.params.bo.j_max=1",
+    "--set",
+    "stages.scenarios.params.n=20",
+    "--set",
+    "stages.evaluation.params.shard_size=10",
+];
+
+#[test]
+fn a_tiny_quick_pipeline_on_slurm_matches_the_local_run() {
+    if !slurm_enabled("a_tiny_quick_pipeline_on_slurm") {
+        return;
+    }
+    let _g = SLURM.lock().unwrap_or_else(|e| e.into_inner());
+    let quick = include_str!("../../pipelines/quick.yaml");
+    let p = Proj::new();
+    p.write("pipelines/quick.yaml", quick);
+    let mut args = vec!["run", "quick", "--no-report"];
+    args.extend(TINY_QUICK);
+    args.extend(FAST_POLL);
+    let t = Instant::now();
+    let out = p.ok(&args);
+    eprintln!(
+        "slurm run of the tiny quick pipeline: {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    assert_eq!(out.matches("submitted Slurm job").count(), 6, "{out}");
+    let r = Proj::new();
+    r.write("pipelines/quick.yaml", quick);
+    let mut args = vec!["run", "quick", "--no-report", "-q"];
+    args.extend(TINY_QUICK);
+    r.ok(&args);
+    assert_same_parquet(&p.path().join("artifacts"), &r.path().join("artifacts"));
+}
