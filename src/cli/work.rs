@@ -107,7 +107,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (key, rec) = find_planned(&store, &args.stage_key)?;
     let n = rec.num_units;
     let ranges: Vec<Range<usize>> = match &args.units {
-        None => vec![0..n],
+        None => std::iter::once(0..n).collect(),
         Some(s) => parse_ranges(s).map_err(|e| user(format!("--units {s}: {e}")))?,
     };
     for r in &ranges {

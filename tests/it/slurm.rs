@@ -593,3 +593,99 @@ fn a_tiny_quick_pipeline_on_slurm_matches_the_local_run() {
     r.ok(&args);
     assert_same_parquet(&p.path().join("artifacts"), &r.path().join("artifacts"));
 }
+
+/// Units of `stage` stored so far.
+fn stored(store: &Path, stage: &str) -> usize {
+    fs::read_dir(entry(store, stage).join("units"))
+        .map(|rd| {
+            rd.filter_map(Result::ok)
+                .filter(|u| u.path().join("unit.json").exists())
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+#[test]
+fn after_the_run_and_its_job_are_killed_the_same_command_resumes_with_only_the_missing_units() {
+    if !slurm_enabled("after_the_run_and_its_job_are_killed") {
+        return;
+    }
+    let _g = SLURM.lock().unwrap_or_else(|e| e.into_inner());
+    let p = Proj::new();
+    p.write("pipelines/p.yaml", SAMPLE6);
+    let store = p.path().join("artifacts");
+    let mut args = vec!["run", "p", "--slurm-max-tasks", "2"];
+    args.extend(FAST_POLL);
+    let spawn = || {
+        p.cmd(&args)
+            .env("MPCBO_TOY_UNIT_SLEEP_MS", "1500")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    // The first `mpcbo run` is killed once its job has stored a unit; the job goes on.
+    let mut a = spawn();
+    let mut out_a = BufReader::new(a.stdout.take().unwrap());
+    let mut line = String::new();
+    out_a.read_line(&mut line).unwrap();
+    let job = line
+        .split("submitted Slurm job ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no submission: {line}"))
+        .to_string();
+    let t = Instant::now();
+    while stored(&store, "sample") == 0 {
+        assert!(t.elapsed() < Duration::from_secs(30), "no unit stored");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    a.kill().unwrap();
+    a.wait().unwrap();
+    // The same command again waits for that job instead of submitting a duplicate...
+    let mut b = spawn();
+    let mut out_b = BufReader::new(b.stdout.take().unwrap());
+    let mut line = String::new();
+    out_b.read_line(&mut line).unwrap();
+    assert!(
+        line.contains(&format!(
+            "Slurm job {job} of an earlier run is still queued or running"
+        )),
+        "{line}"
+    );
+    // ... and when that job is cancelled, submits only the units still missing.
+    assert!(Command::new("scancel")
+        .arg(&job)
+        .status()
+        .unwrap()
+        .success());
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut out_b, &mut rest).unwrap();
+    let o = b.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}\n{rest}", text(&o.stderr));
+    let resub = rest
+        .lines()
+        .find(|l| l.starts_with("sample: submitted Slurm job"))
+        .unwrap_or_else(|| panic!("no resubmission: {rest}"));
+    let units: usize = resub
+        .split(" tasks, ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap();
+    assert!((1..6).contains(&units), "{resub}");
+    let done = rest
+        .lines()
+        .find(|l| l.starts_with("sample (toy_sample"))
+        .unwrap();
+    // The unit stored before the kill is reused; the finished stage counts all six.
+    assert!(
+        done.contains(" of 6 units (") && !done.contains("(0 reused)"),
+        "{done}"
+    );
+    assert_eq!(submissions(&entry(&store, "sample")), 2);
+    let r = Proj::new();
+    r.write("pipelines/p.yaml", SAMPLE6);
+    r.ok(&["run", "p", "-q"]);
+    assert_same_parquet(&store, &r.path().join("artifacts"));
+}
