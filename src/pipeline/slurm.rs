@@ -408,11 +408,10 @@ fn failed_tasks(o: &SlurmOptions, job: &str) -> Vec<TaskEnd> {
     v
 }
 
-/// The last `error:` line of task `task`'s log of job `job`.
-fn last_error(slurm_dir: &Path, job: &str, task: usize) -> Option<String> {
+/// The first (most specific) `error:` line of task `task`'s log of job `job`.
+fn first_error(slurm_dir: &Path, job: &str, task: usize) -> Option<String> {
     let log = fs::read_to_string(slurm_dir.join("logs").join(format!("{job}_{task}.out"))).ok()?;
     log.lines()
-        .rev()
         .find(|l| l.starts_with("error:"))
         .map(str::to_string)
 }
@@ -637,7 +636,7 @@ fn run_inner(
                 let tasks: Vec<String> = last_failed
                     .iter()
                     .map(|(job, t)| {
-                        let err = last_error(&slurm_dir, job, t.task)
+                        let err = first_error(&slurm_dir, job, t.task)
                             .map_or(String::new(), |e| format!(": {e}"));
                         format!("{job}_{} {}{err}", t.task, t.state)
                     })

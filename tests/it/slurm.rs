@@ -689,3 +689,31 @@ fn after_the_run_and_its_job_are_killed_the_same_command_resumes_with_only_the_m
     r.ok(&["run", "p", "-q"]);
     assert_same_parquet(&store, &r.path().join("artifacts"));
 }
+
+#[test]
+fn a_unit_that_always_fails_fails_the_stage_after_the_retries_and_names_the_task_and_error() {
+    if !slurm_enabled("a_unit_that_always_fails") {
+        return;
+    }
+    let _g = SLURM.lock().unwrap_or_else(|e| e.into_inner());
+    let p = Proj::new();
+    p.write(
+        "pipelines/p.yaml",
+        "seed: 3\nstages:\n  sample:\n    kind: toy_sample\n    params: {units: 3, rows: 5, fail_unit: 1}\n",
+    );
+    let mut args = vec!["run", "p", "--slurm-retries", "1"];
+    args.extend(FAST_POLL);
+    let o = p.cmd(&args).output().unwrap();
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("1 unit(s) still missing after 2 submission(s)")
+            && err
+                .contains("_0 FAILED: error: sample unit 1: unit 1 failed on purpose (fail_unit)")
+            && err.contains("rerun the same command to resume"),
+        "{err}"
+    );
+    let store = p.path().join("artifacts");
+    assert_eq!(stored(&store, "sample"), 2, "the other units are kept");
+    assert_eq!(submissions(&entry(&store, "sample")), 2);
+}
