@@ -176,6 +176,8 @@ fn planned_by_a_fake_slurm_run(p: &Proj) -> String {
             "0",
             "--slurm-poll",
             "0.05",
+            "--slurm-arg",
+            "--time=5",
         ])
         .env("PATH", &path)
         .output()
@@ -194,7 +196,7 @@ fn planned_by_a_fake_slurm_run(p: &Proj) -> String {
     assert!(script.contains("#SBATCH --array=0-5\n"), "{script}");
     let log = fs::read_to_string(p.path().join("fakebin/sbatch.log")).unwrap();
     assert!(
-        log.starts_with("--parsable ") && log.contains("array.sh"),
+        log.starts_with("--parsable --time=5 /") && log.trim_end().ends_with("/slurm/array.sh"),
         "{log}"
     );
     key(&store, "sample")
