@@ -4,3 +4,4 @@ mod engine;
 mod mpc;
 mod paper;
 mod sim;
+mod slurm;
