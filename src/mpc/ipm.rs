@@ -301,12 +301,16 @@ pub(crate) fn solve(
         // barrier parameter alone, a tiny probed mu far from the solution drives box distances
         // below rounding)
         let tau = (1.0 - mu.max(err)).max(0.99);
-        let plain = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw, None,
-        );
-        let (ap_plain, ad_plain) = step_lengths(&it, &plain, &dl, &du, tau);
+        let plain_dir = || {
+            let d = direction(
+                p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw, None,
+            );
+            let (ap, ad) = step_lengths(&it, &d, &dl, &du, tau);
+            (d, ap, ad)
+        };
         // keep the corrected direction only when it does not shorten the step (safeguard for
-        // the nonconvex case)
+        // the nonconvex case); the plain step is never longer than 1, so a corrected step of
+        // at least 0.9 passes that test without computing the plain direction
         let (d, ap_max, ad_max) = if set.mehrotra_corrector {
             let dc = direction(
                 p,
@@ -324,13 +328,18 @@ pub(crate) fn solve(
                 Some(&corr),
             );
             let (apc, adc) = step_lengths(&it, &dc, &dl, &du, tau);
-            if apc.min(adc) >= 0.9 * ap_plain.min(ad_plain) {
+            if apc.min(adc) >= 0.9 {
                 (dc, apc, adc)
             } else {
-                (plain, ap_plain, ad_plain)
+                let (plain, ap_plain, ad_plain) = plain_dir();
+                if apc.min(adc) >= 0.9 * ap_plain.min(ad_plain) {
+                    (dc, apc, adc)
+                } else {
+                    (plain, ap_plain, ad_plain)
+                }
             }
         } else {
-            (plain, ap_plain, ad_plain)
+            plain_dir()
         };
 
         // ---- merit line search on (x, s, e) ----
