@@ -597,18 +597,26 @@ impl Problem {
         let (n0, n1, n2) = suffix(&a22);
         let (bb1, _, _) = suffix(&b1);
         let (bb2, _, _) = suffix(&b2);
+        // every entry depends on (i, j) only through max(i, j), i + j and (i - 1/2)(j - 1/2):
+        // each block is symmetric, so compute i >= j and mirror
         let mut wm = Mat20::zeros();
         for j in 0..H {
-            for i in 0..H {
-                let m = i.max(j);
+            for i in j..H {
+                let m = i;
                 let (fi, fj) = (i as f64, j as f64);
                 let lin = fi + fj - 1.0;
                 let cst = (fi - 0.5) * (fj - 0.5);
-                wm[(i, j)] = t4 * (p2[m] - lin * p1[m] + cst * p0[m]) + t2 * bb1[m];
-                wm[(H + i, H + j)] = t4 * (n2[m] - lin * n1[m] + cst * n0[m]) + t2 * bb2[m];
+                let d1 = t4 * (p2[m] - lin * p1[m] + cst * p0[m]) + t2 * bb1[m];
+                let d2 = t4 * (n2[m] - lin * n1[m] + cst * n0[m]) + t2 * bb2[m];
                 let off = t4 * (m2[m] - lin * m1[m] + cst * m0[m]);
+                wm[(i, j)] = d1;
+                wm[(j, i)] = d1;
+                wm[(H + i, H + j)] = d2;
+                wm[(H + j, H + i)] = d2;
                 wm[(i, H + j)] = off;
                 wm[(H + j, i)] = off;
+                wm[(j, H + i)] = off;
+                wm[(H + i, j)] = off;
             }
         }
         for i in 0..H {
