@@ -354,7 +354,11 @@ pub(crate) fn solve(
         for i in 0..NU {
             dphi_b -= mu * (d.dx[i] / dl[i] - d.dx[i] / du[i]);
         }
-        if rp1 > 0.0 {
+        // raise the penalty only while the slack equations are violated by more than rounding
+        // noise: with rp1 ~ 1e-9 the rule asked for nu ~ 1e6-1e7, after which the curvature
+        // of the safety rows times nu allowed only steps ~1e-5 and the solve stalled until
+        // max_iter (then went to the Clarabel fallback)
+        if rp1 > 1e-6 {
             let curv = 0.5 * d.dx.dot(&(wmat * d.dx)).max(0.0);
             let need = (dphi_b + curv) / (0.9 * rp1);
             if nu < need {
