@@ -301,12 +301,16 @@ pub(crate) fn solve(
         // barrier parameter alone, a tiny probed mu far from the solution drives box distances
         // below rounding)
         let tau = (1.0 - mu.max(err)).max(0.99);
-        let plain = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw, None,
-        );
-        let (ap_plain, ad_plain) = step_lengths(&it, &plain, &dl, &du, tau);
+        let plain_dir = || {
+            let d = direction(
+                p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw, None,
+            );
+            let (ap, ad) = step_lengths(&it, &d, &dl, &du, tau);
+            (d, ap, ad)
+        };
         // keep the corrected direction only when it does not shorten the step (safeguard for
-        // the nonconvex case)
+        // the nonconvex case); the plain step is never longer than 1, so a corrected step of
+        // at least 0.9 passes that test without computing the plain direction
         let (d, ap_max, ad_max) = if set.mehrotra_corrector {
             let dc = direction(
                 p,
@@ -324,13 +328,18 @@ pub(crate) fn solve(
                 Some(&corr),
             );
             let (apc, adc) = step_lengths(&it, &dc, &dl, &du, tau);
-            if apc.min(adc) >= 0.9 * ap_plain.min(ad_plain) {
+            if apc.min(adc) >= 0.9 {
                 (dc, apc, adc)
             } else {
-                (plain, ap_plain, ad_plain)
+                let (plain, ap_plain, ad_plain) = plain_dir();
+                if apc.min(adc) >= 0.9 * ap_plain.min(ad_plain) {
+                    (dc, apc, adc)
+                } else {
+                    (plain, ap_plain, ad_plain)
+                }
             }
         } else {
-            (plain, ap_plain, ad_plain)
+            plain_dir()
         };
 
         // ---- merit line search on (x, s, e) ----
@@ -345,7 +354,11 @@ pub(crate) fn solve(
         for i in 0..NU {
             dphi_b -= mu * (d.dx[i] / dl[i] - d.dx[i] / du[i]);
         }
-        if rp1 > 0.0 {
+        // raise the penalty only while the slack equations are violated by more than rounding
+        // noise: with rp1 ~ 1e-9 the rule asked for nu ~ 1e6-1e7, after which the curvature
+        // of the safety rows times nu allowed only steps ~1e-5 and the solve stalled until
+        // max_iter (then went to the Clarabel fallback)
+        if rp1 > 1e-6 {
             let curv = 0.5 * d.dx.dot(&(wmat * d.dx)).max(0.0);
             let need = (dphi_b + curv) / (0.9 * rp1);
             if nu < need {
