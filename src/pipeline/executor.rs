@@ -441,6 +441,41 @@ pub fn prepare(
     Ok((ctx, n))
 }
 
+/// The start of every executor's stage: with `force` the entry is removed; a complete entry
+/// is reused (`out` says cached, returns true); a corrupt final table is reported, removed and
+/// left to be rebuilt from its stored units.
+pub fn reuse_complete(
+    store: &Store,
+    ps: &PlannedStage,
+    force: bool,
+    obs: &Arc<dyn Observer>,
+    out: &mut StageOutcome,
+) -> Result<bool, StoreError> {
+    let dir = store.entry_dir(&ps.name, &ps.key);
+    if force {
+        store::remove_tree(&dir)?;
+    }
+    match inspect_entry(&dir, true) {
+        EntryState::Complete(m) => {
+            out.status = StageStatus::Cached;
+            out.units_total = m.num_units;
+            out.units_reused = m.num_units;
+            out.metrics = m.metrics.clone();
+            Ok(true)
+        }
+        EntryState::Corrupt(r) => {
+            obs.warn(
+                &ps.name,
+                &format!("corrupt entry {}: {r}; recomputing", ps.key.short()),
+            );
+            out.repaired.push(r);
+            store::remove_final(&dir)?;
+            Ok(false)
+        }
+        _ => Ok(false),
+    }
+}
+
 /// Runs one planned stage: cached if complete (corrupt entries are repaired), else computes
 /// the missing units and finalises. `force` first deletes the entry.
 pub fn run_stage(
@@ -479,28 +514,10 @@ fn run_stage_inner(
     out: &mut StageOutcome,
 ) -> Result<(), ExecError> {
     let t0 = Instant::now();
+    if reuse_complete(store, ps, force, obs, out)? {
+        return Ok(());
+    }
     let dir = store.entry_dir(&ps.name, &ps.key);
-    if force {
-        store::remove_tree(&dir)?;
-    }
-    match inspect_entry(&dir, true) {
-        EntryState::Complete(m) => {
-            out.status = StageStatus::Cached;
-            out.units_total = m.num_units;
-            out.units_reused = m.num_units;
-            out.metrics = m.metrics.clone();
-            return Ok(());
-        }
-        EntryState::Corrupt(r) => {
-            obs.warn(
-                &ps.name,
-                &format!("corrupt entry {}: {r}; recomputing", ps.key.short()),
-            );
-            out.repaired.push(r);
-            store::remove_final(&dir)?;
-        }
-        _ => {}
-    }
     let (ctx, n) = prepare(store, ps, obs)?;
     out.units_total = n;
     let done = (0..n)

@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use super::executor::{self, ExecError, ExecOptions, Observer, StageOutcome, StageStatus};
 use super::plan::PlannedStage;
 use super::stage::Metrics;
-use super::store::{self, inspect_entry, EntryState, StoreError};
+use super::store::{self, StoreError};
 use super::time::now_rfc3339;
 
 /// Slurm's default `MaxArraySize` is 1001: arrays stay at or below this many tasks.
@@ -562,26 +562,8 @@ fn run_inner(
 ) -> Result<(), SlurmError> {
     let out = &mut res.outcome;
     let entry = store.entry_dir(&ps.name, &ps.key);
-    if force {
-        store::remove_tree(&entry)?;
-    }
-    match inspect_entry(&entry, true) {
-        EntryState::Complete(m) => {
-            out.status = StageStatus::Cached;
-            out.units_total = m.num_units;
-            out.units_reused = m.num_units;
-            out.metrics = m.metrics.clone();
-            return Ok(());
-        }
-        EntryState::Corrupt(r) => {
-            obs.warn(
-                &ps.name,
-                &format!("corrupt entry {}: {r}; recomputing", ps.key.short()),
-            );
-            out.repaired.push(r);
-            store::remove_final(&entry)?;
-        }
-        _ => {}
+    if executor::reuse_complete(store, ps, force, obs, out)? {
+        return Ok(());
     }
     let (_ctx, n) = executor::prepare(store, ps, obs)?;
     out.units_total = n;
