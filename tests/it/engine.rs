@@ -4,59 +4,13 @@
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use mpcbo::pipeline::store::read_parquet;
 use mpcbo::pipeline::table::col_f64;
 
-const BIN: &str = env!("CARGO_BIN_EXE_mpcbo");
-
-/// A temporary project directory.
-struct Proj {
-    dir: tempfile::TempDir,
-}
-
-impl Proj {
-    fn new() -> Self {
-        Proj {
-            dir: tempfile::tempdir().unwrap(),
-        }
-    }
-    fn path(&self) -> &Path {
-        self.dir.path()
-    }
-    fn write(&self, name: &str, text: &str) -> PathBuf {
-        let p = self.path().join(name);
-        fs::create_dir_all(p.parent().unwrap()).unwrap();
-        fs::write(&p, text).unwrap();
-        p
-    }
-    fn cmd(&self, args: &[&str]) -> Command {
-        let mut c = Command::new(BIN);
-        c.args(args)
-            .current_dir(self.path())
-            .env_remove("MPCBO_TOY_UNIT_SLEEP_MS");
-        c
-    }
-    fn run(&self, args: &[&str]) -> Output {
-        self.cmd(args).output().unwrap()
-    }
-    fn ok(&self, args: &[&str]) -> String {
-        let o = self.run(args);
-        assert!(
-            o.status.success(),
-            "{args:?} failed: {}\n{}",
-            text(&o.stderr),
-            text(&o.stdout)
-        );
-        text(&o.stdout)
-    }
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).to_string()
-}
+use super::common::{text, Proj};
 
 /// `stage (kind key): computed N of M units` -> N; `cached` -> 0.
 fn computed(out: &str, stage: &str) -> usize {

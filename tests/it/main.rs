@@ -1,5 +1,6 @@
 //! The single integration-test binary: one module per area, each driving the real `mpcbo`.
 mod bo;
+mod common;
 mod engine;
 mod mpc;
 mod paper;

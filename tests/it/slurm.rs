@@ -12,52 +12,10 @@ use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-const BIN: &str = env!("CARGO_BIN_EXE_mpcbo");
+use super::common::{text, Proj};
 
 /// The real-Slurm tests run one at a time (they share the cluster's few CPUs).
 static SLURM: Mutex<()> = Mutex::new(());
-
-struct Proj {
-    dir: tempfile::TempDir,
-}
-
-impl Proj {
-    fn new() -> Self {
-        Proj {
-            dir: tempfile::tempdir().unwrap(),
-        }
-    }
-    fn path(&self) -> &Path {
-        self.dir.path()
-    }
-    fn write(&self, name: &str, text: &str) -> PathBuf {
-        let p = self.path().join(name);
-        fs::create_dir_all(p.parent().unwrap()).unwrap();
-        fs::write(&p, text).unwrap();
-        p
-    }
-    fn cmd(&self, args: &[&str]) -> Command {
-        let mut c = Command::new(BIN);
-        c.args(args)
-            .current_dir(self.path())
-            .env_remove("MPCBO_TOY_UNIT_SLEEP_MS");
-        c
-    }
-    fn ok(&self, args: &[&str]) -> String {
-        let o = self.cmd(args).output().unwrap();
-        assert!(
-            o.status.success(),
-            "{args:?} failed: {}\n{}",
-            text(&o.stderr),
-            text(&o.stdout)
-        );
-        text(&o.stdout)
-    }
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).to_string()
-}
 
 /// Every Parquet file of the store's entries (units included, run records excluded).
 fn parquet(store: &Path) -> BTreeMap<String, Vec<u8>> {
