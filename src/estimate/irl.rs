@@ -43,17 +43,7 @@ impl Default for IrlSettings {
 
 impl IrlSettings {
     pub fn validate(&self) -> Result<(), RangeError> {
-        let pos = |field, value: f64| {
-            if value.is_finite() && value > 0.0 {
-                Ok(())
-            } else {
-                Err(RangeError {
-                    field,
-                    value,
-                    allowed: "finite and > 0",
-                })
-            }
-        };
+        let pos = RangeError::check_positive;
         pos("irl.eta", self.eta)?;
         pos("irl.tol", self.tol)?;
         pos("irl.lower", self.lower)?;

@@ -45,17 +45,7 @@ impl Default for SvoSettings {
 
 impl SvoSettings {
     pub fn validate(&self) -> Result<(), RangeError> {
-        let pos = |field, value: f64| {
-            if value.is_finite() && value > 0.0 {
-                Ok(())
-            } else {
-                Err(RangeError {
-                    field,
-                    value,
-                    allowed: "finite and > 0",
-                })
-            }
-        };
+        let pos = RangeError::check_positive;
         pos("svo.eta", self.eta)?;
         pos("svo.tol", self.tol)?;
         pos("svo.psi_bound", self.psi_bound)?;

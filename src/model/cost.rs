@@ -37,6 +37,21 @@ pub struct RangeError {
     pub allowed: &'static str,
 }
 
+impl RangeError {
+    /// Ok if `value` is finite and > 0 (weights, step sizes, tolerances), else the error.
+    pub fn check_positive(field: &'static str, value: f64) -> Result<(), RangeError> {
+        if value.is_finite() && value > 0.0 {
+            Ok(())
+        } else {
+            Err(RangeError {
+                field,
+                value,
+                allowed: "finite and > 0",
+            })
+        }
+    }
+}
+
 impl CostWeights {
     /// All weights must be finite and non-negative.
     pub fn validate(&self) -> Result<(), RangeError> {

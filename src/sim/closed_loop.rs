@@ -74,16 +74,8 @@ pub fn simulate<P: Planner + ?Sized>(
     settings.validate()?;
     x0.validate()?;
     strategy.validate()?;
-    for (field, value) in [("omega2[0]", omega2_true[0]), ("omega2[1]", omega2_true[1])] {
-        if !(value.is_finite() && value > 0.0) {
-            return Err(RangeError {
-                field,
-                value,
-                allowed: "finite and > 0",
-            }
-            .into());
-        }
-    }
+    RangeError::check_positive("omega2[0]", omega2_true[0])?;
+    RangeError::check_positive("omega2[1]", omega2_true[1])?;
     if strategy.needs_map() && map.is_none() {
         return Err(SimError::MissingMap(strategy.name()));
     }

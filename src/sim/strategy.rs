@@ -52,15 +52,8 @@ impl Strategy {
     /// Constant weights must be finite and > 0.
     pub fn validate(&self) -> Result<(), RangeError> {
         if let Strategy::Known { omega1 } | Strategy::Fixed { omega1, .. } = self {
-            for (field, value) in [("omega1[0]", omega1[0]), ("omega1[1]", omega1[1])] {
-                if !(value.is_finite() && value > 0.0) {
-                    return Err(RangeError {
-                        field,
-                        value,
-                        allowed: "finite and > 0",
-                    });
-                }
-            }
+            RangeError::check_positive("omega1[0]", omega1[0])?;
+            RangeError::check_positive("omega1[1]", omega1[1])?;
         }
         Ok(())
     }
