@@ -185,6 +185,10 @@ pub(crate) fn solve(
     let mut delta_last: f64 = 0.0;
     let mut mu_prev = mu0;
     let mut ls_fail = 0;
+    // workspaces of the condensed matrix and its factor, reused by every iteration (no
+    // zeroing or copying of 20x20 arrays in the loop)
+    let mut wmat = Mat20::zeros();
+    let mut chol = Chol20::zeroed();
 
     for iter in 0..set.max_iter {
         // ---- residuals and convergence ----
@@ -228,8 +232,8 @@ pub(crate) fn solve(
         for i in 0..NU {
             sbox[i] = it.zl[i] / dl[i] + it.zu[i] / du[i];
         }
-        let w0 = p.condensed_matrix(&ev, &it.y, &sigma, &sbox);
-        let Some((chol, wmat, delta)) = factor(&w0, delta_last) else {
+        p.condensed_matrix_into(&ev, &it.y, &sigma, &sbox, &mut wmat);
+        let Some(delta) = factor(&mut wmat, &mut chol, delta_last) else {
             return fail(iter);
         };
         if delta > 0.0 {
@@ -493,17 +497,31 @@ pub(crate) struct Chol20 {
 }
 
 impl Chol20 {
+    pub(crate) fn zeroed() -> Self {
+        Chol20 {
+            l: [[0.0; NU]; NU],
+            inv_diag: [0.0; NU],
+        }
+    }
+
     /// `None` unless the matrix is (numerically) positive definite.
+    #[cfg(test)]
     pub(crate) fn new(a: &Mat20) -> Option<Self> {
-        let mut l = [[0.0; NU]; NU];
-        let mut inv_diag = [0.0; NU];
+        let mut c = Self::zeroed();
+        c.factor(a).then_some(c)
+    }
+
+    /// Factors `a` in place of the previous factor (only the lower triangle is written and
+    /// read); `false` unless `a` is (numerically) positive definite.
+    pub(crate) fn factor(&mut self, a: &Mat20) -> bool {
+        let Chol20 { l, inv_diag } = self;
         for j in 0..NU {
             let mut d = a[(j, j)];
             for k in 0..j {
                 d -= l[j][k] * l[j][k];
             }
             if !d.is_finite() || d <= 0.0 {
-                return None;
+                return false;
             }
             let ljj = d.sqrt();
             l[j][j] = ljj;
@@ -519,7 +537,7 @@ impl Chol20 {
                 ri[j] = v * inv;
             }
         }
-        Some(Chol20 { l, inv_diag })
+        true
     }
 
     /// Solves `L L^T x = b`.
@@ -546,12 +564,14 @@ impl Chol20 {
     }
 }
 
-/// Cholesky of `W + delta I`, increasing `delta` until it succeeds (inertia correction: the
-/// condensed matrix must be positive definite for a descent direction).
-fn factor(w: &Mat20, delta_last: f64) -> Option<(Chol20, Mat20, f64)> {
-    if let Some(c) = Chol20::new(w) {
-        return Some((c, *w, 0.0));
+/// Cholesky of `W + delta I` into `chol`, increasing `delta` until it succeeds (inertia
+/// correction: the condensed matrix must be positive definite for a descent direction).
+/// On success `w` holds `W + delta I` and `delta` is returned.
+fn factor(w: &mut Mat20, chol: &mut Chol20, delta_last: f64) -> Option<f64> {
+    if chol.factor(w) {
+        return Some(0.0);
     }
+    let diag: [f64; NU] = std::array::from_fn(|i| w[(i, i)]);
     let scale = (w.trace().abs() / NU as f64).max(1e-8);
     let mut delta = if delta_last > 0.0 {
         (delta_last / 3.0).max(1e-12 * scale)
@@ -559,12 +579,11 @@ fn factor(w: &Mat20, delta_last: f64) -> Option<(Chol20, Mat20, f64)> {
         1e-6 * scale
     };
     for _ in 0..40 {
-        let mut wd = *w;
         for i in 0..NU {
-            wd[(i, i)] += delta;
+            w[(i, i)] = diag[i] + delta;
         }
-        if let Some(c) = Chol20::new(&wd) {
-            return Some((c, wd, delta));
+        if chol.factor(w) {
+            return Some(delta);
         }
         delta *= if delta_last > 0.0 { 8.0 } else { 100.0 };
         if !delta.is_finite() {

@@ -544,6 +544,7 @@ impl Problem {
     /// The condensed Newton matrix `W = Hess_L(u, y) + J^T diag(sigma) J + diag(sigma_box)`,
     /// assembled in O(H^2) from suffix sums (every block is a sum of `B_k B_k^T` terms of the
     /// Toeplitz maps above, see module docs).
+    #[cfg(test)]
     pub(crate) fn condensed_matrix(
         &self,
         ev: &Eval,
@@ -551,6 +552,20 @@ impl Problem {
         sigma: &[f64; NC],
         sigma_box: &[f64; NU],
     ) -> Mat20 {
+        let mut wm = Mat20::zeros();
+        self.condensed_matrix_into(ev, y, sigma, sigma_box, &mut wm);
+        wm
+    }
+
+    /// `condensed_matrix` written into `wm` (every entry is overwritten).
+    pub(crate) fn condensed_matrix_into(
+        &self,
+        ev: &Eval,
+        y: &[f64; NC],
+        sigma: &[f64; NC],
+        sigma_box: &[f64; NU],
+        wm: &mut Mat20,
+    ) {
         let w = &self.weights;
         let sc = self.obj_scale;
         let t2 = self.dt * self.dt;
@@ -599,7 +614,6 @@ impl Problem {
         let (bb2, _, _) = suffix(&b2);
         // every entry depends on (i, j) only through max(i, j), i + j and (i - 1/2)(j - 1/2):
         // each block is symmetric, so compute i >= j and mirror
-        let mut wm = Mat20::zeros();
         for j in 0..H {
             for i in j..H {
                 let m = i;
@@ -623,7 +637,6 @@ impl Problem {
             wm[(i, i)] += 2.0 * sc * w.a_u + sigma_box[i];
             wm[(H + i, H + i)] += 2.0 * sc * w.h_u + sigma_box[H + i];
         }
-        wm
     }
 }
 
