@@ -183,7 +183,6 @@ pub(crate) fn solve(
     let mu_min = set.tol / 10.0;
     let mut nu: f64 = 1.0; // merit penalty on the slack equations
     let mut delta_last: f64 = 0.0;
-    let mut mu_prev = mu0;
     let mut ls_fail = 0;
     // workspaces of the condensed matrix and its factor, reused by every iteration (no
     // zeroing or copying of 20x20 arrays in the loop)
@@ -224,15 +223,35 @@ pub(crate) fn solve(
         let mu_avg = comp_sum / n_comp;
 
         // ---- condensed Newton matrix with inertia correction ----
-        let mut sigma = [0.0; NC];
+        let mut nw = Newton {
+            sigma: [0.0; NC],
+            s_y: [0.0; NC],
+            e_w: [0.0; NC],
+            erw_w: [0.0; NC],
+            zl_dl: [0.0; NU],
+            zu_du: [0.0; NU],
+            dl,
+            du,
+            rw,
+            dx0: Vec20::zeros(),
+            dx1: Vec20::zeros(),
+            jdx0: [0.0; NC],
+            jdx1: [0.0; NC],
+        };
         for i in 0..NC {
-            sigma[i] = 1.0 / (it.s[i] / it.y[i] + it.e[i] / it.w[i]);
+            nw.s_y[i] = it.s[i] / it.y[i];
+            nw.e_w[i] = it.e[i] / it.w[i];
+            nw.erw_w[i] = it.e[i] * rw[i] / it.w[i];
+            nw.sigma[i] = 1.0 / (nw.s_y[i] + nw.e_w[i]);
         }
         let mut sbox = [0.0; NU];
         for i in 0..NU {
-            sbox[i] = it.zl[i] / dl[i] + it.zu[i] / du[i];
+            nw.zl_dl[i] = it.zl[i] / dl[i];
+            nw.zu_du[i] = it.zu[i] / du[i];
+            sbox[i] = nw.zl_dl[i] + nw.zu_du[i];
         }
-        p.condensed_matrix_into(&ev, &it.y, &sigma, &sbox, &mut wmat);
+        let sigma = &nw.sigma;
+        p.condensed_matrix_into(&ev, &it.y, sigma, &sbox, &mut wmat);
         let Some(delta) = factor(&mut wmat, &mut chol, delta_last) else {
             return fail(iter);
         };
@@ -245,7 +264,7 @@ pub(crate) fn solve(
         let mut v1 = [0.0; NC];
         for i in 0..NC {
             let w = it.w[i];
-            v0[i] = it.y[i] + sigma[i] * (it.e[i] * rw[i] / w - ev.c[i]);
+            v0[i] = it.y[i] + sigma[i] * (nw.erw_w[i] - ev.c[i]);
             v1[i] = sigma[i] * (1.0 / it.y[i] - 1.0 / w);
         }
         let rhs0 = -ev.grad + p.jt_mul(&ev.traj, &v0);
@@ -253,15 +272,15 @@ pub(crate) fn solve(
         for i in 0..NU {
             rhs1[i] += 1.0 / dl[i] - 1.0 / du[i];
         }
-        let dx0 = chol.solve(&rhs0);
-        let dx1 = chol.solve(&rhs1);
-        let jdx0 = p.j_mul(&ev.traj, &dx0);
-        let jdx1 = p.j_mul(&ev.traj, &dx1);
+        nw.dx0 = chol.solve(&rhs0);
+        nw.dx1 = chol.solve(&rhs1);
+        nw.jdx0 = p.j_mul(&ev.traj, &nw.dx0);
+        nw.jdx1 = p.j_mul(&ev.traj, &nw.dx1);
+        let nw = &nw;
+        let sigma = &nw.sigma;
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
-        let aff = direction(
-            p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, 0.0, &rw, None,
-        );
+        let aff = direction(&it, &ev, nw, 0.0, None);
         let (ap, ad) = step_lengths(&it, &aff, &dl, &du, 1.0);
         let mut comp_aff = 0.0;
         for i in 0..NC {
@@ -275,8 +294,6 @@ pub(crate) fn solve(
         let mu_aff = (comp_aff / n_comp).max(0.0);
         let sigma_c = (mu_aff / mu_avg).powi(3).min(10.0);
         let mu = (sigma_c * mu_avg).max(mu_min).min(1e3);
-        let _ = mu_prev;
-        mu_prev = mu;
 
         // Mehrotra corrector: targets mu - (affine products); its part of dx is one more solve
         let mut corr = Corrector {
@@ -306,9 +323,7 @@ pub(crate) fn solve(
         // below rounding)
         let tau = (1.0 - mu.max(err)).max(0.99);
         let plain_dir = || {
-            let d = direction(
-                p, &it, &ev, &sigma, &dl, &du, &dx0, &jdx0, &dx1, &jdx1, mu, &rw, None,
-            );
+            let d = direction(&it, &ev, nw, mu, None);
             let (ap, ad) = step_lengths(&it, &d, &dl, &du, tau);
             (d, ap, ad)
         };
@@ -316,21 +331,7 @@ pub(crate) fn solve(
         // the nonconvex case); the plain step is never longer than 1, so a corrected step of
         // at least 0.9 passes that test without computing the plain direction
         let (d, ap_max, ad_max) = if set.mehrotra_corrector {
-            let dc = direction(
-                p,
-                &it,
-                &ev,
-                &sigma,
-                &dl,
-                &du,
-                &dx0,
-                &jdx0,
-                &dx1,
-                &jdx1,
-                mu,
-                &rw,
-                Some(&corr),
-            );
+            let dc = direction(&it, &ev, nw, mu, Some(&corr));
             let (apc, adc) = step_lengths(&it, &dc, &dl, &du, tau);
             if apc.min(adc) >= 0.9 {
                 (dc, apc, adc)
@@ -617,23 +618,30 @@ struct Direction {
     dzu: [f64; NU],
 }
 
-#[allow(clippy::too_many_arguments)]
-fn direction(
-    _p: &Problem,
-    it: &Iterate,
-    ev: &Eval,
-    sigma: &[f64; NC],
-    dl: &[f64; NU],
-    du: &[f64; NU],
-    dx0: &Vec20,
-    jdx0: &[f64; NC],
-    dx1: &Vec20,
-    jdx1: &[f64; NC],
-    mu: f64,
-    rw: &[f64; NC],
-    corr: Option<&Corrector>,
-) -> Direction {
-    let mut dx = dx0 + dx1 * mu;
+/// What the directions of one iteration share: the condensed scalings, the ratios that the
+/// Newton elimination uses (computed once, not per direction), and the two solves of the
+/// direction affine in `mu` (`dx = dx0 + mu dx1`, `J dx0`, `J dx1`).
+struct Newton {
+    sigma: [f64; NC],
+    /// `s / y`, `e / w`, `e r_w / w`.
+    s_y: [f64; NC],
+    e_w: [f64; NC],
+    erw_w: [f64; NC],
+    /// `z_l / (x - lo)`, `z_u / (hi - x)`.
+    zl_dl: [f64; NU],
+    zu_du: [f64; NU],
+    dl: [f64; NU],
+    du: [f64; NU],
+    rw: [f64; NC],
+    dx0: Vec20,
+    dx1: Vec20,
+    jdx0: [f64; NC],
+    jdx1: [f64; NC],
+}
+
+/// Full primal-dual direction for barrier parameter `mu`.
+fn direction(it: &Iterate, ev: &Eval, nw: &Newton, mu: f64, corr: Option<&Corrector>) -> Direction {
+    let mut dx = nw.dx0 + nw.dx1 * mu;
     if let Some(c) = corr {
         dx += c.dx;
     }
@@ -653,25 +661,26 @@ fn direction(
             Some(c) => (
                 mu - c.cs[i],
                 mu - c.ce[i],
-                jdx0[i] + mu * jdx1[i] + c.jdx[i],
+                nw.jdx0[i] + mu * nw.jdx1[i] + c.jdx[i],
             ),
-            None => (mu, mu, jdx0[i] + mu * jdx1[i]),
+            None => (mu, mu, nw.jdx0[i] + mu * nw.jdx1[i]),
         };
         // with dw = r_w - dy from the dual equation rho - y - w = 0
-        let r = ts / y - te / w - ev.c[i] + e * rw[i] / w;
-        let dy = sigma[i] * (r - jdx);
+        let (ts_y, te_w) = (ts / y, te / w);
+        let r = ts_y - te_w - ev.c[i] + nw.erw_w[i];
+        let dy = nw.sigma[i] * (r - jdx);
         d.dy[i] = dy;
-        d.dw[i] = rw[i] - dy;
-        d.ds[i] = ts / y - s - (s / y) * dy;
-        d.de[i] = te / w - e - e * rw[i] / w + (e / w) * dy;
+        d.dw[i] = nw.rw[i] - dy;
+        d.ds[i] = ts_y - s - nw.s_y[i] * dy;
+        d.de[i] = te_w - e - nw.erw_w[i] + nw.e_w[i] * dy;
     }
     for i in 0..NU {
         let (tl, tu) = match corr {
             Some(c) => (mu - c.cl[i], mu - c.cu[i]),
             None => (mu, mu),
         };
-        d.dzl[i] = tl / dl[i] - it.zl[i] - it.zl[i] / dl[i] * dx[i];
-        d.dzu[i] = tu / du[i] - it.zu[i] + it.zu[i] / du[i] * dx[i];
+        d.dzl[i] = tl / nw.dl[i] - it.zl[i] - nw.zl_dl[i] * dx[i];
+        d.dzu[i] = tu / nw.du[i] - it.zu[i] + nw.zu_du[i] * dx[i];
     }
     d
 }
