@@ -188,6 +188,13 @@ pub(crate) fn solve(
     // zeroing or copying of 20x20 arrays in the loop)
     let mut wmat = Mat20::zeros();
     let mut chol = Chol20::zeroed();
+    let mut nw = Newton::zeroed();
+    let mut dirs = [Direction::zeroed(); 3];
+    let mut trial = Trial {
+        x: Vec20::zeros(),
+        s: [0.0; NC],
+        e: [0.0; NC],
+    };
 
     for iter in 0..set.max_iter {
         // ---- residuals and convergence ----
@@ -197,7 +204,7 @@ pub(crate) fn solve(
         let mut err = rd.amax();
         let mut comp_sum = 0.0;
         let mut rp = [0.0; NC];
-        let mut rw = [0.0; NC];
+        let rw = &mut nw.rw;
         for i in 0..NC {
             rp[i] = ev.c[i] + it.e[i] - it.s[i];
             rw[i] = rho - it.y[i] - it.w[i];
@@ -205,8 +212,7 @@ pub(crate) fn solve(
             comp_sum += c1 + c2;
             err = fmax(fmax(err, rp[i].abs()), fmax(fmax(c1, c2), rw[i].abs()));
         }
-        let mut dl = [0.0; NU];
-        let mut du = [0.0; NU];
+        let (dl, du) = (&mut nw.dl, &mut nw.du);
         for i in 0..NU {
             dl[i] = it.x[i] - lo;
             du[i] = hi - it.x[i];
@@ -214,6 +220,7 @@ pub(crate) fn solve(
             comp_sum += c1 + c2;
             err = fmax(err, fmax(c1, c2));
         }
+        let (dl, du) = (&nw.dl, &nw.du);
         if !err.is_finite() || !comp_sum.is_finite() {
             return fail(iter);
         }
@@ -223,25 +230,10 @@ pub(crate) fn solve(
         let mu_avg = comp_sum / n_comp;
 
         // ---- condensed Newton matrix with inertia correction ----
-        let mut nw = Newton {
-            sigma: [0.0; NC],
-            s_y: [0.0; NC],
-            e_w: [0.0; NC],
-            erw_w: [0.0; NC],
-            zl_dl: [0.0; NU],
-            zu_du: [0.0; NU],
-            dl,
-            du,
-            rw,
-            dx0: Vec20::zeros(),
-            dx1: Vec20::zeros(),
-            jdx0: [0.0; NC],
-            jdx1: [0.0; NC],
-        };
         for i in 0..NC {
             nw.s_y[i] = it.s[i] / it.y[i];
             nw.e_w[i] = it.e[i] / it.w[i];
-            nw.erw_w[i] = it.e[i] * rw[i] / it.w[i];
+            nw.erw_w[i] = it.e[i] * nw.rw[i] / it.w[i];
             nw.sigma[i] = 1.0 / (nw.s_y[i] + nw.e_w[i]);
         }
         let mut sbox = [0.0; NU];
@@ -280,8 +272,9 @@ pub(crate) fn solve(
         let sigma = &nw.sigma;
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
-        let aff = direction(&it, &ev, nw, 0.0, None);
-        let (ap, ad) = step_lengths(&it, &aff, &dl, &du, 1.0);
+        let [aff, dc, dplain] = &mut dirs;
+        direction(aff, &it, &ev, nw, 0.0, None);
+        let (ap, ad) = step_lengths(&it, aff, dl, du, 1.0);
         let mut comp_aff = 0.0;
         for i in 0..NC {
             comp_aff += (it.s[i] + ap * aff.ds[i]) * (it.y[i] + ad * aff.dy[i])
@@ -322,29 +315,29 @@ pub(crate) fn solve(
         // barrier parameter alone, a tiny probed mu far from the solution drives box distances
         // below rounding)
         let tau = (1.0 - mu.max(err)).max(0.99);
-        let plain_dir = || {
-            let d = direction(&it, &ev, nw, mu, None);
-            let (ap, ad) = step_lengths(&it, &d, &dl, &du, tau);
-            (d, ap, ad)
+        let plain_dir = |plain: &mut Direction| {
+            direction(plain, &it, &ev, nw, mu, None);
+            step_lengths(&it, plain, dl, du, tau)
         };
         // keep the corrected direction only when it does not shorten the step (safeguard for
         // the nonconvex case); the plain step is never longer than 1, so a corrected step of
         // at least 0.9 passes that test without computing the plain direction
         let (d, ap_max, ad_max) = if set.mehrotra_corrector {
-            let dc = direction(&it, &ev, nw, mu, Some(&corr));
-            let (apc, adc) = step_lengths(&it, &dc, &dl, &du, tau);
+            direction(dc, &it, &ev, nw, mu, Some(&corr));
+            let (apc, adc) = step_lengths(&it, dc, dl, du, tau);
             if apc.min(adc) >= 0.9 {
-                (dc, apc, adc)
+                (&*dc, apc, adc)
             } else {
-                let (plain, ap_plain, ad_plain) = plain_dir();
+                let (ap_plain, ad_plain) = plain_dir(dplain);
                 if apc.min(adc) >= 0.9 * ap_plain.min(ad_plain) {
-                    (dc, apc, adc)
+                    (&*dc, apc, adc)
                 } else {
-                    (plain, ap_plain, ad_plain)
+                    (&*dplain, ap_plain, ad_plain)
                 }
             }
         } else {
-            plain_dir()
+            let (ap, ad) = plain_dir(dplain);
+            (&*dplain, ap, ad)
         };
 
         // ---- merit line search on (x, s, e) ----
@@ -372,17 +365,12 @@ pub(crate) fn solve(
         }
         let dphi = dphi_b - nu * rp1;
         // merit change phi(alpha) - phi(0), with the barrier logs as logs of products of ratios
-        let mut accepted = None;
+        let mut accepted = false;
         let mut alpha = ap_max;
         for _ in 0..40 {
-            let xt = it.x + d.dx * alpha;
-            let mut st = it.s;
-            let mut et = it.e;
-            for i in 0..NC {
-                st[i] += alpha * d.ds[i];
-                et[i] += alpha * d.de[i];
-            }
-            let evt = p.eval_value(&xt);
+            trial.step(&it, d, alpha);
+            let (st, et) = (&trial.s, &trial.e);
+            let evt = p.eval_value(&trial.x);
             let mut dphi_t = evt.f - ev.f;
             let mut rpt1 = 0.0;
             let mut de_sum = 0.0;
@@ -391,45 +379,35 @@ pub(crate) fn solve(
                 de_sum += d.de[i];
             }
             dphi_t += rho * alpha * de_sum + nu * (rpt1 - rp1)
-                - mu * barrier_log_change(&it, &d, &dl, &du, alpha);
+                - mu * barrier_log_change(&it, d, &nw.dl, &nw.du, alpha);
             if dphi_t.is_finite()
                 && (dphi_t <= ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && dphi_t <= 0.0)
             {
-                accepted = Some((xt, st, et, evt));
+                accepted = true;
+                ev = evt;
                 break;
             }
             alpha *= 0.5;
         }
-        let (xt, st, et, evt) = match accepted {
-            Some(a) => {
-                ls_fail = 0;
-                a
+        if accepted {
+            ls_fail = 0;
+        } else {
+            // no sufficient decrease: take a short step anyway to escape, give up if it repeats
+            ls_fail += 1;
+            if ls_fail > 3 {
+                return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
             }
-            None => {
-                // no sufficient decrease: take a short step anyway to escape, give up if it repeats
-                ls_fail += 1;
-                if ls_fail > 3 {
-                    return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
-                }
-                alpha = ap_max.min(1e-2);
-                let xt = it.x + d.dx * alpha;
-                let mut st = it.s;
-                let mut et = it.e;
-                for i in 0..NC {
-                    st[i] += alpha * d.ds[i];
-                    et[i] += alpha * d.de[i];
-                }
-                let evt = p.eval_value(&xt);
-                if !evt.f.is_finite() {
-                    return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
-                }
-                (xt, st, et, evt)
+            alpha = ap_max.min(1e-2);
+            trial.step(&it, d, alpha);
+            let evt = p.eval_value(&trial.x);
+            if !evt.f.is_finite() {
+                return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
             }
-        };
-        it.x = xt;
-        it.s = st;
-        it.e = et;
-        ev = evt;
+            ev = evt;
+        }
+        it.x = trial.x;
+        it.s = trial.s;
+        it.e = trial.e;
         ev.grad = p.gradient_at(&it.x, &ev.traj, &ev.q);
         if !eval_finite(&ev) {
             return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
@@ -489,8 +467,10 @@ fn eval_finite(ev: &Eval) -> bool {
     ev.f.is_finite() && ev.grad.iter().all(|g| g.is_finite())
 }
 
-/// Cholesky factor `L L^T` of a 20x20 symmetric matrix, row-major lower triangle (rows are
-/// contiguous, so the inner products vectorise), with the reciprocal diagonal.
+/// Cholesky factor `L L^T` of a 20x20 symmetric matrix, row-major lower triangle, with the
+/// reciprocal diagonal. (A column-oriented variant whose updates vectorise was measured
+/// ~10 % slower per closed loop on SSE2 code: the loads and stores of the updated column cost
+/// more than the sequential inner products.)
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Chol20 {
     l: [[f64; NU]; NU],
@@ -618,6 +598,37 @@ struct Direction {
     dzu: [f64; NU],
 }
 
+impl Direction {
+    fn zeroed() -> Self {
+        Direction {
+            dx: Vec20::zeros(),
+            ds: [0.0; NC],
+            de: [0.0; NC],
+            dy: [0.0; NC],
+            dw: [0.0; NC],
+            dzl: [0.0; NU],
+            dzu: [0.0; NU],
+        }
+    }
+}
+
+/// A trial primal point of the line search: `(x, s, e) + alpha d`.
+struct Trial {
+    x: Vec20,
+    s: [f64; NC],
+    e: [f64; NC],
+}
+
+impl Trial {
+    fn step(&mut self, it: &Iterate, d: &Direction, alpha: f64) {
+        self.x = it.x + d.dx * alpha;
+        for i in 0..NC {
+            self.s[i] = it.s[i] + alpha * d.ds[i];
+            self.e[i] = it.e[i] + alpha * d.de[i];
+        }
+    }
+}
+
 /// What the directions of one iteration share: the condensed scalings, the ratios that the
 /// Newton elimination uses (computed once, not per direction), and the two solves of the
 /// direction affine in `mu` (`dx = dx0 + mu dx1`, `J dx0`, `J dx1`).
@@ -639,21 +650,40 @@ struct Newton {
     jdx1: [f64; NC],
 }
 
-/// Full primal-dual direction for barrier parameter `mu`.
-fn direction(it: &Iterate, ev: &Eval, nw: &Newton, mu: f64, corr: Option<&Corrector>) -> Direction {
-    let mut dx = nw.dx0 + nw.dx1 * mu;
-    if let Some(c) = corr {
-        dx += c.dx;
+impl Newton {
+    fn zeroed() -> Self {
+        Newton {
+            sigma: [0.0; NC],
+            s_y: [0.0; NC],
+            e_w: [0.0; NC],
+            erw_w: [0.0; NC],
+            zl_dl: [0.0; NU],
+            zu_du: [0.0; NU],
+            dl: [0.0; NU],
+            du: [0.0; NU],
+            rw: [0.0; NC],
+            dx0: Vec20::zeros(),
+            dx1: Vec20::zeros(),
+            jdx0: [0.0; NC],
+            jdx1: [0.0; NC],
+        }
     }
-    let mut d = Direction {
-        dx,
-        ds: [0.0; NC],
-        de: [0.0; NC],
-        dy: [0.0; NC],
-        dw: [0.0; NC],
-        dzl: [0.0; NU],
-        dzu: [0.0; NU],
-    };
+}
+
+/// Full primal-dual direction for barrier parameter `mu`, written into `d`.
+fn direction(
+    d: &mut Direction,
+    it: &Iterate,
+    ev: &Eval,
+    nw: &Newton,
+    mu: f64,
+    corr: Option<&Corrector>,
+) {
+    d.dx = nw.dx0 + nw.dx1 * mu;
+    if let Some(c) = corr {
+        d.dx += c.dx;
+    }
+    let dx = &d.dx;
     for i in 0..NC {
         let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
         // complementarity targets: mu, minus Mehrotra's second-order term when correcting
@@ -682,7 +712,6 @@ fn direction(it: &Iterate, ev: &Eval, nw: &Newton, mu: f64, corr: Option<&Correc
         d.dzl[i] = tl / nw.dl[i] - it.zl[i] - nw.zl_dl[i] * dx[i];
         d.dzu[i] = tu / nw.du[i] - it.zu[i] + nw.zu_du[i] * dx[i];
     }
-    d
 }
 
 /// Fraction-to-boundary step lengths (primal: s, e, box distances; dual: y, rho - y, z).
@@ -747,6 +776,37 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn max_step_equals_dividing_every_component() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for case in 0..20_000 {
+            let n = 1 + case % 41;
+            let tau = [0.99, 0.995, 1.0 - 1e-9, 1.0][case % 4];
+            let a = [1.0, 0.7, 1e-3][case % 3];
+            let v: Vec<f64> = (0..n).map(|_| rng.random_range(1e-8..2.0)).collect();
+            let dv: Vec<f64> = (0..n)
+                .map(|i| match rng.random_range(0..4) {
+                    0 => rng.random_range(0.0..1.0),
+                    // ratio exactly at, or within rounding of, the threshold a / tau
+                    1 => -v[i] / (a / tau) * (1.0 + rng.random_range(-3..=3) as f64 * f64::EPSILON),
+                    _ => -rng.random_range(0.0..3.0),
+                })
+                .collect();
+            let mut m = f64::INFINITY;
+            for (x, d) in v.iter().zip(&dv) {
+                if *d < 0.0 {
+                    m = m.min(-x / d);
+                }
+            }
+            let want = a.min(tau * m);
+            assert_eq!(
+                max_step(&v, &dv, tau, a).to_bits(),
+                want.to_bits(),
+                "case {case}"
+            );
+        }
+    }
 
     #[test]
     fn chol20_solves_like_nalgebra_and_rejects_indefinite() {
