@@ -54,30 +54,26 @@ fn fmax(a: f64, b: f64) -> f64 {
     }
 }
 
-/// Largest step in (0, a] keeping `v + step dv >= (1 - tau) v` componentwise. Branch-free
-/// over 4 lanes so that it vectorises (it runs three times per iteration over 120 entries).
+/// Largest step in (0, a] keeping `v + step dv >= (1 - tau) v` componentwise, from the
+/// reciprocals `inv_v = 1 / v`: `min(a, tau / max_i(-dv_i / v_i))`. Multiplications only
+/// (the reciprocals are computed once per iteration; this runs 16-24 times per iteration), and
+/// branch-free over 4 lanes so that it vectorises.
 #[inline]
-fn max_step(v: &[f64], dv: &[f64], tau: f64, a: f64) -> f64 {
-    let mut acc = [f64::INFINITY; 4];
-    let mut vc = v.chunks_exact(4);
+fn max_step(inv_v: &[f64], dv: &[f64], tau: f64, a: f64) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let mut vc = inv_v.chunks_exact(4);
     let mut dc = dv.chunks_exact(4);
     for (x, d) in (&mut vc).zip(&mut dc) {
         for k in 0..4 {
-            let r = if d[k] < 0.0 {
-                -x[k] / d[k]
-            } else {
-                f64::INFINITY
-            };
-            acc[k] = if r < acc[k] { r } else { acc[k] };
+            let r = -d[k] * x[k];
+            acc[k] = if r > acc[k] { r } else { acc[k] };
         }
     }
-    let mut m = acc[0].min(acc[1]).min(acc[2].min(acc[3]));
+    let mut m = fmax(fmax(acc[0], acc[1]), fmax(acc[2], acc[3]));
     for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
-        if *d < 0.0 {
-            m = m.min(-x / d);
-        }
+        m = fmax(m, -d * x);
     }
-    a.min(tau * m)
+    a.min(tau / m)
 }
 
 /// Primal-dual iterate (scaled problem).
@@ -231,15 +227,23 @@ pub(crate) fn solve(
 
         // ---- condensed Newton matrix with inertia correction ----
         for i in 0..NC {
-            nw.s_y[i] = it.s[i] / it.y[i];
-            nw.e_w[i] = it.e[i] / it.w[i];
-            nw.erw_w[i] = it.e[i] * nw.rw[i] / it.w[i];
+            nw.inv_s[i] = 1.0 / it.s[i];
+            nw.inv_e[i] = 1.0 / it.e[i];
+            nw.inv_y[i] = 1.0 / it.y[i];
+            nw.inv_w[i] = 1.0 / it.w[i];
+            nw.s_y[i] = it.s[i] * nw.inv_y[i];
+            nw.e_w[i] = it.e[i] * nw.inv_w[i];
+            nw.erw_w[i] = it.e[i] * nw.rw[i] * nw.inv_w[i];
             nw.sigma[i] = 1.0 / (nw.s_y[i] + nw.e_w[i]);
         }
         let mut sbox = [0.0; NU];
         for i in 0..NU {
-            nw.zl_dl[i] = it.zl[i] / dl[i];
-            nw.zu_du[i] = it.zu[i] / du[i];
+            nw.inv_dl[i] = 1.0 / dl[i];
+            nw.inv_du[i] = 1.0 / du[i];
+            nw.inv_zl[i] = 1.0 / it.zl[i];
+            nw.inv_zu[i] = 1.0 / it.zu[i];
+            nw.zl_dl[i] = it.zl[i] * nw.inv_dl[i];
+            nw.zu_du[i] = it.zu[i] * nw.inv_du[i];
             sbox[i] = nw.zl_dl[i] + nw.zu_du[i];
         }
         let sigma = &nw.sigma;
@@ -255,14 +259,13 @@ pub(crate) fn solve(
         let mut v0 = [0.0; NC];
         let mut v1 = [0.0; NC];
         for i in 0..NC {
-            let w = it.w[i];
             v0[i] = it.y[i] + sigma[i] * (nw.erw_w[i] - ev.c[i]);
-            v1[i] = sigma[i] * (1.0 / it.y[i] - 1.0 / w);
+            v1[i] = sigma[i] * (nw.inv_y[i] - nw.inv_w[i]);
         }
         let rhs0 = -ev.grad + p.jt_mul(&ev.traj, &v0);
         let mut rhs1 = p.jt_mul(&ev.traj, &v1);
         for i in 0..NU {
-            rhs1[i] += 1.0 / dl[i] - 1.0 / du[i];
+            rhs1[i] += nw.inv_dl[i] - nw.inv_du[i];
         }
         nw.dx0 = chol.solve(&rhs0);
         nw.dx1 = chol.solve(&rhs1);
@@ -274,7 +277,7 @@ pub(crate) fn solve(
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
         let [aff, dc, dplain] = &mut dirs;
         direction(aff, &it, &ev, nw, 0.0, None);
-        let (ap, ad) = step_lengths(&it, aff, dl, du, 1.0);
+        let (ap, ad) = step_lengths(nw, aff, 1.0);
         let mut comp_aff = 0.0;
         for i in 0..NC {
             comp_aff += (it.s[i] + ap * aff.ds[i]) * (it.y[i] + ad * aff.dy[i])
@@ -301,13 +304,13 @@ pub(crate) fn solve(
         for i in 0..NC {
             corr.cs[i] = aff.ds[i] * aff.dy[i];
             corr.ce[i] = aff.de[i] * aff.dw[i];
-            v2[i] = sigma[i] * (-corr.cs[i] / it.y[i] + corr.ce[i] / it.w[i]);
+            v2[i] = sigma[i] * (-corr.cs[i] * nw.inv_y[i] + corr.ce[i] * nw.inv_w[i]);
         }
         let mut rhs2 = p.jt_mul(&ev.traj, &v2);
         for i in 0..NU {
             corr.cl[i] = aff.dx[i] * aff.dzl[i];
             corr.cu[i] = -aff.dx[i] * aff.dzu[i];
-            rhs2[i] += -corr.cl[i] / dl[i] + corr.cu[i] / du[i];
+            rhs2[i] += -corr.cl[i] * nw.inv_dl[i] + corr.cu[i] * nw.inv_du[i];
         }
         corr.dx = chol.solve(&rhs2);
         corr.jdx = p.j_mul(&ev.traj, &corr.dx);
@@ -317,14 +320,14 @@ pub(crate) fn solve(
         let tau = (1.0 - mu.max(err)).max(0.99);
         let plain_dir = |plain: &mut Direction| {
             direction(plain, &it, &ev, nw, mu, None);
-            step_lengths(&it, plain, dl, du, tau)
+            step_lengths(nw, plain, tau)
         };
         // keep the corrected direction only when it does not shorten the step (safeguard for
         // the nonconvex case); the plain step is never longer than 1, so a corrected step of
         // at least 0.9 passes that test without computing the plain direction
         let (d, ap_max, ad_max) = if set.mehrotra_corrector {
             direction(dc, &it, &ev, nw, mu, Some(&corr));
-            let (apc, adc) = step_lengths(&it, dc, dl, du, tau);
+            let (apc, adc) = step_lengths(nw, dc, tau);
             if apc.min(adc) >= 0.9 {
                 (&*dc, apc, adc)
             } else {
@@ -347,10 +350,10 @@ pub(crate) fn solve(
         }
         let mut dphi_b = ev.grad.dot(&d.dx);
         for i in 0..NC {
-            dphi_b += rho * d.de[i] - mu * (d.ds[i] / it.s[i] + d.de[i] / it.e[i]);
+            dphi_b += rho * d.de[i] - mu * (d.ds[i] * nw.inv_s[i] + d.de[i] * nw.inv_e[i]);
         }
         for i in 0..NU {
-            dphi_b -= mu * (d.dx[i] / dl[i] - d.dx[i] / du[i]);
+            dphi_b -= mu * (d.dx[i] * nw.inv_dl[i] - d.dx[i] * nw.inv_du[i]);
         }
         // raise the penalty only while the slack equations are violated by more than rounding
         // noise: with rp1 ~ 1e-9 the rule asked for nu ~ 1e6-1e7, after which the curvature
@@ -378,8 +381,8 @@ pub(crate) fn solve(
                 rpt1 += (evt.c[i] + et[i] - st[i]).abs();
                 de_sum += d.de[i];
             }
-            dphi_t += rho * alpha * de_sum + nu * (rpt1 - rp1)
-                - mu * barrier_log_change(&it, d, &nw.dl, &nw.du, alpha);
+            dphi_t +=
+                rho * alpha * de_sum + nu * (rpt1 - rp1) - mu * barrier_log_change(nw, d, alpha);
             if dphi_t.is_finite()
                 && (dphi_t <= ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && dphi_t <= 0.0)
             {
@@ -638,6 +641,16 @@ struct Newton {
     s_y: [f64; NC],
     e_w: [f64; NC],
     erw_w: [f64; NC],
+    /// Reciprocals of the iterate's positive variables: every other division of the
+    /// iteration (directions, step lengths, merit) becomes a multiplication.
+    inv_s: [f64; NC],
+    inv_e: [f64; NC],
+    inv_y: [f64; NC],
+    inv_w: [f64; NC],
+    inv_dl: [f64; NU],
+    inv_du: [f64; NU],
+    inv_zl: [f64; NU],
+    inv_zu: [f64; NU],
     /// `z_l / (x - lo)`, `z_u / (hi - x)`.
     zl_dl: [f64; NU],
     zu_du: [f64; NU],
@@ -657,6 +670,14 @@ impl Newton {
             s_y: [0.0; NC],
             e_w: [0.0; NC],
             erw_w: [0.0; NC],
+            inv_s: [0.0; NC],
+            inv_e: [0.0; NC],
+            inv_y: [0.0; NC],
+            inv_w: [0.0; NC],
+            inv_dl: [0.0; NU],
+            inv_du: [0.0; NU],
+            inv_zl: [0.0; NU],
+            inv_zu: [0.0; NU],
             zl_dl: [0.0; NU],
             zu_du: [0.0; NU],
             dl: [0.0; NU],
@@ -685,7 +706,7 @@ fn direction(
     }
     let dx = &d.dx;
     for i in 0..NC {
-        let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
+        let (s, e) = (it.s[i], it.e[i]);
         // complementarity targets: mu, minus Mehrotra's second-order term when correcting
         let (ts, te, jdx) = match corr {
             Some(c) => (
@@ -696,7 +717,7 @@ fn direction(
             None => (mu, mu, nw.jdx0[i] + mu * nw.jdx1[i]),
         };
         // with dw = r_w - dy from the dual equation rho - y - w = 0
-        let (ts_y, te_w) = (ts / y, te / w);
+        let (ts_y, te_w) = (ts * nw.inv_y[i], te * nw.inv_w[i]);
         let r = ts_y - te_w - ev.c[i] + nw.erw_w[i];
         let dy = nw.sigma[i] * (r - jdx);
         d.dy[i] = dy;
@@ -714,40 +735,28 @@ fn direction(
     }
 }
 
-/// Fraction-to-boundary step lengths (primal: s, e, box distances; dual: y, rho - y, z).
-fn step_lengths(
-    it: &Iterate,
-    d: &Direction,
-    dl: &[f64; NU],
-    du: &[f64; NU],
-    tau: f64,
-) -> (f64, f64) {
-    let mut ap = max_step(&it.s, &d.ds, tau, 1.0);
-    ap = max_step(&it.e, &d.de, tau, ap);
+/// Fraction-to-boundary step lengths (primal: s, e, box distances; dual: y, w, z).
+fn step_lengths(nw: &Newton, d: &Direction, tau: f64) -> (f64, f64) {
+    let mut ap = max_step(&nw.inv_s, &d.ds, tau, 1.0);
+    ap = max_step(&nw.inv_e, &d.de, tau, ap);
     let dxs: &[f64] = d.dx.as_slice();
-    ap = max_step(dl, dxs, tau, ap);
+    ap = max_step(&nw.inv_dl, dxs, tau, ap);
     let mut ndx = [0.0; NU];
     for i in 0..NU {
         ndx[i] = -dxs[i];
     }
-    ap = max_step(du, &ndx, tau, ap);
-    let mut ad = max_step(&it.y, &d.dy, tau, 1.0);
-    ad = max_step(&it.w, &d.dw, tau, ad);
-    ad = max_step(&it.zl, &d.dzl, tau, ad);
-    ad = max_step(&it.zu, &d.dzu, tau, ad);
+    ap = max_step(&nw.inv_du, &ndx, tau, ap);
+    let mut ad = max_step(&nw.inv_y, &d.dy, tau, 1.0);
+    ad = max_step(&nw.inv_w, &d.dw, tau, ad);
+    ad = max_step(&nw.inv_zl, &d.dzl, tau, ad);
+    ad = max_step(&nw.inv_zu, &d.dzu, tau, ad);
     (ap, ad)
 }
 
 /// `sum ln(1 + alpha d_i / v_i)` over all barrier terms (slacks s, e and box distances), as
 /// logarithms of products of 8 ratios (each ratio is at least 1 - tau after the
 /// fraction-to-boundary rule, so the products stay in range).
-fn barrier_log_change(
-    it: &Iterate,
-    d: &Direction,
-    dl: &[f64; NU],
-    du: &[f64; NU],
-    alpha: f64,
-) -> f64 {
+fn barrier_log_change(nw: &Newton, d: &Direction, alpha: f64) -> f64 {
     let mut total = 0.0;
     let mut prod = 1.0;
     let mut n = 0;
@@ -761,12 +770,12 @@ fn barrier_log_change(
         }
     };
     for i in 0..NC {
-        push(1.0 + alpha * d.ds[i] / it.s[i]);
-        push(1.0 + alpha * d.de[i] / it.e[i]);
+        push(1.0 + alpha * d.ds[i] * nw.inv_s[i]);
+        push(1.0 + alpha * d.de[i] * nw.inv_e[i]);
     }
     for i in 0..NU {
-        push(1.0 + alpha * d.dx[i] / dl[i]);
-        push(1.0 - alpha * d.dx[i] / du[i]);
+        push(1.0 + alpha * d.dx[i] * nw.inv_dl[i]);
+        push(1.0 - alpha * d.dx[i] * nw.inv_du[i]);
     }
     total + prod.ln()
 }
@@ -778,19 +787,23 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     #[test]
-    fn max_step_equals_dividing_every_component() {
+    fn max_step_matches_dividing_every_component() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for case in 0..20_000 {
             let n = 1 + case % 41;
             let tau = [0.99, 0.995, 1.0 - 1e-9, 1.0][case % 4];
             let a = [1.0, 0.7, 1e-3][case % 3];
-            let v: Vec<f64> = (0..n).map(|_| rng.random_range(1e-8..2.0)).collect();
+            let v: Vec<f64> = (0..n)
+                .map(|_| 10f64.powf(rng.random_range(-12.0..2.0)))
+                .collect();
             let dv: Vec<f64> = (0..n)
                 .map(|i| match rng.random_range(0..4) {
                     0 => rng.random_range(0.0..1.0),
-                    // ratio exactly at, or within rounding of, the threshold a / tau
-                    1 => -v[i] / (a / tau) * (1.0 + rng.random_range(-3..=3) as f64 * f64::EPSILON),
-                    _ => -rng.random_range(0.0..3.0),
+                    // ratio at the threshold a / tau
+                    1 => -v[i] / (a / tau),
+                    _ => {
+                        -rng.random_range(0.0..3.0) * v[i] * 10f64.powf(rng.random_range(-3.0..3.0))
+                    }
                 })
                 .collect();
             let mut m = f64::INFINITY;
@@ -800,11 +813,19 @@ mod tests {
                 }
             }
             let want = a.min(tau * m);
-            assert_eq!(
-                max_step(&v, &dv, tau, a).to_bits(),
-                want.to_bits(),
-                "case {case}"
+            let inv: Vec<f64> = v.iter().map(|x| 1.0 / x).collect();
+            let got = max_step(&inv, &dv, tau, a);
+            assert!(
+                (got - want).abs() <= 4.0 * f64::EPSILON * want,
+                "case {case}: {got} vs {want}"
             );
+            // the step keeps every component at least (1 - tau) of its value, up to rounding
+            for (x, d) in v.iter().zip(&dv) {
+                assert!(
+                    x + got * d >= (1.0 - tau) * x - 4.0 * f64::EPSILON * x,
+                    "case {case}"
+                );
+            }
         }
     }
 
