@@ -267,8 +267,7 @@ pub(crate) fn solve(
         for i in 0..NU {
             rhs1[i] += nw.inv_dl[i] - nw.inv_du[i];
         }
-        nw.dx0 = chol.solve(&rhs0);
-        nw.dx1 = chol.solve(&rhs1);
+        (nw.dx0, nw.dx1) = chol.solve2(&rhs0, &rhs1);
         nw.jdx0 = p.j_mul(&ev.traj, &nw.dx0);
         nw.jdx1 = p.j_mul(&ev.traj, &nw.dx1);
         let nw = &nw;
@@ -522,6 +521,36 @@ impl Chol20 {
             }
         }
         true
+    }
+
+    /// Solves `L L^T x = b` for two right-hand sides at once: the same operations as two
+    /// `solve` calls (bit-identical), interleaved so that their dependency chains overlap.
+    pub(crate) fn solve2(&self, b0: &Vec20, b1: &Vec20) -> (Vec20, Vec20) {
+        let mut y0 = [0.0; NU];
+        let mut y1 = [0.0; NU];
+        for i in 0..NU {
+            let (mut v0, mut v1) = (b0[i], b1[i]);
+            let ri = &self.l[i];
+            for k in 0..i {
+                v0 -= ri[k] * y0[k];
+                v1 -= ri[k] * y1[k];
+            }
+            y0[i] = v0 * self.inv_diag[i];
+            y1[i] = v1 * self.inv_diag[i];
+        }
+        let mut x0 = Vec20::zeros();
+        let mut x1 = Vec20::zeros();
+        for i in (0..NU).rev() {
+            let (xi0, xi1) = (y0[i] * self.inv_diag[i], y1[i] * self.inv_diag[i]);
+            x0[i] = xi0;
+            x1[i] = xi1;
+            let ri = &self.l[i];
+            for k in 0..i {
+                y0[k] -= ri[k] * xi0;
+                y1[k] -= ri[k] * xi1;
+            }
+        }
+        (x0, x1)
     }
 
     /// Solves `L L^T x = b`.
@@ -836,7 +865,11 @@ mod tests {
             let m = Mat20::from_fn(|_, _| rng.random_range(-1.0..1.0));
             let a = m * m.transpose() + Mat20::identity() * 0.1;
             let b = Vec20::from_fn(|_, _| rng.random_range(-1.0..1.0));
-            let x = Chol20::new(&a).unwrap().solve(&b);
+            let c = Chol20::new(&a).unwrap();
+            let x = c.solve(&b);
+            let b1 = b * 2.0 - Vec20::from_element(0.3);
+            let (x0, x1) = c.solve2(&b, &b1);
+            assert_eq!((x0, x1), (x, c.solve(&b1)), "solve2 is two solves");
             let xr = a.cholesky().unwrap().solve(&b);
             assert!((x - xr).amax() < 1e-9 * (1.0 + xr.amax()));
             assert!((a * x - b).amax() < 1e-9);
