@@ -512,8 +512,23 @@ impl Chol20 {
             inv_diag[j] = inv;
             let (top, bottom) = l.split_at_mut(j + 1);
             let rj = &top[j];
-            for (i, ri) in bottom.iter_mut().enumerate() {
-                let mut v = a[(j + 1 + i, j)];
+            // two rows at a time: independent dependency chains that share the loads of row j
+            let mut pairs = bottom.chunks_exact_mut(2);
+            let mut i = j + 1;
+            for pair in &mut pairs {
+                let (ra, rb) = pair.split_at_mut(1);
+                let (ra, rb) = (&mut ra[0], &mut rb[0]);
+                let (mut va, mut vb) = (a[(i, j)], a[(i + 1, j)]);
+                for k in 0..j {
+                    va -= ra[k] * rj[k];
+                    vb -= rb[k] * rj[k];
+                }
+                ra[j] = va * inv;
+                rb[j] = vb * inv;
+                i += 2;
+            }
+            for ri in pairs.into_remainder() {
+                let mut v = a[(i, j)];
                 for k in 0..j {
                     v -= ri[k] * rj[k];
                 }
