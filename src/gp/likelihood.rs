@@ -11,7 +11,8 @@ use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
 use super::kernel::scaled_r2;
 use super::linalg::{inverse_from_columns, lower_inverse_columns};
-use super::{GpError, Kernel, MeanKind};
+use super::prior::log_prior;
+use super::{GpError, GpSettings, Kernel, MeanKind};
 
 /// Value, gradient in `theta` and fitted mean constant at one hyperparameter vector.
 #[derive(Debug, Clone, PartialEq)]
@@ -164,6 +165,24 @@ pub fn log_marginal_likelihood(
     })
 }
 
+/// The objective of the hyperparameter fit: log marginal likelihood plus the log density of
+/// the priors set in `settings` ([`super::log_prior`]; equal to the likelihood without any),
+/// with its gradient in `theta`; `mean` as in [`log_marginal_likelihood`].
+pub fn log_posterior(
+    settings: &GpSettings,
+    xs: &[Vec<f64>],
+    ys: &[f64],
+    theta: &[f64],
+) -> Result<LikelihoodValue, GpError> {
+    let mut v = log_marginal_likelihood(settings.kernel, settings.mean, xs, ys, theta)?;
+    let (p, g) = log_prior(settings, theta);
+    v.value += p;
+    for (a, b) in v.gradient.iter_mut().zip(g) {
+        *a += b;
+    }
+    Ok(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -230,6 +249,43 @@ mod tests {
                         v.gradient[j]
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn posterior_gradient_with_every_prior_matches_central_finite_differences() {
+        use crate::gp::LogNormalPrior;
+        let (xs, ys) = data(12, 2, 3);
+        let prior = |mean: f64, sd: f64| Some(LogNormalPrior { mean, sd });
+        for kernel in [Kernel::Matern52, Kernel::SquaredExponential] {
+            let settings = GpSettings {
+                kernel,
+                lengthscale_prior: prior(-1.24, 3f64.sqrt()),
+                signal_variance_prior: prior(0.5, 0.7),
+                noise_variance_prior: prior(-5.0, 1.0),
+                ..GpSettings::default()
+            };
+            let theta = [(0.2f64).ln(), (1.5f64).ln(), (0.8f64).ln(), (0.02f64).ln()];
+            let v = log_posterior(&settings, &xs, &ys, &theta).unwrap();
+            let ml = log_marginal_likelihood(kernel, settings.mean, &xs, &ys, &theta).unwrap();
+            assert!(
+                v.value < ml.value - 1.0,
+                "the priors add a log density < 0 here"
+            );
+            for j in 0..theta.len() {
+                let h = 1e-5;
+                let (mut tp, mut tm) = (theta, theta);
+                tp[j] += h;
+                tm[j] -= h;
+                let fp = log_posterior(&settings, &xs, &ys, &tp).unwrap().value;
+                let fm = log_posterior(&settings, &xs, &ys, &tm).unwrap().value;
+                let fd = (fp - fm) / (2.0 * h);
+                assert!(
+                    (fd - v.gradient[j]).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "{kernel:?} theta_{j}: fd {fd} analytic {}",
+                    v.gradient[j]
+                );
             }
         }
     }

@@ -12,15 +12,17 @@ mod kernel;
 mod likelihood;
 mod linalg;
 pub mod optimize;
+mod prior;
 mod regression;
 mod settings;
 
 pub use kernel::Kernel;
-pub use likelihood::{log_marginal_likelihood, LikelihoodValue};
+pub use likelihood::{log_marginal_likelihood, log_posterior, LikelihoodValue};
+pub use prior::log_prior;
 pub use regression::{
     FitReport, Gp, GpHyperparameters, LooResidual, Prediction, PredictionGradient,
 };
-pub use settings::{GpSettings, MeanKind};
+pub use settings::{GpSettings, LogNormalPrior, MeanKind};
 
 /// Errors of GP construction and fitting (bad data or settings, numerical failure).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,5 +1,6 @@
-//! The fitted GP: hyperparameters by maximum marginal likelihood (multi-start projected BFGS
-//! in log space, [`super::optimize`]), posterior mean and variance with their input gradients
+//! The fitted GP: hyperparameters by maximum marginal likelihood, or maximum a posteriori
+//! when [`GpSettings`] sets priors (multi-start projected BFGS in log space,
+//! [`super::optimize`]), posterior mean and variance with their input gradients
 //! (Rasmussen & Williams, eq. 2.25-2.26), and closed-form leave-one-out residuals
 //! (ibid., eq. 5.12). Internally inputs live in the unit box of the domain and outputs are
 //! standardised; everything public is in the caller's units.
@@ -9,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::kernel::scaled_r2;
-use super::likelihood::{correlation, factorise, log_marginal_likelihood, mean_constant};
+use super::likelihood::{correlation, factorise, log_posterior, mean_constant};
 use super::linalg::{lower_inverse, lower_matvec, lower_tr_matvec};
 use super::optimize::{minimize_box, BoxOptions, Termination};
 use super::{GpError, GpSettings};
@@ -154,8 +155,8 @@ fn check_data(x: &[Vec<f64>], y: &[f64], d: usize) -> Result<(), GpError> {
 
 impl Gp {
     /// Fits a GP to points `x` (each of `domain.len()` coordinates) and outputs `y` by
-    /// maximising the marginal likelihood from one fixed start and `settings.restarts`
-    /// random starts drawn from `rng`. `domain` gives the box mapped to the unit box (its
+    /// maximising the marginal likelihood (times the priors set in `settings`) from one
+    /// fixed start and `settings.restarts` random starts drawn from `rng`. `domain` gives the box mapped to the unit box (its
     /// widths set the units of `settings.lengthscale_bounds`).
     pub fn fit(
         settings: &GpSettings,
@@ -224,13 +225,7 @@ impl Gp {
         let mut best: Option<(Vec<f64>, f64, Termination)> = None;
         let (mut evaluations, mut successful) = (0, 0);
         for s in &starts {
-            let objective = |t: &[f64], g: &mut [f64]| match log_marginal_likelihood(
-                settings.kernel,
-                settings.mean,
-                &xs,
-                &ys,
-                t,
-            ) {
+            let objective = |t: &[f64], g: &mut [f64]| match log_posterior(settings, &xs, &ys, t) {
                 Ok(v) => {
                     for (gi, vi) in g.iter_mut().zip(&v.gradient) {
                         *gi = -vi;
@@ -753,6 +748,48 @@ mod tests {
             assert!(within(h.signal_variance, 4.0, 3.0), "{h:?}");
             assert!(within(h.noise_variance, 0.01, 2.0), "{h:?}");
         }
+    }
+
+    #[test]
+    fn priors_pull_the_fit_towards_their_means_and_none_leaves_it_alone() {
+        use crate::gp::LogNormalPrior;
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let x = points(15, &BRANIN_BOX, &mut rng);
+        let y: Vec<f64> = x.iter().map(|p| branin(p) + normal(&mut rng)).collect();
+        let fit = |s: &GpSettings| {
+            Gp::fit(s, &BRANIN_BOX, &x, &y, &mut ChaCha8Rng::seed_from_u64(9))
+                .unwrap()
+                .hyperparameters()
+        };
+        let free = fit(&GpSettings::default());
+        // A tight prior (sd 0.01 in ln) at lengthscale 0.5 of the box (7.5 input units) and
+        // noise 1e-2 of the output variance holds them there, whatever the data say.
+        let tight = fit(&GpSettings {
+            lengthscale_prior: Some(LogNormalPrior {
+                mean: (0.5f64).ln(),
+                sd: 0.01,
+            }),
+            noise_variance_prior: Some(LogNormalPrior {
+                mean: (1e-2f64).ln(),
+                sd: 0.01,
+            }),
+            ..GpSettings::default()
+        });
+        let y_var = {
+            let m = y.iter().sum::<f64>() / y.len() as f64;
+            y.iter().map(|v| (v - m).powi(2)).sum::<f64>() / y.len() as f64
+        };
+        for l in &tight.lengthscales {
+            assert!((l / 7.5 - 1.0).abs() < 0.05, "{tight:?} vs free {free:?}");
+        }
+        assert!(
+            (tight.noise_variance / (1e-2 * y_var) - 1.0).abs() < 0.05,
+            "{tight:?}"
+        );
+        assert!(free
+            .lengthscales
+            .iter()
+            .all(|l| (l / 7.5 - 1.0).abs() > 0.1));
     }
 
     #[test]

@@ -16,10 +16,30 @@ pub enum MeanKind {
     Constant,
 }
 
+/// Normal prior on the logarithm of a positive hyperparameter `v`: `ln v ~ N(mean, sd^2)`
+/// (a log-normal prior on `v`). Its log density in `ln v`, added to the log marginal
+/// likelihood, makes the fit a maximum a posteriori one ([`super::log_prior`]).
+///
+/// GPyTorch evaluates a log-normal density in `v` itself (the `-ln v` Jacobian included)
+/// while optimising over an unconstrained transform of `v`; at the mode this is the same as
+/// this prior with `mean` lowered by `sd^2`. BoTorch's default lengthscale prior
+/// `LogNormal(sqrt2 + ln(d) / 2, sqrt3)` is therefore `mean = sqrt2 + ln(d) / 2 - 3`,
+/// `sd = sqrt3` here.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogNormalPrior {
+    /// Mean of `ln v` (internal units: unit box for lengthscales, standardised outputs for
+    /// variances).
+    pub mean: f64,
+    /// Standard deviation of `ln v`.
+    pub sd: f64,
+}
+
 /// GP regression settings. Defaults: Matern 5/2 ARD, constant mean, lengthscales in
 /// [0.01, 20] (unit box), signal variance in [0.05, 20], noise variance in [1e-6, 1]
-/// (standardised outputs), 1 random restart besides one fixed start, 30 quasi-Newton
-/// iterations per start (chosen by the BO benchmark: more changed nothing measurable).
+/// (standardised outputs), no hyperparameter priors (maximum marginal likelihood), 1 random
+/// restart besides one fixed start, 30 quasi-Newton iterations per start (chosen by the BO
+/// benchmark: more changed nothing measurable).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GpSettings {
@@ -33,6 +53,15 @@ pub struct GpSettings {
     pub signal_variance_bounds: [f64; 2],
     /// [lower, upper] of the noise variance, in units of the output variance.
     pub noise_variance_bounds: [f64; 2],
+    /// Prior on every lengthscale (unit box); `None`: flat within the bounds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lengthscale_prior: Option<LogNormalPrior>,
+    /// Prior on the signal variance (standardised outputs); `None`: flat within the bounds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub signal_variance_prior: Option<LogNormalPrior>,
+    /// Prior on the noise variance (standardised outputs); `None`: flat within the bounds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub noise_variance_prior: Option<LogNormalPrior>,
     /// Random starts of the marginal-likelihood search, besides the fixed start.
     pub restarts: usize,
     /// Iteration limit of each quasi-Newton search.
@@ -47,6 +76,9 @@ impl Default for GpSettings {
             lengthscale_bounds: [0.01, 20.0],
             signal_variance_bounds: [0.05, 20.0],
             noise_variance_bounds: [1e-6, 1.0],
+            lengthscale_prior: None,
+            signal_variance_prior: None,
+            noise_variance_prior: None,
             restarts: 1,
             max_iterations: 30,
         }
@@ -68,6 +100,25 @@ fn check_bounds(
         });
     }
     Ok(())
+}
+
+fn check_prior(field: &'static str, p: Option<LogNormalPrior>) -> Result<(), GpError> {
+    match p {
+        Some(LogNormalPrior { mean, sd })
+            if !(mean.is_finite()
+                && (-50.0..=50.0).contains(&mean)
+                && sd.is_finite()
+                && sd > 0.0
+                && sd <= 100.0) =>
+        {
+            Err(GpError::InvalidSetting {
+                field,
+                value: format!("{p:?}"),
+                allowed: "need -50 <= mean <= 50 and 0 < sd <= 100",
+            })
+        }
+        _ => Ok(()),
+    }
 }
 
 impl GpSettings {
@@ -94,6 +145,9 @@ impl GpSettings {
             1e4,
             "need 1e-12 <= lower <= upper <= 1e4",
         )?;
+        check_prior("lengthscale_prior", self.lengthscale_prior)?;
+        check_prior("signal_variance_prior", self.signal_variance_prior)?;
+        check_prior("noise_variance_prior", self.noise_variance_prior)?;
         if self.restarts > 1000 {
             return Err(GpError::InvalidSetting {
                 field: "restarts",
@@ -134,6 +188,26 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("max_iterations"));
+        for sd in [0.0, f64::NAN, 1e3] {
+            let s = GpSettings {
+                noise_variance_prior: Some(LogNormalPrior { mean: -4.0, sd }),
+                ..GpSettings::default()
+            };
+            let e = s.validate().unwrap_err().to_string();
+            assert!(
+                e.contains("noise_variance_prior") && e.contains("sd"),
+                "{e}"
+            );
+        }
+        let s = GpSettings {
+            lengthscale_prior: Some(LogNormalPrior {
+                mean: f64::INFINITY,
+                sd: 1.0,
+            }),
+            ..GpSettings::default()
+        };
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("lengthscale_prior"), "{e}");
     }
 
     #[test]
@@ -142,5 +216,22 @@ mod tests {
         assert_eq!(s.kernel, Kernel::SquaredExponential);
         assert_eq!(s.restarts, GpSettings::default().restarts);
         assert!(serde_json::from_str::<GpSettings>(r#"{"kernal":"matern52"}"#).is_err());
+        // Unset priors are not serialised (settings hashes of older configurations stay).
+        assert!(!serde_json::to_string(&GpSettings::default())
+            .unwrap()
+            .contains("prior"));
+        let s: GpSettings =
+            serde_json::from_str(r#"{"lengthscale_prior":{"mean":-1.2,"sd":1.7}}"#).unwrap();
+        assert_eq!(
+            s.lengthscale_prior,
+            Some(LogNormalPrior {
+                mean: -1.2,
+                sd: 1.7
+            })
+        );
+        assert!(serde_json::from_str::<GpSettings>(
+            r#"{"noise_variance_prior":{"mean":-4,"sd":1,"scale":2}}"#
+        )
+        .is_err());
     }
 }
