@@ -67,16 +67,19 @@ pub enum ReturnRule {
 }
 
 /// BO settings. Defaults: 5 uniform initial points + 25 EI steps (SPEC sec. 7.2), GP
-/// defaults (Matern 5/2 ARD, constant mean), output warping chosen by evidence at every step
-/// (`auto`), EI on the best observed value, 1024 scrambled-Halton candidates with the best 5
-/// (and the incumbent) refined by quasi-Newton on log-EI, no proposal within 1e-3 (unit box)
-/// of an evaluated point, and the best posterior mean among evaluated points reported.
+/// defaults (Matern 5/2 ARD, constant mean, no hyperparameter priors), output warping chosen
+/// by evidence at every step (`auto`) with Box-Cox handicapped by 20 nats, EI on the best
+/// observed value, 1024 scrambled-Halton candidates with the best 5 (and the incumbent)
+/// refined by quasi-Newton on log-EI, no proposal within 1e-3 (unit box) of an evaluated
+/// point, and the best posterior mean among evaluated points reported.
 /// The last 3 of the 25 steps minimise the lower confidence bound `mu - 0.5 sigma` and the
 /// warp powers are searched in [0, 2] (no warp stronger than a logarithm); on `mpcbo bench
 /// bo`, 50 seeds, this moved the median regret from (Branin, Six-Hump, Goldstein-Price, log
 /// GP, Rosenbrock, noisy Branin) = (3.7e-4, 2.0e-4, 3.4e-3, 1.4e-3, 0.29, 0.033) to
 /// (1.0e-4, 4.3e-4, 5.5e-3, 7.3e-4, 0.17, 0.025), the upper quartile of Goldstein-Price
-/// from 0.62 to 0.033; Rosenbrock still misses its 0.046 target (see the fields' docs).
+/// from 0.62 to 0.033; `box_cox_penalty` 20 then brought Rosenbrock to 0.043 (target
+/// 0.046; seeds 100..150: 0.19 -> 0.031) with every other function within its target (see
+/// the fields' docs).
 /// Warping and return rule were chosen on `mpcbo bench bo` (50 seeds): without warping the
 /// median regret on Goldstein-Price is 19.7 (3.4e-3 with), on Six-Hump Camel 0.022 (2.0e-4);
 /// the posterior-mean rule cuts the true regret of the reported point on noisy Branin from
@@ -90,7 +93,14 @@ pub struct BoSettings {
     pub j_max: usize,
     /// How the initial points are drawn.
     pub initial_design: InitialDesign,
-    /// Surrogate model, refit at every EI step.
+    /// Surrogate model, refit at every EI step. Default: the GP defaults, no hyperparameter
+    /// priors. Measured (20 seeds, before `box_cox_penalty`) and not kept: BoTorch's
+    /// lengthscale prior (`mean -1.24, sd 1.73` here) left Rosenbrock at 0.22 and moved log
+    /// Goldstein-Price from 8.0e-4 to 3.8e-3; the same on `ln l` itself (`mean 1.76`) gave
+    /// Rosenbrock 0.20 and noisy Branin 0.036 (miss); BoTorch's noise prior (`mean -5,
+    /// sd 1`) raised every noise-free regret (Branin 5.1e-4, Rosenbrock 0.073) and failed
+    /// noisy Branin (0.045); both together: Rosenbrock 0.31. Noise priors pulling the noise
+    /// down (`mean` -8 to -14, `sd` 2-4) left Rosenbrock at 0.16-0.33.
     pub gp: GpSettings,
     /// Transform of the observations the GP is fitted to.
     pub output_warping: OutputWarping,
@@ -107,6 +117,20 @@ pub struct BoSettings {
     /// noisy Branin fails (0.055) and Goldstein-Price nears its target (3.9); 2-20 kept
     /// Rosenbrock at 0.05-0.17 and put noisy Branin at 0.042-0.055.
     pub warp_penalty: f64,
+    /// Further log-evidence (nats) a Box-Cox warp must beat the other candidates by (on top
+    /// of `warp_penalty`): a prior preferring Yeo-Johnson, whose built-in shift (`y / sd(y)`
+    /// plus 1 under the logarithm) keeps a function whose minimum is 0 from becoming a
+    /// funnel. Box-Cox near a logarithm turns Rosenbrock's valley (minimum 0) into a funnel
+    /// the GP half explains as noise; on Goldstein-Price (minimum 3, values up to 1e6) it is
+    /// what resolves the minimum. Measured evidence gap Box-Cox minus Yeo-Johnson (default
+    /// run, seeds 0-9, after 10/20/30 evaluations): Rosenbrock -5 to +11 nats, Branin -6 to
+    /// +7, Goldstein-Price 6-22/12-46/30-78. Default 20, between the two; bench, 20 seeds:
+    /// 5/10/15/20/30 gave Rosenbrock 0.13/0.057/0.031/0.033/0.033 and Goldstein-Price
+    /// 4.9e-3/2.6e-3/5.5e-3/0.019/0.23 (upper quartile 8.6 at 30). At 50 seeds 20 gives
+    /// Rosenbrock 0.043 (15: 0.048, a miss), on seeds 100..150 0.031 (default 0: 0.19); the
+    /// price is Goldstein-Price's upper quartile (seeds 100..150: 0.18 -> 3.8) and Branin's
+    /// median (1.0e-4 -> 2.1e-4, 50 seeds).
+    pub box_cox_penalty: f64,
     /// Smallest power of the Yeo-Johnson and Box-Cox warps (searched up to 2): 0 allows a
     /// logarithm, larger values milder compressions. Default 0: negative powers turn the
     /// smallest observations (the region BO cares about) into a funnel steeper than a log;
@@ -164,6 +188,7 @@ impl Default for BoSettings {
                 OutputWarping::PowerTransform,
             ],
             warp_penalty: 0.0,
+            box_cox_penalty: 20.0,
             warp_lambda_min: 0.0,
             candidates: 1024,
             refine: 5,
@@ -226,6 +251,13 @@ impl BoSettings {
                 field: "warp_penalty",
                 value: self.warp_penalty.to_string(),
                 allowed: "need -1000 <= warp_penalty <= 1000",
+            });
+        }
+        if !(self.box_cox_penalty.is_finite() && (-1e3..=1e3).contains(&self.box_cox_penalty)) {
+            return Err(BoError::InvalidSetting {
+                field: "box_cox_penalty",
+                value: self.box_cox_penalty.to_string(),
+                allowed: "need -1000 <= box_cox_penalty <= 1000",
             });
         }
         if !(self.warp_lambda_min.is_finite() && (-2.0..=1.9).contains(&self.warp_lambda_min)) {

@@ -357,6 +357,11 @@ impl Bo {
                     w.log_jacobian(&y)
                         - if kinds.len() > 1 {
                             self.settings.warp_penalty
+                                + if matches!(w, Warp::BoxCox { .. }) {
+                                    self.settings.box_cox_penalty
+                                } else {
+                                    0.0
+                                }
                         } else {
                             0.0
                         }
@@ -683,6 +688,13 @@ mod tests {
                 },
                 "warp_penalty",
             ),
+            (
+                BoSettings {
+                    box_cox_penalty: 2e3,
+                    ..BoSettings::default()
+                },
+                "box_cox_penalty",
+            ),
         ] {
             let e = s.validate().unwrap_err().to_string();
             assert!(e.contains(field), "{e}");
@@ -730,6 +742,33 @@ mod tests {
                 ref other => panic!("{sel:?}: expected Box-Cox, got {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn box_cox_penalty_hands_a_narrow_box_cox_win_to_yeo_johnson_but_not_a_wide_one() {
+        // Same exponential data as above: Box-Cox beats Yeo-Johnson by some margin m > 0.
+        // A penalty far above m must hand the step to another warp; a penalty of 0 must not.
+        let run_with = |penalty: f64| {
+            let settings = BoSettings {
+                j_init: 12,
+                j_max: 1,
+                box_cox_penalty: penalty,
+                ..BoSettings::default()
+            };
+            let mut bo = Bo::new(settings, vec![(0.0, 1.0), (0.0, 1.0)], 4).unwrap();
+            while !bo.is_done() {
+                let x = bo.ask().unwrap();
+                let y = (4.0 * x[0] + 3.0 * x[1]).exp();
+                bo.tell(x, y).unwrap();
+            }
+            bo.records()[12].warp
+        };
+        assert!(matches!(run_with(0.0), Some(Warp::BoxCox { .. })));
+        assert!(
+            !matches!(run_with(1e3), Some(Warp::BoxCox { .. })),
+            "{:?}",
+            run_with(1e3)
+        );
     }
 
     type Objective = Box<dyn Fn(&[f64]) -> f64>;

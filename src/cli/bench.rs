@@ -31,6 +31,10 @@ struct BoArgs {
     /// Independent runs (seeds 0..N) per function.
     #[arg(long, default_value_t = 20)]
     seeds: u64,
+    /// First seed (runs seeds first_seed..first_seed + N): other seeds than the default
+    /// 0..N check that a setting chosen on those was not chosen for their luck.
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
     /// Print one JSON object keyed by function name instead of a table.
     #[arg(long)]
     json: bool,
@@ -106,7 +110,7 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
     }
     let jobs: Vec<(TestFunction, u64)> = chosen
         .iter()
-        .flat_map(|&f| (0..a.seeds).map(move |s| (f, s)))
+        .flat_map(|&f| (a.first_seed..a.first_seed.saturating_add(a.seeds)).map(move |s| (f, s)))
         .collect();
     let results: Vec<(benchmark::RunOutcome, f64)> = jobs
         .par_iter()
@@ -120,8 +124,8 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
     let mut json = serde_json::Map::new();
     if !a.json {
         println!(
-            "BO benchmark: {} + {} evaluations, {} seeds per function; regret = min over evaluated points of true f - optimum",
-            settings.j_init, settings.j_max, a.seeds
+            "BO benchmark: {} + {} evaluations, seeds {}..{} per function; regret = min over evaluated points of true f - optimum",
+            settings.j_init, settings.j_max, a.first_seed, a.first_seed.saturating_add(a.seeds)
         );
         println!(
             "{:<20} {:>10} {:>10} {:>10} {:>10} {:>8} {:>14} {:>10}",
@@ -154,6 +158,7 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
                     "returned_median_regret": quantile(&ret, 0.5),
                     "target_median_regret": target(*f),
                     "seeds": a.seeds,
+                    "first_seed": a.first_seed,
                 }),
             );
         } else {

@@ -66,3 +66,31 @@ fn bench_bo_rejects_bad_settings_with_exit_code_2() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn bench_bo_first_seed_selects_the_seeds_run() {
+    // Seeds 0..2 = the union of seeds 0..1 and 1..2: the two one-seed medians are the
+    // two-seed quartile extremes (linear interpolation: q25 and q75 lie between them).
+    let median = |args: &[&str]| {
+        let out = mpcbo()
+            .args(["bench", "bo", "--json", "--function", "branin"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let row = v["branin"].clone();
+        (row["median_regret"].as_f64().unwrap(), row)
+    };
+    let (a, ra) = median(&["--seeds", "1"]);
+    let (b, rb) = median(&["--seeds", "1", "--first-seed", "1"]);
+    let (m, r2) = median(&["--seeds", "2"]);
+    assert_eq!(ra["first_seed"], 0);
+    assert_eq!(rb["first_seed"], 1);
+    assert_ne!(a, b, "seeds 0 and 1 gave the same regret");
+    assert!((m - 0.5 * (a + b)).abs() <= 1e-12 * (a + b), "{a} {b} {r2}");
+}
