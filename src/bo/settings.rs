@@ -171,6 +171,13 @@ pub struct BoSettings {
     pub exploit_steps: usize,
     /// Exploration weight of those final steps (0: the posterior mean).
     pub exploit_beta: f64,
+    /// Half-width (unit box) of the trust region the final exploitation steps search, around
+    /// the evaluated point of lowest posterior mean (0: the whole box). Default 0: 0.05/0.1/
+    /// 0.2 gave (20 seeds) Rosenbrock 0.040/0.031/0.034 (0 gives 0.033) and halved Branin and
+    /// Six-Hump; 0.1 with 5 exploitation steps: Rosenbrock 0.061. At 50 seeds 0.1 gave
+    /// Rosenbrock 0.052, a miss (0: 0.043), seeds 100..150 0.031 (0: 0.031), Goldstein-Price
+    /// upper quartile 11.6 there (0: 3.8): the 20-seed gain was luck.
+    pub exploit_radius: f64,
 }
 
 impl Default for BoSettings {
@@ -200,6 +207,7 @@ impl Default for BoSettings {
             local_sd: [1e-3, 0.1],
             exploit_steps: 3,
             exploit_beta: 0.5,
+            exploit_radius: 0.0,
         }
     }
 }
@@ -293,6 +301,13 @@ impl BoSettings {
                 field: "exploit_beta",
                 value: self.exploit_beta.to_string(),
                 allowed: "need 0 <= exploit_beta <= 100",
+            });
+        }
+        if !(self.exploit_radius.is_finite() && (0.0..=1.0).contains(&self.exploit_radius)) {
+            return Err(BoError::InvalidSetting {
+                field: "exploit_radius",
+                value: self.exploit_radius.to_string(),
+                allowed: "need 0 <= exploit_radius <= 1",
             });
         }
         self.gp.validate().map_err(BoError::Gp)

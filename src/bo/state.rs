@@ -406,14 +406,43 @@ impl Bo {
                 log_expected_improvement(p.mean, p.variance.sqrt(), incumbent)
             }
         };
+        // Search region (unit box): all of it, or in the exploitation steps with
+        // `exploit_radius > 0` the box of that half-width around the evaluated point of
+        // lowest posterior mean.
+        let d = self.bounds.len();
+        let (region_lo, region_hi) = if exploit && self.settings.exploit_radius > 0.0 {
+            let ic = (0..self.records.len())
+                .map(|i| (gp.predict(&self.records[i].x).mean, i))
+                .fold((f64::INFINITY, 0), |b, m| if m.0 < b.0 { m } else { b })
+                .1;
+            let r = self.settings.exploit_radius;
+            let c: Vec<f64> = (0..d)
+                .map(|i| {
+                    (self.records[ic].x[i] - self.bounds[i].0)
+                        / (self.bounds[i].1 - self.bounds[i].0)
+                })
+                .collect();
+            (
+                c.iter().map(|v| (v - r).max(0.0)).collect::<Vec<f64>>(),
+                c.iter().map(|v| (v + r).min(1.0)).collect::<Vec<f64>>(),
+            )
+        } else {
+            (vec![0.0; d], vec![1.0; d])
+        };
         let halton = ScrambledHalton::new(self.bounds.len(), &mut rng);
         let mut cands: Vec<(f64, Vec<f64>)> = (0..self.settings.candidates as u64)
             .map(|k| {
-                let x = to_box(&halton.point(k));
+                let u: Vec<f64> = halton
+                    .point(k)
+                    .iter()
+                    .enumerate()
+                    .map(|(i, v)| region_lo[i] + (region_hi[i] - region_lo[i]) * v)
+                    .collect();
+                let x = to_box(&u);
                 (score(&x), x)
             })
             .collect();
-        if self.settings.local_candidates > 0 {
+        if self.settings.local_candidates > 0 && !(exploit && self.settings.exploit_radius > 0.0) {
             // Centres: the evaluated points of lowest posterior mean.
             let means: Vec<f64> = self.records.iter().map(|r| gp.predict(&r.x).mean).collect();
             let mut order: Vec<usize> = (0..means.len()).collect();
@@ -483,7 +512,7 @@ impl Bo {
                     f64::INFINITY
                 }
             };
-            let m = minimize_box(objective, &u0, &vec![0.0; d], &vec![1.0; d], &opts);
+            let m = minimize_box(objective, &u0, &region_lo, &region_hi, &opts);
             if m.value.is_finite() {
                 options.push((-m.value, to_box(&m.x)));
             }
@@ -651,6 +680,47 @@ mod tests {
     }
 
     #[test]
+    fn exploitation_trust_region_confines_the_final_proposals_around_the_best_mean() {
+        let settings = BoSettings {
+            exploit_steps: 2,
+            exploit_radius: 0.05,
+            ..small()
+        };
+        let dom = TestFunction::Branin.domain();
+        let full = run(&mut Bo::new(settings.clone(), dom.clone(), 13).unwrap());
+        let obs: Vec<Observation> = full
+            .iter()
+            .map(|r| Observation {
+                x: r.x.clone(),
+                y: r.y,
+            })
+            .collect();
+        let span: Vec<f64> = dom.iter().map(|b| b.1 - b.0).collect();
+        let mut outside_before = 0;
+        for t in 4..12 {
+            let bo = Bo::replay(settings.clone(), dom.clone(), 13, &obs[..t]).unwrap();
+            let (gp, _, _) = bo.fit(&mut rng_for(13, t as u64 + 1)).unwrap();
+            let centre = obs[..t]
+                .iter()
+                .min_by(|a, b| gp.predict(&a.x).mean.total_cmp(&gp.predict(&b.x).mean))
+                .unwrap();
+            let far = (0..2)
+                .map(|i| ((full[t].x[i] - centre.x[i]) / span[i]).abs())
+                .fold(0.0, f64::max);
+            if t >= 10 {
+                assert!(far <= 0.05 + 1e-12, "step {t}: {far} from the centre");
+            } else if far > 0.05 {
+                outside_before += 1;
+            }
+        }
+        // The EI steps before are not confined (else the check above proves nothing).
+        assert!(outside_before > 0);
+        // Resume stays exact.
+        let mut bo = Bo::replay(settings, dom, 13, &obs[..10]).unwrap();
+        assert_eq!(run(&mut bo)[10..], full[10..]);
+    }
+
+    #[test]
     fn new_settings_are_validated_by_name() {
         for (s, field) in [
             (
@@ -687,6 +757,13 @@ mod tests {
                     ..BoSettings::default()
                 },
                 "warp_penalty",
+            ),
+            (
+                BoSettings {
+                    exploit_radius: 1.5,
+                    ..BoSettings::default()
+                },
+                "exploit_radius",
             ),
             (
                 BoSettings {
