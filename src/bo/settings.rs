@@ -100,7 +100,9 @@ pub struct BoSettings {
     /// Rosenbrock 0.20 and noisy Branin 0.036 (miss); BoTorch's noise prior (`mean -5,
     /// sd 1`) raised every noise-free regret (Branin 5.1e-4, Rosenbrock 0.073) and failed
     /// noisy Branin (0.045); both together: Rosenbrock 0.31. Noise priors pulling the noise
-    /// down (`mean` -8 to -14, `sd` 2-4) left Rosenbrock at 0.16-0.33.
+    /// down (`mean` -8 to -14, `sd` 2-4) left Rosenbrock at 0.16-0.33. With
+    /// `box_cox_penalty` 20 (20 seeds): the lengthscale prior gave Rosenbrock 0.047 (miss;
+    /// without 0.033), the noise prior 0.23.
     pub gp: GpSettings,
     /// Transform of the observations the GP is fitted to.
     pub output_warping: OutputWarping,
