@@ -79,7 +79,8 @@ pub enum ReturnRule {
 /// (1.0e-4, 4.3e-4, 5.5e-3, 7.3e-4, 0.17, 0.025), the upper quartile of Goldstein-Price
 /// from 0.62 to 0.033; `box_cox_penalty` 20 then brought Rosenbrock to 0.043 (target
 /// 0.046; seeds 100..150: 0.19 -> 0.031) with every other function within its target (see
-/// the fields' docs).
+/// the fields' docs); over seeds 0..100 the old defaults missed Rosenbrock (0.20) and noisy
+/// Branin (0.036), these meet all six: (2.1e-4, 7.6e-4, 0.010, 9.3e-4, 0.042, 0.030).
 /// Warping and return rule were chosen on `mpcbo bench bo` (50 seeds): without warping the
 /// median regret on Goldstein-Price is 19.7 (3.4e-3 with), on Six-Hump Camel 0.022 (2.0e-4);
 /// the posterior-mean rule cuts the true regret of the reported point on noisy Branin from
@@ -91,7 +92,8 @@ pub struct BoSettings {
     pub j_init: usize,
     /// Evaluations chosen by Expected Improvement after the initial ones.
     pub j_max: usize,
-    /// How the initial points are drawn.
+    /// How the initial points are drawn. (Latin hypercube, 20 seeds, with
+    /// `box_cox_penalty` 20: Rosenbrock 0.078, a miss; uniform 0.033.)
     pub initial_design: InitialDesign,
     /// Surrogate model, refit at every EI step. Default: the GP defaults, no hyperparameter
     /// priors. Measured (20 seeds, before `box_cox_penalty`) and not kept: BoTorch's
@@ -102,7 +104,9 @@ pub struct BoSettings {
     /// noisy Branin (0.045); both together: Rosenbrock 0.31. Noise priors pulling the noise
     /// down (`mean` -8 to -14, `sd` 2-4) left Rosenbrock at 0.16-0.33. With
     /// `box_cox_penalty` 20 (20 seeds): the lengthscale prior gave Rosenbrock 0.047 (miss;
-    /// without 0.033), the noise prior 0.23.
+    /// without 0.033), the noise prior 0.23. The squared-exponential kernel (20 seeds, with
+    /// `box_cox_penalty` 20) gave Rosenbrock 0.010 but Goldstein-Price 0.18 (upper quartile
+    /// 5.1) and noisy Branin upper quartile 0.14; not used, SPEC sec. 7.2 fixes Matern 5/2.
     pub gp: GpSettings,
     /// Transform of the observations the GP is fitted to.
     pub output_warping: OutputWarping,
@@ -148,7 +152,9 @@ pub struct BoSettings {
     /// Smallest distance (in the unit box of the bounds) of a proposal from every evaluated
     /// point; the best acquisition value that keeps it wins.
     pub min_distance: f64,
-    /// Value EI improves on.
+    /// Value EI improves on. (`best_posterior_mean`, with `box_cox_penalty` 20: 20 seeds all
+    /// within target, Rosenbrock 0.038; 50 seeds Rosenbrock 0.047, a miss, noisy Branin
+    /// 0.034; kept `best_observed`.)
     pub incumbent: Incumbent,
     /// Point reported by [`super::Bo::best`].
     pub return_rule: ReturnRule,
@@ -169,7 +175,9 @@ pub struct BoSettings {
     /// Branin 3.7e-4 -> 1.1e-4, Six-Hump 2.0e-4 -> 8.3e-5. (20 seeds: 2 steps at beta 0,
     /// 5 at 0, 8 at 0.5, 10 at 1 gave Rosenbrock 0.15-0.23, no better. With the [0, 2] warp
     /// range, 50 seeds, 4/5/6/8 steps at beta 0.5 gave Rosenbrock 0.17/0.21/0.18/0.20 and
-    /// noisy Branin 0.026/0.025/0.025/0.027: 3 is as good and keeps more of the budget for EI.)
+    /// noisy Branin 0.026/0.025/0.025/0.027: 3 is as good and keeps more of the budget for EI.
+    /// With `box_cox_penalty` 20, 20 seeds: 2 steps Rosenbrock 0.052 (miss), 5 steps noisy
+    /// Branin 0.035 (miss); 3 gives 0.033 and 0.021.)
     pub exploit_steps: usize,
     /// Exploration weight of those final steps (0: the posterior mean).
     pub exploit_beta: f64,
