@@ -67,16 +67,20 @@ pub enum ReturnRule {
 }
 
 /// BO settings. Defaults: 5 uniform initial points + 25 EI steps (SPEC sec. 7.2), GP
-/// defaults (Matern 5/2 ARD, constant mean), output warping chosen by evidence at every step
-/// (`auto`), EI on the best observed value, 1024 scrambled-Halton candidates with the best 5
-/// (and the incumbent) refined by quasi-Newton on log-EI, no proposal within 1e-3 (unit box)
-/// of an evaluated point, and the best posterior mean among evaluated points reported.
+/// defaults (Matern 5/2 ARD, constant mean, no hyperparameter priors), output warping chosen
+/// by evidence at every step (`auto`) with Box-Cox handicapped by 20 nats, EI on the best
+/// observed value, 1024 scrambled-Halton candidates with the best 5 (and the incumbent)
+/// refined by quasi-Newton on log-EI, no proposal within 1e-3 (unit box) of an evaluated
+/// point, and the best posterior mean among evaluated points reported.
 /// The last 3 of the 25 steps minimise the lower confidence bound `mu - 0.5 sigma` and the
 /// warp powers are searched in [0, 2] (no warp stronger than a logarithm); on `mpcbo bench
 /// bo`, 50 seeds, this moved the median regret from (Branin, Six-Hump, Goldstein-Price, log
 /// GP, Rosenbrock, noisy Branin) = (3.7e-4, 2.0e-4, 3.4e-3, 1.4e-3, 0.29, 0.033) to
 /// (1.0e-4, 4.3e-4, 5.5e-3, 7.3e-4, 0.17, 0.025), the upper quartile of Goldstein-Price
-/// from 0.62 to 0.033; Rosenbrock still misses its 0.046 target (see the fields' docs).
+/// from 0.62 to 0.033; `box_cox_penalty` 20 then brought Rosenbrock to 0.043 (target
+/// 0.046; seeds 100..150: 0.19 -> 0.031) with every other function within its target (see
+/// the fields' docs); over seeds 0..100 the old defaults missed Rosenbrock (0.20) and noisy
+/// Branin (0.036), these meet all six: (2.1e-4, 7.6e-4, 0.010, 9.3e-4, 0.042, 0.030).
 /// Warping and return rule were chosen on `mpcbo bench bo` (50 seeds): without warping the
 /// median regret on Goldstein-Price is 19.7 (3.4e-3 with), on Six-Hump Camel 0.022 (2.0e-4);
 /// the posterior-mean rule cuts the true regret of the reported point on noisy Branin from
@@ -88,9 +92,21 @@ pub struct BoSettings {
     pub j_init: usize,
     /// Evaluations chosen by Expected Improvement after the initial ones.
     pub j_max: usize,
-    /// How the initial points are drawn.
+    /// How the initial points are drawn. (Latin hypercube, 20 seeds, with
+    /// `box_cox_penalty` 20: Rosenbrock 0.078, a miss; uniform 0.033.)
     pub initial_design: InitialDesign,
-    /// Surrogate model, refit at every EI step.
+    /// Surrogate model, refit at every EI step. Default: the GP defaults, no hyperparameter
+    /// priors. Measured (20 seeds, before `box_cox_penalty`) and not kept: BoTorch's
+    /// lengthscale prior (`mean -1.24, sd 1.73` here) left Rosenbrock at 0.22 and moved log
+    /// Goldstein-Price from 8.0e-4 to 3.8e-3; the same on `ln l` itself (`mean 1.76`) gave
+    /// Rosenbrock 0.20 and noisy Branin 0.036 (miss); BoTorch's noise prior (`mean -5,
+    /// sd 1`) raised every noise-free regret (Branin 5.1e-4, Rosenbrock 0.073) and failed
+    /// noisy Branin (0.045); both together: Rosenbrock 0.31. Noise priors pulling the noise
+    /// down (`mean` -8 to -14, `sd` 2-4) left Rosenbrock at 0.16-0.33. With
+    /// `box_cox_penalty` 20 (20 seeds): the lengthscale prior gave Rosenbrock 0.047 (miss;
+    /// without 0.033), the noise prior 0.23. The squared-exponential kernel (20 seeds, with
+    /// `box_cox_penalty` 20) gave Rosenbrock 0.010 but Goldstein-Price 0.18 (upper quartile
+    /// 5.1) and noisy Branin upper quartile 0.14; not used, SPEC sec. 7.2 fixes Matern 5/2.
     pub gp: GpSettings,
     /// Transform of the observations the GP is fitted to.
     pub output_warping: OutputWarping,
@@ -107,6 +123,20 @@ pub struct BoSettings {
     /// noisy Branin fails (0.055) and Goldstein-Price nears its target (3.9); 2-20 kept
     /// Rosenbrock at 0.05-0.17 and put noisy Branin at 0.042-0.055.
     pub warp_penalty: f64,
+    /// Further log-evidence (nats) a Box-Cox warp must beat the other candidates by (on top
+    /// of `warp_penalty`): a prior preferring Yeo-Johnson, whose built-in shift (`y / sd(y)`
+    /// plus 1 under the logarithm) keeps a function whose minimum is 0 from becoming a
+    /// funnel. Box-Cox near a logarithm turns Rosenbrock's valley (minimum 0) into a funnel
+    /// the GP half explains as noise; on Goldstein-Price (minimum 3, values up to 1e6) it is
+    /// what resolves the minimum. Measured evidence gap Box-Cox minus Yeo-Johnson (default
+    /// run, seeds 0-9, after 10/20/30 evaluations): Rosenbrock -5 to +11 nats, Branin -6 to
+    /// +7, Goldstein-Price 6-22/12-46/30-78. Default 20, between the two; bench, 20 seeds:
+    /// 5/10/15/20/30 gave Rosenbrock 0.13/0.057/0.031/0.033/0.033 and Goldstein-Price
+    /// 4.9e-3/2.6e-3/5.5e-3/0.019/0.23 (upper quartile 8.6 at 30). At 50 seeds 20 gives
+    /// Rosenbrock 0.043 (15: 0.048, a miss), on seeds 100..150 0.031 (default 0: 0.19); the
+    /// price is Goldstein-Price's upper quartile (seeds 100..150: 0.18 -> 3.8) and Branin's
+    /// median (1.0e-4 -> 2.1e-4, 50 seeds).
+    pub box_cox_penalty: f64,
     /// Smallest power of the Yeo-Johnson and Box-Cox warps (searched up to 2): 0 allows a
     /// logarithm, larger values milder compressions. Default 0: negative powers turn the
     /// smallest observations (the region BO cares about) into a funnel steeper than a log;
@@ -122,7 +152,9 @@ pub struct BoSettings {
     /// Smallest distance (in the unit box of the bounds) of a proposal from every evaluated
     /// point; the best acquisition value that keeps it wins.
     pub min_distance: f64,
-    /// Value EI improves on.
+    /// Value EI improves on. (`best_posterior_mean`, with `box_cox_penalty` 20: 20 seeds all
+    /// within target, Rosenbrock 0.038; 50 seeds Rosenbrock 0.047, a miss, noisy Branin
+    /// 0.034; kept `best_observed`.)
     pub incumbent: Incumbent,
     /// Point reported by [`super::Bo::best`].
     pub return_rule: ReturnRule,
@@ -143,10 +175,19 @@ pub struct BoSettings {
     /// Branin 3.7e-4 -> 1.1e-4, Six-Hump 2.0e-4 -> 8.3e-5. (20 seeds: 2 steps at beta 0,
     /// 5 at 0, 8 at 0.5, 10 at 1 gave Rosenbrock 0.15-0.23, no better. With the [0, 2] warp
     /// range, 50 seeds, 4/5/6/8 steps at beta 0.5 gave Rosenbrock 0.17/0.21/0.18/0.20 and
-    /// noisy Branin 0.026/0.025/0.025/0.027: 3 is as good and keeps more of the budget for EI.)
+    /// noisy Branin 0.026/0.025/0.025/0.027: 3 is as good and keeps more of the budget for EI.
+    /// With `box_cox_penalty` 20, 20 seeds: 2 steps Rosenbrock 0.052 (miss), 5 steps noisy
+    /// Branin 0.035 (miss); 3 gives 0.033 and 0.021.)
     pub exploit_steps: usize,
     /// Exploration weight of those final steps (0: the posterior mean).
     pub exploit_beta: f64,
+    /// Half-width (unit box) of the trust region the final exploitation steps search, around
+    /// the evaluated point of lowest posterior mean (0: the whole box). Default 0: 0.05/0.1/
+    /// 0.2 gave (20 seeds) Rosenbrock 0.040/0.031/0.034 (0 gives 0.033) and halved Branin and
+    /// Six-Hump; 0.1 with 5 exploitation steps: Rosenbrock 0.061. At 50 seeds 0.1 gave
+    /// Rosenbrock 0.052, a miss (0: 0.043), seeds 100..150 0.031 (0: 0.031), Goldstein-Price
+    /// upper quartile 11.6 there (0: 3.8): the 20-seed gain was luck.
+    pub exploit_radius: f64,
 }
 
 impl Default for BoSettings {
@@ -164,6 +205,7 @@ impl Default for BoSettings {
                 OutputWarping::PowerTransform,
             ],
             warp_penalty: 0.0,
+            box_cox_penalty: 20.0,
             warp_lambda_min: 0.0,
             candidates: 1024,
             refine: 5,
@@ -175,6 +217,7 @@ impl Default for BoSettings {
             local_sd: [1e-3, 0.1],
             exploit_steps: 3,
             exploit_beta: 0.5,
+            exploit_radius: 0.0,
         }
     }
 }
@@ -228,6 +271,13 @@ impl BoSettings {
                 allowed: "need -1000 <= warp_penalty <= 1000",
             });
         }
+        if !(self.box_cox_penalty.is_finite() && (-1e3..=1e3).contains(&self.box_cox_penalty)) {
+            return Err(BoError::InvalidSetting {
+                field: "box_cox_penalty",
+                value: self.box_cox_penalty.to_string(),
+                allowed: "need -1000 <= box_cox_penalty <= 1000",
+            });
+        }
         if !(self.warp_lambda_min.is_finite() && (-2.0..=1.9).contains(&self.warp_lambda_min)) {
             return Err(BoError::InvalidSetting {
                 field: "warp_lambda_min",
@@ -261,6 +311,13 @@ impl BoSettings {
                 field: "exploit_beta",
                 value: self.exploit_beta.to_string(),
                 allowed: "need 0 <= exploit_beta <= 100",
+            });
+        }
+        if !(self.exploit_radius.is_finite() && (0.0..=1.0).contains(&self.exploit_radius)) {
+            return Err(BoError::InvalidSetting {
+                field: "exploit_radius",
+                value: self.exploit_radius.to_string(),
+                allowed: "need 0 <= exploit_radius <= 1",
             });
         }
         self.gp.validate().map_err(BoError::Gp)
