@@ -234,7 +234,8 @@ fn sigkill_mid_stage_then_rerun_computes_only_missing_units_byte_identically_wha
     p.write("p.yaml", yaml);
     let mut child = p
         .cmd(&["run", "p.yaml", "-q", "-j", "2"])
-        .env("MPCBO_TOY_UNIT_SLEEP_MS", "150")
+        // slow units: the kill must land mid-stage even on a loaded CI machine
+        .env("MPCBO_TOY_UNIT_SLEEP_MS", "300")
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -243,7 +244,7 @@ fn sigkill_mid_stage_then_rerun_computes_only_missing_units_byte_identically_wha
     let t0 = Instant::now();
     while done_units(&store, "sample") < 4 {
         assert!(
-            t0.elapsed() < Duration::from_secs(20),
+            t0.elapsed() < Duration::from_secs(60),
             "units never appeared"
         );
         std::thread::sleep(Duration::from_millis(10));
