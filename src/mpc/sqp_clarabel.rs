@@ -288,17 +288,32 @@ impl ClarabelQp {
 /// feasible and its row multipliers do not exceed `rho`, its solution with `e = 0` satisfies
 /// the KKT conditions of the (convex) elastic QP (the slack multipliers `rho - y >= 0`), so it
 /// is the elastic QP's solution, found on a QP of 20 instead of 60 variables. Otherwise
-/// (infeasible, failed, or a multiplier above `rho`) the elastic QP is solved.
-fn elastic_step(cache: &mut QpCache, d: &QpData) -> Option<(Vec20, Multipliers)> {
-    if let QpAnswer::Solved(dx, m) = cache.get(false)?.solve(d) {
-        if m.rows.iter().all(|&y| y <= d.rho) {
-            return Some((dx, m));
+/// (infeasible, failed, or a multiplier above `rho`) the elastic QP is solved. With
+/// `try_plain` false the elastic QP is solved directly. The flag returned says whether Clarabel
+/// found the plain QP infeasible.
+fn elastic_step(
+    cache: &mut QpCache,
+    d: &QpData,
+    try_plain: bool,
+) -> (Option<(Vec20, Multipliers)>, bool) {
+    let mut plain_infeasible = false;
+    if try_plain {
+        let Some(qp) = cache.get(false) else {
+            return (None, false);
+        };
+        match qp.solve(d) {
+            QpAnswer::Solved(dx, m) if m.rows.iter().all(|&y| y <= d.rho) => {
+                return (Some((dx, m)), false)
+            }
+            QpAnswer::Infeasible => plain_infeasible = true,
+            _ => {}
         }
     }
-    match cache.get(true)?.solve(d) {
-        QpAnswer::Solved(dx, m) => Some((dx, m)),
+    let step = match cache.get(true).map(|qp| qp.solve(d)) {
+        Some(QpAnswer::Solved(dx, m)) => Some((dx, m)),
         _ => None,
-    }
+    };
+    (step, plain_infeasible)
 }
 
 /// Convex model Hessian: the exact Lagrangian Hessian when it is positive definite, otherwise
@@ -377,6 +392,7 @@ pub(crate) fn solve(
     // is the tightest KKT tolerance the SQP reaches reliably
     let tol = set.tol.max(1e-7);
     let mut stalls = 0;
+    let mut plain_infeasible = false;
     for iter in 0..set.sqp_max_iter {
         let kkt = p.kkt_residual(&u, &m, rho);
         if kkt.max() <= tol {
@@ -406,7 +422,13 @@ pub(crate) fn solve(
             hi,
             rho,
         };
-        let Some((dx, mq)) = elastic_step(cache, &d) else {
+        // at a feasible iterate dx = 0 is feasible for the plain QP; from an infeasible one
+        // the plain QP is tried until Clarabel finds it infeasible once (each such attempt
+        // costs about 10 Clarabel iterations, and infeasible states stay infeasible)
+        let try_plain = !plain_infeasible || c.iter().all(|&v| v >= 0.0);
+        let (step, infeasible) = elastic_step(cache, &d, try_plain);
+        plain_infeasible |= infeasible;
+        let Some((dx, mq)) = step else {
             return fail(iter + 1);
         };
         // the QP multipliers certify the current point when the step is negligible
