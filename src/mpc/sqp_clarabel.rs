@@ -15,6 +15,13 @@
 //! (see [`elastic_step`]); only otherwise is the elastic QP solved. Measured on the
 //! `mpc_solve` bench's 609 closed-loop instances: warm median 679 -> 378 us, cold 744 -> 412 us.
 //!
+//! Before Clarabel, the plain QP is tried by guessing its active set from the current
+//! multipliers (the warm start's, then the previous QP's) and solving the equality-constrained
+//! QP on it exactly ([`active_set_step`]); the guess is kept only when the result satisfies every
+//! KKT condition of the plain QP, i.e. when it is the QP's unique solution. Along closed loops
+//! the active set rarely changes, so most QPs cost two small Cholesky factorisations instead of
+//! about 12 Clarabel iterations: warm median 392 -> 191 us on the same bench (same machine state).
+//!
 //! Two Clarabel `DefaultSolver`s (plain, elastic) are created per `Mpc` on first use and reused
 //! through the data-update API (presolve, equilibration and iterative refinement off; fixed
 //! sparsity patterns that hold every entry that can become nonzero).
@@ -24,7 +31,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
-use nalgebra::{Cholesky, SymmetricEigen};
+use nalgebra::{Cholesky, DMatrix, DVector, SVector, SymmetricEigen};
 
 use super::ipm::{IpmOutcome, IpmResult};
 use super::problem::{clip, Jacobian, Mat20, Multipliers, Problem, RowKind, Vec20, H, NC};
@@ -284,33 +291,173 @@ impl ClarabelQp {
     }
 }
 
+/// The plain QP's solution found from a guess of its active set (rows and bounds whose
+/// multiplier in `guess` exceeds a small threshold), or `None` when the guess is not verified.
+///
+/// On the guessed set the QP is an equality-constrained QP, solved exactly by the range-space
+/// method (`B_FF` and the Schur complement `J_AF B_FF^-1 J_AF^T` by Cholesky). Its solution is
+/// accepted only when it satisfies every KKT condition of the plain QP (all linearised rows and
+/// bounds, multiplier signs, and `y <= rho`), so it is then the unique solution of the strictly
+/// convex QP, the one Clarabel would return, at the cost of two small factorisations.
+fn active_set_step(d: &QpData, guess: &Multipliers) -> Option<(Vec20, Multipliers)> {
+    const FEAS_EPS: f64 = 1e-10;
+    let ymax = guess
+        .rows
+        .iter()
+        .chain(&guess.lower)
+        .chain(&guess.upper)
+        .fold(1.0f64, |a, &b| a.max(b.abs()));
+    let tau = 1e-8 * ymax;
+    // bounds held at the guess: -1 lower, +1 upper, 0 free
+    let mut fixed = [0i8; NU];
+    let mut dx = Vec20::zeros();
+    for i in 0..NU {
+        if guess.lower[i] > tau && guess.lower[i] >= guess.upper[i] {
+            fixed[i] = -1;
+            dx[i] = d.lo - d.x[i];
+        } else if guess.upper[i] > tau {
+            fixed[i] = 1;
+            dx[i] = d.hi - d.x[i];
+        }
+    }
+    let free: Vec<usize> = (0..NU).filter(|&i| fixed[i] == 0).collect();
+    let act: Vec<usize> = (0..NC).filter(|&i| guess.rows[i] > tau).collect();
+    let (nf, na) = (free.len(), act.len());
+    if na > nf {
+        return None;
+    }
+    // right-hand sides with the fixed part of dx moved over
+    let r_all = d.bm * dx + d.g;
+    let c_all = d.jm * dx;
+    let bff = DMatrix::from_fn(nf, nf, |a, b| d.bm[(free[a], free[b])]);
+    let jaf = DMatrix::from_fn(na, nf, |a, b| d.jm[(act[a], free[b])]);
+    let rf = DVector::from_fn(nf, |a, _| r_all[free[a]]);
+    let ca = DVector::from_fn(na, |a, _| d.c[act[a]] + c_all[act[a]]);
+    let chol_b = Cholesky::new(bff.clone())?;
+    let mjt = chol_b.solve(&jaf.transpose());
+    let chol_s = if na > 0 {
+        Some(Cholesky::new(&jaf * &mjt)?)
+    } else {
+        None
+    };
+    // range-space solve of [B_FF -J_AF^T; J_AF 0] [dx_F; y] = [-r; -c]
+    let kkt_solve = |r: &DVector<f64>, c: &DVector<f64>| {
+        let w = chol_b.solve(r);
+        let y = match &chol_s {
+            Some(cs) => cs.solve(&(&jaf * &w - c)),
+            None => DVector::zeros(0),
+        };
+        (&mjt * &y - w, y)
+    };
+    let (mut dxf, mut y) = kkt_solve(&rf, &ca);
+    // one step of iterative refinement: the active rows then hold to rounding, which matters
+    // because the L1 penalty weighs their violation by rho
+    let res_f = &bff * &dxf + &rf - jaf.transpose() * &y;
+    let res_a = &jaf * &dxf + &ca;
+    let (ddx, dy) = kkt_solve(&res_f, &res_a);
+    dxf += ddx;
+    y += dy;
+    for (a, &i) in free.iter().enumerate() {
+        dx[i] = dxf[a];
+    }
+    let mut m = Multipliers::default();
+    for (a, &i) in act.iter().enumerate() {
+        m.rows[i] = y[a];
+    }
+    // bound multipliers from stationarity B dx + g - J^T y - z_l + z_u = 0
+    let yv = SVector::<f64, NC>::from_column_slice(&m.rows);
+    let s = d.bm * dx + d.g - d.jm.transpose() * yv;
+    let stat_eps = 1e-10 * d.g.amax().max(1.0);
+    for i in 0..NU {
+        match fixed[i] {
+            -1 => m.lower[i] = s[i],
+            1 => m.upper[i] = -s[i],
+            _ => {
+                // the solve's own accuracy: an ill-conditioned active set fails here
+                if s[i].abs() > stat_eps {
+                    return None;
+                }
+            }
+        }
+    }
+    // verification of the plain QP's KKT conditions
+    let dual_eps = 1e-12
+        * m.rows
+            .iter()
+            .chain(&m.lower)
+            .chain(&m.upper)
+            .fold(1.0f64, |a, &b| a.max(b.abs()));
+    let duals_ok = m
+        .rows
+        .iter()
+        .chain(&m.lower)
+        .chain(&m.upper)
+        .all(|&v| v.is_finite() && v >= -dual_eps)
+        && m.rows.iter().all(|&v| v <= d.rho);
+    if !duals_ok || dx.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    let lin = d.jm * dx;
+    if (0..NC).any(|i| d.c[i] + lin[i] < -FEAS_EPS) {
+        return None;
+    }
+    if (0..NU).any(|i| d.x[i] + dx[i] < d.lo - FEAS_EPS || d.x[i] + dx[i] > d.hi + FEAS_EPS) {
+        return None;
+    }
+    for v in m.rows.iter_mut().chain(&mut m.lower).chain(&mut m.upper) {
+        *v = v.max(0.0);
+    }
+    Some((dx, m))
+}
+
+/// A QP step: `dx`, the QP's multipliers, and whether it came from the active-set guess.
+struct Step {
+    dx: Vec20,
+    m: Multipliers,
+    from_guess: bool,
+}
+
 /// The elastic QP's step and multipliers. The plain QP (no slacks) is tried first: when it is
 /// feasible and its row multipliers do not exceed `rho`, its solution with `e = 0` satisfies
 /// the KKT conditions of the (convex) elastic QP (the slack multipliers `rho - y >= 0`), so it
 /// is the elastic QP's solution, found on a QP of 20 instead of 60 variables. Otherwise
-/// (infeasible, failed, or a multiplier above `rho`) the elastic QP is solved. With
+/// (infeasible, failed, or a multiplier above `rho`) the elastic QP is solved. The plain QP is
+/// solved first by [`active_set_step`] from `guess` (when given), then by Clarabel. With
 /// `try_plain` false the elastic QP is solved directly. The flag returned says whether Clarabel
 /// found the plain QP infeasible.
 fn elastic_step(
     cache: &mut QpCache,
     d: &QpData,
+    guess: Option<&Multipliers>,
     try_plain: bool,
-) -> (Option<(Vec20, Multipliers)>, bool) {
+) -> (Option<Step>, bool) {
     let mut plain_infeasible = false;
     if try_plain {
+        if let Some(guess) = guess {
+            if let Some(step) = active_set_step(d, guess) {
+                let (dx, m) = step;
+                let from_guess = true;
+                return (Some(Step { dx, m, from_guess }), false);
+            }
+        }
         let Some(qp) = cache.get(false) else {
             return (None, false);
         };
         match qp.solve(d) {
             QpAnswer::Solved(dx, m) if m.rows.iter().all(|&y| y <= d.rho) => {
-                return (Some((dx, m)), false)
+                let from_guess = false;
+                return (Some(Step { dx, m, from_guess }), false);
             }
             QpAnswer::Infeasible => plain_infeasible = true,
             _ => {}
         }
     }
     let step = match cache.get(true).map(|qp| qp.solve(d)) {
-        Some(QpAnswer::Solved(dx, m)) => Some((dx, m)),
+        Some(QpAnswer::Solved(dx, m)) => Some(Step {
+            dx,
+            m,
+            from_guess: false,
+        }),
         _ => None,
     };
     (step, plain_infeasible)
@@ -393,6 +540,8 @@ pub(crate) fn solve(
     let tol = set.tol.max(1e-7);
     let mut stalls = 0;
     let mut plain_infeasible = false;
+    // multipliers guess the QP's active set (see `active_set_step`) until that fails once
+    let mut use_guess = true;
     for iter in 0..set.sqp_max_iter {
         let kkt = p.kkt_residual(&u, &m, rho);
         if kkt.max() <= tol {
@@ -426,9 +575,14 @@ pub(crate) fn solve(
         // the plain QP is tried until Clarabel finds it infeasible once (each such attempt
         // costs about 10 Clarabel iterations, and infeasible states stay infeasible)
         let try_plain = !plain_infeasible || c.iter().all(|&v| v >= 0.0);
-        let (step, infeasible) = elastic_step(cache, &d, try_plain);
+        let (step, infeasible) = elastic_step(cache, &d, use_guess.then_some(&m), try_plain);
         plain_infeasible |= infeasible;
-        let Some((dx, mq)) = step else {
+        let Some(Step {
+            dx,
+            m: mq,
+            from_guess,
+        }) = step
+        else {
             return fail(iter + 1);
         };
         // the QP multipliers certify the current point when the step is negligible
@@ -450,10 +604,19 @@ pub(crate) fn solve(
         }
         let pred = -(g.dot(&dx) + 0.5 * dx.dot(&(bm * dx))) + rho * (v_now - v_lin);
         let phi0 = penalty(p, &u, rho);
+        let noise = 1e-12 * (1.0 + phi0.abs());
+        // an exact active-set step can sit on its active rows to within rounding, which the
+        // penalty weighs by rho; should that make the predicted decrease negative, or the line
+        // search fail below, redo this iteration with Clarabel's (interior) QP solution and
+        // Clarabel only for the rest of the solve (measured: never on the bench's instances)
+        if from_guess && pred < -noise {
+            use_guess = false;
+            continue;
+        }
+        let m_prev = m;
         m = mq;
         // a negligible predicted decrease means a KKT point up to the QP's accuracy: take the
         // (tiny) full step if it does not make things worse beyond rounding, and re-check
-        let noise = 1e-12 * (1.0 + phi0.abs());
         if pred <= noise {
             stalls += 1;
             let mut ut = u;
@@ -493,6 +656,11 @@ pub(crate) fn solve(
             }
             alpha *= 0.5;
         }
+        if !accepted && from_guess {
+            use_guess = false;
+            m = m_prev;
+            continue;
+        }
         if !accepted {
             let outcome = if stalled_kkt_ok(p, &u, &m, rho) {
                 IpmOutcome::Converged
@@ -512,5 +680,118 @@ pub(crate) fn solve(
         mult: m,
         iterations: set.sqp_max_iter,
         outcome: IpmOutcome::MaxIterations,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Scenario;
+    use crate::mpc::{MpcState, MpcWeights};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Random state, weights (log10 in [-2, 2], s = 1000) and input inside the box.
+    fn random_instance(rng: &mut ChaCha8Rng) -> (Problem, [f64; NU]) {
+        let sc = Scenario::default();
+        let x = MpcState {
+            d1: rng.random_range(-50.0..10.0),
+            v1: rng.random_range(0.0..12.0),
+            d2: rng.random_range(-65.0..10.0),
+            v2: rng.random_range(0.0..12.0),
+        };
+        let mut lw = || 10f64.powf(rng.random_range(-2.0..2.0));
+        let w = MpcWeights {
+            a_u: lw(),
+            a_v: lw(),
+            h_u: lw(),
+            h_v: lw(),
+            s: 1000.0,
+        };
+        let mut u = [0.0; NU];
+        for v in u.iter_mut() {
+            *v = rng.random_range(sc.a_min..sc.a_max);
+        }
+        (Problem::new(&sc, x, w), u)
+    }
+
+    /// The active-set step against Clarabel on the same plain QPs: from Clarabel's own active
+    /// set it must reproduce Clarabel's step and multipliers; from any guess it may only accept
+    /// the QP's solution (an accepted step agrees with Clarabel; none when Clarabel finds the
+    /// QP infeasible).
+    #[test]
+    fn active_set_step_reproduces_clarabel_and_accepts_only_the_solution() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let mut qp = ClarabelQp::new(false).unwrap();
+        let rho = MpcSettings::default().elastic_penalty;
+        let (mut solved, mut reproduced, mut infeasible, mut accepted_blind) = (0, 0, 0, 0);
+        for n in 0..400 {
+            let (p, mut u) = random_instance(&mut rng);
+            if n % 2 == 0 {
+                // half the points near the braking input, which is feasible more often
+                for v in u.iter_mut() {
+                    *v = 0.9 * p.a_min + 0.1 * *v;
+                }
+            }
+            let g = Vec20::from_column_slice(&p.gradient(&u)) * p.obj_scale;
+            let c = p.constraints(&u);
+            let jm = p.constraint_jacobian(&u);
+            let bm = convexify(&p.lagrangian_hessian(&u, &[0.0; NC]));
+            let d = QpData {
+                bm: &bm,
+                g: &g,
+                c: &c,
+                jm: &jm,
+                x: &u,
+                lo: p.a_min,
+                hi: p.a_max,
+                rho,
+            };
+            let blind = [
+                Multipliers::default(),
+                Multipliers {
+                    rows: [1.0; NC],
+                    ..Default::default()
+                },
+            ];
+            match qp.solve(&d) {
+                QpAnswer::Solved(dx, m) => {
+                    solved += 1;
+                    let close = |a: &Vec20, b: &Vec20| (a - b).amax() <= 1e-6 * (1.0 + b.amax());
+                    if let Some((dxa, ma)) = active_set_step(&d, &m) {
+                        reproduced += 1;
+                        assert!(close(&dxa, &dx), "step differs: {:e}", (dxa - dx).amax());
+                        let ym = m.rows.iter().fold(1.0f64, |a, b| a.max(b.abs()));
+                        for i in 0..NC {
+                            assert!((ma.rows[i] - m.rows[i]).abs() <= 1e-5 * ym);
+                        }
+                    }
+                    for gs in &blind {
+                        if let Some((dxa, _)) = active_set_step(&d, gs) {
+                            accepted_blind += 1;
+                            assert!(close(&dxa, &dx), "blind step differs");
+                        }
+                    }
+                }
+                QpAnswer::Infeasible => {
+                    infeasible += 1;
+                    for gs in &blind {
+                        assert!(active_set_step(&d, gs).is_none());
+                    }
+                }
+                QpAnswer::Failed => {}
+            }
+        }
+        eprintln!(
+            "plain QPs: {solved} solved by Clarabel, {reproduced} reproduced from its active set, \
+             {accepted_blind} blind guesses accepted; {infeasible} infeasible"
+        );
+        assert!(
+            solved >= 100 && infeasible >= 20,
+            "{solved} solved, {infeasible} infeasible"
+        );
+        // measured 335 of 358: the rest have degenerate or nearly dependent active sets, where
+        // the SQP simply keeps Clarabel's step
+        assert!(reproduced * 100 >= solved * 90, "{reproduced} of {solved}");
     }
 }

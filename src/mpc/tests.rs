@@ -87,6 +87,7 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
     let mut check_rng = ChaCha8Rng::seed_from_u64(12);
     let n = 500;
     let (mut kkt_ok, mut agree, mut differ_both_local) = (0, 0, 0);
+    let mut sqp_kkt_ok = 0;
     let mut worst_kkt: f64 = 0.0;
     let mut n_elastic = 0;
     for _ in 0..n {
@@ -103,6 +104,12 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
             n_elastic += 1;
         }
         let b = sqp.solve_from(&x, &w, &[0.0; NU]);
+        // the SQP's own answers, checked by the closed-form KKT residual
+        if matches!(b.status, MpcStatus::Solved | MpcStatus::Elastic)
+            && scaled_kkt(&p, &b.u, sqp.last_multipliers(), rho) <= 1e-6
+        {
+            sqp_kkt_ok += 1;
+        }
         if rel_diff(a.objective, b.objective) <= 1e-6 && a.status == b.status {
             agree += 1;
         } else {
@@ -119,13 +126,17 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
     eprintln!(
         "dense vs clarabel-sqp on {n} random states: KKT <= 1e-6 on {kkt_ok} (worst {worst_kkt:.1e}); \
          same objective (1e-6 rel.) and status on {agree}; differing but both verified local optima \
-         {differ_both_local}; elastic {n_elastic}"
+         {differ_both_local}; elastic {n_elastic}; clarabel-sqp scaled KKT <= 1e-6 on {sqp_kkt_ok}"
     );
     assert!(
         kkt_ok >= n * 99 / 100,
         "KKT <= 1e-6 on only {kkt_ok}/{n} (worst {worst_kkt:e})"
     );
     assert!(agree >= n * 95 / 100, "agreement on only {agree}/{n}");
+    assert!(
+        sqp_kkt_ok >= n * 99 / 100,
+        "clarabel-sqp KKT <= 1e-6 on only {sqp_kkt_ok}/{n}"
+    );
     assert!(
         agree + differ_both_local >= n * 98 / 100,
         "agree {agree}, differ but both local optima {differ_both_local}, of {n}"
