@@ -20,7 +20,12 @@
 //! QP on it exactly ([`active_set_step`]); the guess is kept only when the result satisfies every
 //! KKT condition of the plain QP, i.e. when it is the QP's unique solution. Along closed loops
 //! the active set rarely changes, so most QPs cost two small Cholesky factorisations instead of
-//! about 12 Clarabel iterations: warm median 392 -> 191 us on the same bench (same machine state).
+//! about 12 Clarabel iterations: warm median 392 -> 191 us on the same bench (same machine state;
+//! 1471 of 2445 QPs from the guess). Both changes together, back to back on a shared machine:
+//! warm median 663 -> 187 us (p90 805 -> 280), cold 716 -> 203 us (p90 1011 -> 319).
+//! (Clarabel settings measured on the plain QP: `max_step_fraction` 0.999 saves 4 % of its
+//! iterations, within timing noise; `tol_*` 1e-9 lost one solved instance; `tol_ktratio` 1e-6
+//! changed nothing. All kept as they were.)
 //!
 //! Two Clarabel `DefaultSolver`s (plain, elastic) are created per `Mpc` on first use and reused
 //! through the data-update API (presolve, equilibration and iterative refinement off; fixed
