@@ -328,6 +328,8 @@ fn active_set_step(d: &QpData, guess: &Multipliers) -> Option<(Vec20, Multiplier
     let free: Vec<usize> = (0..NU).filter(|&i| fixed[i] == 0).collect();
     let act: Vec<usize> = (0..NC).filter(|&i| guess.rows[i] > tau).collect();
     let (nf, na) = (free.len(), act.len());
+    // more active rows than free variables cannot be independent (Clarabel takes those); with
+    // every variable at a bound the solves below are empty (checked against Clarabel in tests)
     if na > nf {
         return None;
     }
