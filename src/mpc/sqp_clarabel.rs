@@ -10,29 +10,46 @@
 //! `B` is the exact Lagrangian Hessian, convexified by eigenvalue clipping when it is not
 //! positive definite.
 //!
-//! One Clarabel `DefaultSolver` is created per `Mpc` and reused through its data-update API
-//! (presolve, equilibration and iterative refinement off; fixed sparsity patterns that hold
-//! every entry that can become nonzero).
+//! Each QP is first tried without slacks (20 variables instead of 60): when that plain QP is
+//! feasible and its multipliers stay below `rho`, its solution is the elastic QP's solution
+//! (see [`elastic_step`]); only otherwise is the elastic QP solved. Measured on the
+//! `mpc_solve` bench's 609 closed-loop instances: warm median 679 -> 378 us, cold 744 -> 412 us.
+//!
+//! Before Clarabel, the plain QP is tried by guessing its active set from the current
+//! multipliers (the warm start's, then the previous QP's) and solving the equality-constrained
+//! QP on it exactly ([`active_set_step`]); the guess is kept only when the result satisfies every
+//! KKT condition of the plain QP, i.e. when it is the QP's unique solution. Along closed loops
+//! the active set rarely changes, so most QPs cost two small Cholesky factorisations instead of
+//! about 12 Clarabel iterations: warm median 392 -> 191 us on the same bench (same machine state;
+//! 1471 of 2445 QPs from the guess). Both changes together, back to back on a shared machine:
+//! warm median 663 -> 187 us (p90 805 -> 280), cold 716 -> 203 us (p90 1011 -> 319).
+//! (Clarabel settings measured on the plain QP: `max_step_fraction` 0.999 saves 4 % of its
+//! iterations, within timing noise; `tol_*` 1e-9 lost one solved instance; `tol_ktratio` 1e-6
+//! changed nothing. All kept as they were.)
+//!
+//! Two Clarabel `DefaultSolver`s (plain, elastic) are created per `Mpc` on first use and reused
+//! through the data-update API (presolve, equilibration and iterative refinement off; fixed
+//! sparsity patterns that hold every entry that can become nonzero).
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
-use nalgebra::{Cholesky, SymmetricEigen};
+use nalgebra::{Cholesky, DMatrix, DVector, SVector, SymmetricEigen};
 
 use super::ipm::{IpmOutcome, IpmResult};
-use super::problem::{clip, Mat20, Multipliers, Problem, RowKind, Vec20, H, NC};
+use super::problem::{clip, Jacobian, Mat20, Multipliers, Problem, RowKind, Vec20, H, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
 
-/// QP variables: dx (NU) then the elastic slacks e (NC).
-const NV: usize = NU + NC;
-/// QP rows: linearised constraints, e >= 0, upper box, lower box.
-const NR: usize = NC + NC + NU + NU;
-
-/// The reusable Clarabel solver with the fixed sparsity patterns of P and A.
+/// The reusable Clarabel solver of one QP form with the fixed sparsity patterns of P and A.
+///
+/// Elastic form: variables dx (NU) then the elastic slacks e (NC); rows: linearised
+/// constraints, e >= 0, upper box, lower box. Plain form: variables dx; rows: linearised
+/// constraints, upper box, lower box.
 pub(crate) struct ClarabelQp {
+    elastic: bool,
     solver: DefaultSolver<f64>,
     /// (row, col) of every stored entry of A, in CSC order.
     a_entries: Vec<(usize, usize)>,
@@ -42,24 +59,44 @@ pub(crate) struct ClarabelQp {
     b: Vec<f64>,
 }
 
-/// Lazily built Clarabel solver. Cloning gives an empty cache (a clone builds its own solver on
-/// first use), so `Mpc` stays `Clone`.
+/// Lazily built Clarabel solvers (plain and elastic QP). Cloning gives an empty cache (a clone
+/// builds its own solvers on first use), so `Mpc` stays `Clone`.
 #[derive(Default)]
-pub(crate) struct QpCache(Option<Box<ClarabelQp>>);
+pub(crate) struct QpCache {
+    plain: Option<Box<ClarabelQp>>,
+    elastic: Option<Box<ClarabelQp>>,
+}
 
 impl Clone for QpCache {
     fn clone(&self) -> Self {
-        QpCache(None)
+        QpCache::default()
     }
 }
 
 impl std::fmt::Debug for QpCache {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let state = |q: &Option<Box<ClarabelQp>>| if q.is_some() { "ready" } else { "empty" };
         write!(
             f,
-            "QpCache({})",
-            if self.0.is_some() { "ready" } else { "empty" }
+            "QpCache(plain {}, elastic {})",
+            state(&self.plain),
+            state(&self.elastic)
         )
+    }
+}
+
+impl QpCache {
+    /// The solver of the requested form, built on first use.
+    fn get(&mut self, elastic: bool) -> Option<&mut ClarabelQp> {
+        let slot = if elastic {
+            &mut self.elastic
+        } else {
+            &mut self.plain
+        };
+        if slot.is_none() {
+            *slot = Some(Box::new(ClarabelQp::new(elastic)?));
+        }
+        slot.as_deref_mut()
     }
 }
 
@@ -93,32 +130,75 @@ fn row_touches(i: usize, col: usize) -> bool {
     }
 }
 
+/// Data of one QP subproblem at the current iterate `x`.
+struct QpData<'a> {
+    bm: &'a Mat20,
+    g: &'a Vec20,
+    c: &'a [f64; NC],
+    jm: &'a Jacobian,
+    x: &'a [f64; NU],
+    lo: f64,
+    hi: f64,
+    rho: f64,
+}
+
+/// What a QP solve gave.
+#[allow(clippy::large_enum_variant)] // returned once per QP and consumed at once, never stored
+enum QpAnswer {
+    /// Step and multipliers (rows, box).
+    Solved(Vec20, Multipliers),
+    /// Clarabel certified (or almost certified) the QP primal infeasible.
+    Infeasible,
+    /// Any other failure.
+    Failed,
+}
+
 impl ClarabelQp {
-    fn new() -> Option<Self> {
+    /// Number of variables.
+    fn nv(elastic: bool) -> usize {
+        if elastic {
+            NU + NC
+        } else {
+            NU
+        }
+    }
+
+    /// First row of the upper box block (the lower box block follows it).
+    fn box_row(elastic: bool) -> usize {
+        if elastic {
+            2 * NC
+        } else {
+            NC
+        }
+    }
+
+    fn new(elastic: bool) -> Option<Self> {
+        let (nv, br) = (Self::nv(elastic), Self::box_row(elastic));
+        let nr = br + 2 * NU;
         // P: full upper triangle of the dx block
         let mut colptr = vec![0usize];
         let mut rowval = Vec::new();
-        for j in 0..NV {
+        for j in 0..nv {
             if j < NU {
                 rowval.extend(0..=j);
             }
             colptr.push(rowval.len());
         }
         let p_vals = vec![0.0; rowval.len()];
-        let pm = CscMatrix::new(NV, NV, colptr, rowval, p_vals.clone());
+        let pm = CscMatrix::new(nv, nv, colptr, rowval, p_vals.clone());
         // A
         let mut a_entries = Vec::new();
         let mut colptr = vec![0usize];
         let mut rowval = Vec::new();
-        for col in 0..NV {
+        for col in 0..nv {
             if col < NU {
                 for i in 0..NC {
                     if row_touches(i, col) {
                         a_entries.push((i, col));
                     }
                 }
-                a_entries.push((2 * NC + col, col));
-                a_entries.push((2 * NC + NU + col, col));
+                a_entries.push((br + col, col));
+                a_entries.push((br + NU + col, col));
             } else {
                 let i = col - NU;
                 a_entries.push((i, col));
@@ -130,12 +210,13 @@ impl ClarabelQp {
             colptr.push(a_entries.len());
         }
         let a_vals = vec![0.0; a_entries.len()];
-        let am = CscMatrix::new(NR, NV, colptr, rowval, a_vals.clone());
-        let q = vec![0.0; NV];
-        let b = vec![1.0; NR];
-        let cones = [SupportedConeT::NonnegativeConeT(NR)];
+        let am = CscMatrix::new(nr, nv, colptr, rowval, a_vals.clone());
+        let q = vec![0.0; nv];
+        let b = vec![1.0; nr];
+        let cones = [SupportedConeT::NonnegativeConeT(nr)];
         let solver = DefaultSolver::new(&pm, &q, &am, &b, &cones, qp_settings()).ok()?;
         Some(ClarabelQp {
+            elastic,
             solver,
             a_entries,
             p_vals,
@@ -145,76 +226,248 @@ impl ClarabelQp {
         })
     }
 
-    /// Solves the elastic QP; returns (dx, row multipliers, lower, upper box multipliers).
-    #[allow(clippy::too_many_arguments)]
-    fn solve(
-        &mut self,
-        bm: &Mat20,
-        g: &Vec20,
-        c: &[f64; NC],
-        jm: &super::problem::Jacobian,
-        x: &[f64; NU],
-        lo: f64,
-        hi: f64,
-        rho: f64,
-    ) -> Option<(Vec20, Multipliers)> {
+    /// Solves the QP of this form at `d`.
+    fn solve(&mut self, d: &QpData) -> QpAnswer {
+        let br = Self::box_row(self.elastic);
         let mut n = 0;
         for j in 0..NU {
             for i in 0..=j {
-                self.p_vals[n] = bm[(i, j)];
+                self.p_vals[n] = d.bm[(i, j)];
                 n += 1;
             }
         }
         for (v, &(r, col)) in self.a_vals.iter_mut().zip(&self.a_entries) {
             *v = if r < NC {
                 if col < NU {
-                    -jm[(r, col)]
+                    -d.jm[(r, col)]
                 } else {
                     -1.0
                 }
-            } else if r < 2 * NC {
+            } else if r < br {
                 -1.0
-            } else if r < 2 * NC + NU {
+            } else if r < br + NU {
                 1.0
             } else {
                 -1.0
             };
         }
         for i in 0..NU {
-            self.q[i] = g[i];
-            self.b[2 * NC + i] = hi - x[i];
-            self.b[2 * NC + NU + i] = x[i] - lo;
+            self.q[i] = d.g[i];
+            self.b[br + i] = d.hi - d.x[i];
+            self.b[br + NU + i] = d.x[i] - d.lo;
         }
-        // slacks measured from the current violation e0 = max(0, -c), so the QP objective has
-        // no large constant rho sum e0 (Clarabel's relative gap tolerance would see it)
-        for i in 0..NC {
-            let e0 = (-c[i]).max(0.0);
-            self.q[NU + i] = rho;
-            self.b[i] = c[i] + e0;
-            self.b[NC + i] = e0;
+        if self.elastic {
+            // slacks measured from the current violation e0 = max(0, -c), so the QP objective
+            // has no large constant rho sum e0 (Clarabel's relative gap tolerance would see it)
+            for i in 0..NC {
+                let e0 = (-d.c[i]).max(0.0);
+                self.q[NU + i] = d.rho;
+                self.b[i] = d.c[i] + e0;
+                self.b[NC + i] = e0;
+            }
+        } else {
+            self.b[..NC].copy_from_slice(d.c);
         }
-        self.solver.update_P(&self.p_vals).ok()?;
-        self.solver.update_A(&self.a_vals).ok()?;
-        self.solver.update_q(&self.q).ok()?;
-        self.solver.update_b(&self.b).ok()?;
+        let updated = self.solver.update_P(&self.p_vals).is_ok()
+            && self.solver.update_A(&self.a_vals).is_ok()
+            && self.solver.update_q(&self.q).is_ok()
+            && self.solver.update_b(&self.b).is_ok();
+        if !updated {
+            return QpAnswer::Failed;
+        }
         self.solver.solve();
         let sol = &self.solver.solution;
-        if !matches!(
-            sol.status,
-            SolverStatus::Solved | SolverStatus::AlmostSolved
-        ) {
-            return None;
+        match sol.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                return QpAnswer::Infeasible
+            }
+            _ => return QpAnswer::Failed,
         }
         let dx = Vec20::from_column_slice(&sol.x[..NU]);
         let mut m = Multipliers::default();
         m.rows.copy_from_slice(&sol.z[..NC]);
-        m.upper.copy_from_slice(&sol.z[2 * NC..2 * NC + NU]);
-        m.lower.copy_from_slice(&sol.z[2 * NC + NU..]);
+        m.upper.copy_from_slice(&sol.z[br..br + NU]);
+        m.lower.copy_from_slice(&sol.z[br + NU..]);
         if dx.iter().any(|v| !v.is_finite()) {
-            return None;
+            return QpAnswer::Failed;
         }
-        Some((dx, m))
+        QpAnswer::Solved(dx, m)
     }
+}
+
+/// The plain QP's solution found from a guess of its active set (rows and bounds whose
+/// multiplier in `guess` exceeds a small threshold), or `None` when the guess is not verified.
+///
+/// On the guessed set the QP is an equality-constrained QP, solved exactly by the range-space
+/// method (`B_FF` and the Schur complement `J_AF B_FF^-1 J_AF^T` by Cholesky). Its solution is
+/// accepted only when it satisfies every KKT condition of the plain QP (all linearised rows and
+/// bounds, multiplier signs, and `y <= rho`), so it is then the unique solution of the strictly
+/// convex QP, the one Clarabel would return, at the cost of two small factorisations.
+fn active_set_step(d: &QpData, guess: &Multipliers) -> Option<(Vec20, Multipliers)> {
+    const FEAS_EPS: f64 = 1e-10;
+    let ymax = guess
+        .rows
+        .iter()
+        .chain(&guess.lower)
+        .chain(&guess.upper)
+        .fold(1.0f64, |a, &b| a.max(b.abs()));
+    let tau = 1e-8 * ymax;
+    // bounds held at the guess: -1 lower, +1 upper, 0 free
+    let mut fixed = [0i8; NU];
+    let mut dx = Vec20::zeros();
+    for i in 0..NU {
+        if guess.lower[i] > tau && guess.lower[i] >= guess.upper[i] {
+            fixed[i] = -1;
+            dx[i] = d.lo - d.x[i];
+        } else if guess.upper[i] > tau {
+            fixed[i] = 1;
+            dx[i] = d.hi - d.x[i];
+        }
+    }
+    let free: Vec<usize> = (0..NU).filter(|&i| fixed[i] == 0).collect();
+    let act: Vec<usize> = (0..NC).filter(|&i| guess.rows[i] > tau).collect();
+    let (nf, na) = (free.len(), act.len());
+    // more active rows than free variables cannot be independent (Clarabel takes those); with
+    // every variable at a bound the solves below are empty (checked against Clarabel in tests)
+    if na > nf {
+        return None;
+    }
+    // right-hand sides with the fixed part of dx moved over
+    let r_all = d.bm * dx + d.g;
+    let c_all = d.jm * dx;
+    let bff = DMatrix::from_fn(nf, nf, |a, b| d.bm[(free[a], free[b])]);
+    let jaf = DMatrix::from_fn(na, nf, |a, b| d.jm[(act[a], free[b])]);
+    let rf = DVector::from_fn(nf, |a, _| r_all[free[a]]);
+    let ca = DVector::from_fn(na, |a, _| d.c[act[a]] + c_all[act[a]]);
+    let chol_b = Cholesky::new(bff.clone())?;
+    let mjt = chol_b.solve(&jaf.transpose());
+    let chol_s = if na > 0 {
+        Some(Cholesky::new(&jaf * &mjt)?)
+    } else {
+        None
+    };
+    // range-space solve of [B_FF -J_AF^T; J_AF 0] [dx_F; y] = [-r; -c]
+    let kkt_solve = |r: &DVector<f64>, c: &DVector<f64>| {
+        let w = chol_b.solve(r);
+        let y = match &chol_s {
+            Some(cs) => cs.solve(&(&jaf * &w - c)),
+            None => DVector::zeros(0),
+        };
+        (&mjt * &y - w, y)
+    };
+    let (mut dxf, mut y) = kkt_solve(&rf, &ca);
+    // one step of iterative refinement: the active rows then hold to rounding, which matters
+    // because the L1 penalty weighs their violation by rho
+    let res_f = &bff * &dxf + &rf - jaf.transpose() * &y;
+    let res_a = &jaf * &dxf + &ca;
+    let (ddx, dy) = kkt_solve(&res_f, &res_a);
+    dxf += ddx;
+    y += dy;
+    for (a, &i) in free.iter().enumerate() {
+        dx[i] = dxf[a];
+    }
+    let mut m = Multipliers::default();
+    for (a, &i) in act.iter().enumerate() {
+        m.rows[i] = y[a];
+    }
+    // bound multipliers from stationarity B dx + g - J^T y - z_l + z_u = 0
+    let yv = SVector::<f64, NC>::from_column_slice(&m.rows);
+    let s = d.bm * dx + d.g - d.jm.transpose() * yv;
+    let stat_eps = 1e-10 * d.g.amax().max(1.0);
+    for i in 0..NU {
+        match fixed[i] {
+            -1 => m.lower[i] = s[i],
+            1 => m.upper[i] = -s[i],
+            _ => {
+                // the solve's own accuracy: an ill-conditioned active set fails here
+                if s[i].abs() > stat_eps {
+                    return None;
+                }
+            }
+        }
+    }
+    // verification of the plain QP's KKT conditions
+    let dual_eps = 1e-12
+        * m.rows
+            .iter()
+            .chain(&m.lower)
+            .chain(&m.upper)
+            .fold(1.0f64, |a, &b| a.max(b.abs()));
+    let duals_ok = m
+        .rows
+        .iter()
+        .chain(&m.lower)
+        .chain(&m.upper)
+        .all(|&v| v.is_finite() && v >= -dual_eps)
+        && m.rows.iter().all(|&v| v <= d.rho);
+    if !duals_ok || dx.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    let lin = d.jm * dx;
+    if (0..NC).any(|i| d.c[i] + lin[i] < -FEAS_EPS) {
+        return None;
+    }
+    if (0..NU).any(|i| d.x[i] + dx[i] < d.lo - FEAS_EPS || d.x[i] + dx[i] > d.hi + FEAS_EPS) {
+        return None;
+    }
+    for v in m.rows.iter_mut().chain(&mut m.lower).chain(&mut m.upper) {
+        *v = v.max(0.0);
+    }
+    Some((dx, m))
+}
+
+/// A QP step: `dx`, the QP's multipliers, and whether it came from the active-set guess.
+struct Step {
+    dx: Vec20,
+    m: Multipliers,
+    from_guess: bool,
+}
+
+/// The elastic QP's step and multipliers. The plain QP (no slacks) is tried first: when it is
+/// feasible and its row multipliers do not exceed `rho`, its solution with `e = 0` satisfies
+/// the KKT conditions of the (convex) elastic QP (the slack multipliers `rho - y >= 0`), so it
+/// is the elastic QP's solution, found on a QP of 20 instead of 60 variables. Otherwise
+/// (infeasible, failed, or a multiplier above `rho`) the elastic QP is solved. The plain QP is
+/// solved first by [`active_set_step`] from `guess` (when given), then by Clarabel. With
+/// `try_plain` false the elastic QP is solved directly. The flag returned says whether Clarabel
+/// found the plain QP infeasible.
+fn elastic_step(
+    cache: &mut QpCache,
+    d: &QpData,
+    guess: Option<&Multipliers>,
+    try_plain: bool,
+) -> (Option<Step>, bool) {
+    let mut plain_infeasible = false;
+    if try_plain {
+        if let Some(guess) = guess {
+            if let Some(step) = active_set_step(d, guess) {
+                let (dx, m) = step;
+                let from_guess = true;
+                return (Some(Step { dx, m, from_guess }), false);
+            }
+        }
+        let Some(qp) = cache.get(false) else {
+            return (None, false);
+        };
+        match qp.solve(d) {
+            QpAnswer::Solved(dx, m) if m.rows.iter().all(|&y| y <= d.rho) => {
+                let from_guess = false;
+                return (Some(Step { dx, m, from_guess }), false);
+            }
+            QpAnswer::Infeasible => plain_infeasible = true,
+            _ => {}
+        }
+    }
+    let step = match cache.get(true).map(|qp| qp.solve(d)) {
+        Some(QpAnswer::Solved(dx, m)) => Some(Step {
+            dx,
+            m,
+            from_guess: false,
+        }),
+        _ => None,
+    };
+    (step, plain_infeasible)
 }
 
 /// Convex model Hessian: the exact Lagrangian Hessian when it is positive definite, otherwise
@@ -280,15 +533,6 @@ pub(crate) fn solve(
     if !p.inputs_finite() {
         return fail(0);
     }
-    if cache.0.is_none() {
-        match ClarabelQp::new() {
-            Some(q) => cache.0 = Some(Box::new(q)),
-            None => return fail(0),
-        }
-    }
-    let Some(qp) = cache.0.as_mut() else {
-        return fail(0);
-    };
     let mut u = [0.0; NU];
     for i in 0..NU {
         u[i] = if u0[i].is_finite() {
@@ -302,6 +546,9 @@ pub(crate) fn solve(
     // is the tightest KKT tolerance the SQP reaches reliably
     let tol = set.tol.max(1e-7);
     let mut stalls = 0;
+    let mut plain_infeasible = false;
+    // multipliers guess the QP's active set (see `active_set_step`) until that fails once
+    let mut use_guess = true;
     for iter in 0..set.sqp_max_iter {
         let kkt = p.kkt_residual(&u, &m, rho);
         if kkt.max() <= tol {
@@ -321,7 +568,28 @@ pub(crate) fn solve(
             return fail(iter);
         }
         let bm = convexify(&hl);
-        let Some((dx, mq)) = qp.solve(&bm, &g, &c, &jm, &u, lo, hi, rho) else {
+        let d = QpData {
+            bm: &bm,
+            g: &g,
+            c: &c,
+            jm: &jm,
+            x: &u,
+            lo,
+            hi,
+            rho,
+        };
+        // at a feasible iterate dx = 0 is feasible for the plain QP; from an infeasible one
+        // the plain QP is tried until Clarabel finds it infeasible once (each such attempt
+        // costs about 10 Clarabel iterations, and infeasible states stay infeasible)
+        let try_plain = !plain_infeasible || c.iter().all(|&v| v >= 0.0);
+        let (step, infeasible) = elastic_step(cache, &d, use_guess.then_some(&m), try_plain);
+        plain_infeasible |= infeasible;
+        let Some(Step {
+            dx,
+            m: mq,
+            from_guess,
+        }) = step
+        else {
             return fail(iter + 1);
         };
         // the QP multipliers certify the current point when the step is negligible
@@ -343,10 +611,19 @@ pub(crate) fn solve(
         }
         let pred = -(g.dot(&dx) + 0.5 * dx.dot(&(bm * dx))) + rho * (v_now - v_lin);
         let phi0 = penalty(p, &u, rho);
+        let noise = 1e-12 * (1.0 + phi0.abs());
+        // an exact active-set step can sit on its active rows to within rounding, which the
+        // penalty weighs by rho; should that make the predicted decrease negative, or the line
+        // search fail below, redo this iteration with Clarabel's (interior) QP solution and
+        // Clarabel only for the rest of the solve (measured: never on the bench's instances)
+        if from_guess && pred < -noise {
+            use_guess = false;
+            continue;
+        }
+        let m_prev = m;
         m = mq;
         // a negligible predicted decrease means a KKT point up to the QP's accuracy: take the
         // (tiny) full step if it does not make things worse beyond rounding, and re-check
-        let noise = 1e-12 * (1.0 + phi0.abs());
         if pred <= noise {
             stalls += 1;
             let mut ut = u;
@@ -386,6 +663,11 @@ pub(crate) fn solve(
             }
             alpha *= 0.5;
         }
+        if !accepted && from_guess {
+            use_guess = false;
+            m = m_prev;
+            continue;
+        }
         if !accepted {
             let outcome = if stalled_kkt_ok(p, &u, &m, rho) {
                 IpmOutcome::Converged
@@ -405,5 +687,118 @@ pub(crate) fn solve(
         mult: m,
         iterations: set.sqp_max_iter,
         outcome: IpmOutcome::MaxIterations,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Scenario;
+    use crate::mpc::{MpcState, MpcWeights};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Random state, weights (log10 in [-2, 2], s = 1000) and input inside the box.
+    fn random_instance(rng: &mut ChaCha8Rng) -> (Problem, [f64; NU]) {
+        let sc = Scenario::default();
+        let x = MpcState {
+            d1: rng.random_range(-50.0..10.0),
+            v1: rng.random_range(0.0..12.0),
+            d2: rng.random_range(-65.0..10.0),
+            v2: rng.random_range(0.0..12.0),
+        };
+        let mut lw = || 10f64.powf(rng.random_range(-2.0..2.0));
+        let w = MpcWeights {
+            a_u: lw(),
+            a_v: lw(),
+            h_u: lw(),
+            h_v: lw(),
+            s: 1000.0,
+        };
+        let mut u = [0.0; NU];
+        for v in u.iter_mut() {
+            *v = rng.random_range(sc.a_min..sc.a_max);
+        }
+        (Problem::new(&sc, x, w), u)
+    }
+
+    /// The active-set step against Clarabel on the same plain QPs: from Clarabel's own active
+    /// set it must reproduce Clarabel's step and multipliers; from any guess it may only accept
+    /// the QP's solution (an accepted step agrees with Clarabel; none when Clarabel finds the
+    /// QP infeasible).
+    #[test]
+    fn active_set_step_reproduces_clarabel_and_accepts_only_the_solution() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let mut qp = ClarabelQp::new(false).unwrap();
+        let rho = MpcSettings::default().elastic_penalty;
+        let (mut solved, mut reproduced, mut infeasible, mut accepted_blind) = (0, 0, 0, 0);
+        for n in 0..400 {
+            let (p, mut u) = random_instance(&mut rng);
+            if n % 2 == 0 {
+                // half the points near the braking input, which is feasible more often
+                for v in u.iter_mut() {
+                    *v = 0.9 * p.a_min + 0.1 * *v;
+                }
+            }
+            let g = Vec20::from_column_slice(&p.gradient(&u)) * p.obj_scale;
+            let c = p.constraints(&u);
+            let jm = p.constraint_jacobian(&u);
+            let bm = convexify(&p.lagrangian_hessian(&u, &[0.0; NC]));
+            let d = QpData {
+                bm: &bm,
+                g: &g,
+                c: &c,
+                jm: &jm,
+                x: &u,
+                lo: p.a_min,
+                hi: p.a_max,
+                rho,
+            };
+            let blind = [
+                Multipliers::default(),
+                Multipliers {
+                    rows: [1.0; NC],
+                    ..Default::default()
+                },
+            ];
+            match qp.solve(&d) {
+                QpAnswer::Solved(dx, m) => {
+                    solved += 1;
+                    let close = |a: &Vec20, b: &Vec20| (a - b).amax() <= 1e-6 * (1.0 + b.amax());
+                    if let Some((dxa, ma)) = active_set_step(&d, &m) {
+                        reproduced += 1;
+                        assert!(close(&dxa, &dx), "step differs: {:e}", (dxa - dx).amax());
+                        let ym = m.rows.iter().fold(1.0f64, |a, b| a.max(b.abs()));
+                        for i in 0..NC {
+                            assert!((ma.rows[i] - m.rows[i]).abs() <= 1e-5 * ym);
+                        }
+                    }
+                    for gs in &blind {
+                        if let Some((dxa, _)) = active_set_step(&d, gs) {
+                            accepted_blind += 1;
+                            assert!(close(&dxa, &dx), "blind step differs");
+                        }
+                    }
+                }
+                QpAnswer::Infeasible => {
+                    infeasible += 1;
+                    for gs in &blind {
+                        assert!(active_set_step(&d, gs).is_none());
+                    }
+                }
+                QpAnswer::Failed => {}
+            }
+        }
+        eprintln!(
+            "plain QPs: {solved} solved by Clarabel, {reproduced} reproduced from its active set, \
+             {accepted_blind} blind guesses accepted; {infeasible} infeasible"
+        );
+        assert!(
+            solved >= 100 && infeasible >= 20,
+            "{solved} solved, {infeasible} infeasible"
+        );
+        // measured 335 of 358: the rest have degenerate or nearly dependent active sets, where
+        // the SQP simply keeps Clarabel's step
+        assert!(reproduced * 100 >= solved * 90, "{reproduced} of {solved}");
     }
 }
