@@ -1,5 +1,6 @@
 //! A fixed, seeded closed-loop workload for profiling (callgrind, perf) and for comparing
-//! outcomes across solver changes: `workload <known|bayopt|svo> <runs> [tol] [out.jsonl]`.
+//! outcomes across solver changes:
+//! `workload <known|bayopt|svo> <runs> [tol] [out.jsonl|-] [mu_warm]`.
 //! `known` draws the BO stage's distribution (p1, p2, v1, v2 ~ U[0, 10], log10 omega_1 and
 //! log10 omega_2 ~ U(-2, 2)^2, L_max = 300); `bayopt`/`svo` the evaluation's (p1 = 0, v1 = 10,
 //! p2 ~ U(-10, 10), v2 ~ U(5, 12), L_max = 200, a fixed 9x9 map). Prints the CPU time, the
@@ -49,7 +50,10 @@ fn main() {
     if let Some(t) = args.get(3).and_then(|v| v.parse().ok()) {
         mset.tol = t;
     }
-    let out = args.get(4);
+    let out = args.get(4).filter(|p| p.as_str() != "-");
+    if let Some(m) = args.get(5).and_then(|v| v.parse().ok()) {
+        mset.mu_warm = m;
+    }
     let sc = Scenario::default();
     let map = table();
     let mut mpc = Mpc::new(sc, mset);
