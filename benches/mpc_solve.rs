@@ -3,8 +3,9 @@
 //! feasible instances taken along closed-loop trajectories (u1_0 and the MPC's own u2_0
 //! applied to both vehicles from random initial states).
 //!
-//! Besides criterion's means it prints the per-solve distribution (median, p90) measured
-//! once per instance.
+//! Besides criterion's means it prints the per-solve distribution (median, p90 over the
+//! instances) of each instance's median time over 5 passes, after one warm-up pass (a single
+//! cold pass read ~40 % high: page faults, branch predictors, clock ramp-up).
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -82,20 +83,30 @@ fn distribution(name: &str, inst: &[Instance], solver: SolverKind, warm: bool) {
             ..Default::default()
         },
     );
-    let mut times = Vec::with_capacity(inst.len());
+    // one warm-up pass (page faults, branch predictors, clock ramp-up), then PASSES timed
+    // passes; each instance's time is its median over the passes
+    const PASSES: usize = 5;
+    let mut per_pass = vec![Vec::with_capacity(inst.len()); PASSES + 1];
     let mut iters = Vec::with_capacity(inst.len());
     let mut solved = 0;
-    for i in inst {
-        let t = Instant::now();
-        let sol = if warm {
-            mpc.solve_warm(&i.x, &i.w, &i.u0, &i.m0)
-        } else {
-            mpc.solve_from(&i.x, &i.w, &[0.0; NU])
-        };
-        times.push(t.elapsed().as_secs_f64() * 1e6);
-        iters.push(sol.iterations as f64);
-        solved += (sol.status == MpcStatus::Solved) as usize;
+    for (pass, times) in per_pass.iter_mut().enumerate() {
+        for i in inst {
+            let t = Instant::now();
+            let sol = if warm {
+                mpc.solve_warm(&i.x, &i.w, &i.u0, &i.m0)
+            } else {
+                mpc.solve_from(&i.x, &i.w, &[0.0; NU])
+            };
+            times.push(t.elapsed().as_secs_f64() * 1e6);
+            if pass == 0 {
+                iters.push(sol.iterations as f64);
+                solved += (sol.status == MpcStatus::Solved) as usize;
+            }
+        }
     }
+    let times: Vec<f64> = (0..inst.len())
+        .map(|k| percentiles(per_pass[1..].iter().map(|t| t[k]).collect()).0)
+        .collect();
     let mean = times.iter().sum::<f64>() / times.len() as f64;
     let max = times.iter().cloned().fold(0.0, f64::max);
     let (m, p90) = percentiles(times);
