@@ -20,7 +20,10 @@ use mpcbo::sim::{
     simulate, BilinearTable, CruisePlanner, InitialState, Planner, SimSettings, Strategy, WeightMap,
 };
 
-const RUNS: usize = 40;
+/// Runs per measured batch. Run lengths vary from ~20 to 300 steps, so a batch must be large
+/// for its mean to be the distribution's: with 40 runs the known/mpc figure depended on the
+/// draw by ~10 %.
+const RUNS: usize = 200;
 
 struct Case {
     strategy: Strategy,
@@ -107,7 +110,7 @@ fn loops(c: &mut Criterion) {
     let map = table();
     let mut g = c.benchmark_group("closed_loop");
     g.sample_size(10)
-        .measurement_time(Duration::from_secs(4))
+        .measurement_time(Duration::from_secs(8))
         .warm_up_time(Duration::from_secs(1));
     g.throughput(Throughput::Elements(RUNS as u64));
     let sets: [(&str, Vec<Case>, usize); 3] = [
