@@ -86,7 +86,9 @@ fn distribution(name: &str, inst: &[Instance], solver: SolverKind, warm: bool) {
     // one warm-up pass (page faults, branch predictors, clock ramp-up), then PASSES timed
     // passes; each instance's time is its median over the passes
     const PASSES: usize = 5;
-    let mut per_pass = vec![Vec::with_capacity(inst.len()); PASSES + 1];
+    let mut per_pass: Vec<Vec<f64>> = (0..=PASSES)
+        .map(|_| Vec::with_capacity(inst.len()))
+        .collect();
     let mut iters = Vec::with_capacity(inst.len());
     let mut solved = 0;
     for (pass, times) in per_pass.iter_mut().enumerate() {
