@@ -693,34 +693,9 @@ pub(crate) fn solve(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::Scenario;
-    use crate::mpc::{MpcState, MpcWeights};
-    use rand::{Rng, SeedableRng};
+    use crate::mpc::problem::tests::random_instance;
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
-
-    /// Random state, weights (log10 in [-2, 2], s = 1000) and input inside the box.
-    fn random_instance(rng: &mut ChaCha8Rng) -> (Problem, [f64; NU]) {
-        let sc = Scenario::default();
-        let x = MpcState {
-            d1: rng.random_range(-50.0..10.0),
-            v1: rng.random_range(0.0..12.0),
-            d2: rng.random_range(-65.0..10.0),
-            v2: rng.random_range(0.0..12.0),
-        };
-        let mut lw = || 10f64.powf(rng.random_range(-2.0..2.0));
-        let w = MpcWeights {
-            a_u: lw(),
-            a_v: lw(),
-            h_u: lw(),
-            h_v: lw(),
-            s: 1000.0,
-        };
-        let mut u = [0.0; NU];
-        for v in u.iter_mut() {
-            *v = rng.random_range(sc.a_min..sc.a_max);
-        }
-        (Problem::new(&sc, x, w), u)
-    }
 
     /// The active-set step against Clarabel on the same plain QPs: from Clarabel's own active
     /// set it must reproduce Clarabel's step and multipliers; from any guess it may only accept
