@@ -106,6 +106,23 @@ pub struct StageOutcome {
     pub repaired: Vec<String>,
 }
 
+impl StageOutcome {
+    /// The outcome before anything ran: failed until the executor says otherwise, so an early
+    /// return reports a failure.
+    pub(crate) fn not_run() -> Self {
+        StageOutcome {
+            status: StageStatus::Failed,
+            units_total: 0,
+            units_computed: 0,
+            units_reused: 0,
+            duration_s: 0.0,
+            metrics: Metrics::new(),
+            error: None,
+            repaired: Vec::new(),
+        }
+    }
+}
+
 /// What [`compute_units`] did.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct UnitsReport {
@@ -486,16 +503,7 @@ pub fn run_stage(
     obs: &Arc<dyn Observer>,
 ) -> StageOutcome {
     let t0 = Instant::now();
-    let mut out = StageOutcome {
-        status: StageStatus::Failed,
-        units_total: 0,
-        units_computed: 0,
-        units_reused: 0,
-        duration_s: 0.0,
-        metrics: Metrics::new(),
-        error: None,
-        repaired: Vec::new(),
-    };
+    let mut out = StageOutcome::not_run();
     if let Err(e) = run_stage_inner(store, ps, force, opts, obs, &mut out) {
         out.status = StageStatus::Failed;
         out.error = Some(e.to_string());

@@ -26,7 +26,6 @@ use serde::{Deserialize, Serialize};
 
 use super::executor::{self, ExecError, ExecOptions, Observer, StageOutcome, StageStatus};
 use super::plan::PlannedStage;
-use super::stage::Metrics;
 use super::store::{self, StoreError};
 use super::time::now_rfc3339;
 
@@ -509,16 +508,7 @@ pub fn run_stage(
 ) -> SlurmStageOutcome {
     let t0 = Instant::now();
     let mut res = SlurmStageOutcome {
-        outcome: StageOutcome {
-            status: StageStatus::Failed,
-            units_total: 0,
-            units_computed: 0,
-            units_reused: 0,
-            duration_s: 0.0,
-            metrics: Metrics::new(),
-            error: None,
-            repaired: Vec::new(),
-        },
+        outcome: StageOutcome::not_run(),
         jobs: Vec::new(),
         rejected: false,
     };

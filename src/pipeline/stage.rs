@@ -179,9 +179,12 @@ pub trait Stage: Serialize + DeserializeOwned + Send + Sync + 'static {
     }
     /// The tables the stage produces and their key columns.
     fn tables(&self) -> Vec<TableSpec>;
-    /// How many work units (may depend on params and inputs). 0 is allowed only if `finalize`
-    /// is overridden: the default concatenation needs at least one unit.
-    fn num_units(&self, ctx: &StageCtx) -> Result<usize, StageError>;
+    /// How many work units (may depend on params and inputs); one unless overridden. 0 is
+    /// allowed only if `finalize` is overridden: the default concatenation needs at least one
+    /// unit.
+    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
+        Ok(1)
+    }
     /// Computes unit `unit` (0-based). `rng` is seeded from (run seed, stage key, unit).
     fn run_unit(
         &self,

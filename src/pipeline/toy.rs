@@ -212,9 +212,6 @@ impl Stage for ToyAggregate {
     fn tables(&self) -> Vec<TableSpec> {
         vec![TableSpec::new("summary", &["point"])]
     }
-    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
-        Ok(1)
-    }
     fn run_unit(
         &self,
         ctx: &StageCtx,

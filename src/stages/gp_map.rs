@@ -76,10 +76,6 @@ impl Stage for GpMapStage {
         ]
     }
 
-    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
-        Ok(1)
-    }
-
     fn run_unit(
         &self,
         ctx: &StageCtx,

@@ -88,9 +88,6 @@ impl Stage for SampleInitialConditions {
     fn tables(&self) -> Vec<TableSpec> {
         vec![TableSpec::new("initial_conditions", &["id"])]
     }
-    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
-        Ok(1)
-    }
     fn run_unit(
         &self,
         _ctx: &StageCtx,
@@ -178,9 +175,6 @@ impl Stage for SampleScenarios {
     }
     fn tables(&self) -> Vec<TableSpec> {
         vec![TableSpec::new("scenarios", &["id"])]
-    }
-    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
-        Ok(1)
     }
     fn run_unit(
         &self,

@@ -130,10 +130,6 @@ impl Stage for Statistics {
         ]
     }
 
-    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
-        Ok(1)
-    }
-
     fn run_unit(
         &self,
         ctx: &StageCtx,
@@ -359,9 +355,6 @@ impl Stage for SeedSummary {
             TableSpec::new("per_run", &["point", "metric"]),
             TableSpec::new("summary", &["metric"]),
         ]
-    }
-    fn num_units(&self, _ctx: &StageCtx) -> Result<usize, StageError> {
-        Ok(1)
     }
     fn run_unit(
         &self,
