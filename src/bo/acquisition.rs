@@ -93,11 +93,11 @@ pub fn log_expected_improvement_gradient(p: &PredictionGradient, best: f64) -> (
     (sd.ln() + lh, grad)
 }
 
-/// Standard normal quantile by bisection of [`normal_cdf`] (test helper).
-#[cfg(test)]
-pub(crate) fn normal_quantile_for_tests(p: f64) -> f64 {
+/// Standard normal quantile, by bisection of [`normal_cdf`] (100 halvings of [-40, 40] reach
+/// adjacent floats; plenty fast for the tens of points of a BO trace).
+pub(crate) fn normal_quantile(p: f64) -> f64 {
     let (mut a, mut b) = (-40.0, 40.0);
-    for _ in 0..200 {
+    for _ in 0..100 {
         let m = 0.5 * (a + b);
         if normal_cdf(m) < p {
             a = m;

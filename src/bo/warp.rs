@@ -5,7 +5,7 @@
 //! heavy upper tails (e.g. Goldstein-Price, Rosenbrock) stop dominating the GP fit.
 use serde::{Deserialize, Serialize};
 
-use super::acquisition::normal_cdf;
+use super::acquisition::normal_quantile;
 use super::OutputWarping;
 
 /// A fitted warp `w(y) = YJ_lambda(y / scale)`.
@@ -209,21 +209,6 @@ impl Warp {
     }
 }
 
-/// Standard normal quantile, by bisection of the distribution function (plenty fast for
-/// tens of points).
-fn normal_quantile(p: f64) -> f64 {
-    let (mut a, mut b) = (-40.0, 40.0);
-    for _ in 0..100 {
-        let m = 0.5 * (a + b);
-        if normal_cdf(m) < p {
-            a = m;
-        } else {
-            b = m;
-        }
-    }
-    0.5 * (a + b)
-}
-
 /// `ln(y - min + c)` with `c / range` on a log grid from 1e-4 to 1e2, chosen by the profile
 /// likelihood of a normal model of the warped data (Jacobian included).
 pub fn fit_log_shift(y: &[f64]) -> Warp {
@@ -308,7 +293,7 @@ mod tests {
         // Normal scores, then exp: the fitted warp should be close to a log (lambda near 0
         // after the scale; checked by the warped data being near-symmetric).
         let z: Vec<f64> = (1..100)
-            .map(|i| crate::bo::acquisition::normal_quantile_for_tests(i as f64 / 100.0))
+            .map(|i| normal_quantile(i as f64 / 100.0))
             .collect();
         let skewed: Vec<f64> = z.iter().map(|v| (1.5 * v).exp()).collect();
         let w = YeoJohnson::fit(&skewed);
