@@ -137,7 +137,7 @@ impl Irl {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::estimate::Transition;
     use crate::hdv;
@@ -147,7 +147,12 @@ mod tests {
 
     /// Data the human model generates: the HDV answers a CAV that drives at constant speed.
     /// Returns the transitions in order.
-    fn human_data(sc: &Scenario, truth: &HumanWeights, x0: Pair, steps: usize) -> Vec<Transition> {
+    pub(crate) fn human_data(
+        sc: &Scenario,
+        truth: &HumanWeights,
+        x0: Pair,
+        steps: usize,
+    ) -> Vec<Transition> {
         let mut pair = x0;
         let mut out = Vec::new();
         for _ in 0..steps {

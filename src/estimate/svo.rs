@@ -132,14 +132,13 @@ impl Svo {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::Transition;
-    use crate::hdv;
+    use crate::estimate::irl::tests::human_data;
     use crate::model::{Pair, Vehicle};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     fn data(sc: &Scenario, truth: &HumanWeights, rng: &mut ChaCha8Rng, steps: usize) -> Window {
-        let mut pair = Pair {
+        let pair = Pair {
             cav: Vehicle { p: 0.0, v: 10.0 },
             hdv: Vehicle {
                 p: rng.random_range(-10.0..10.0),
@@ -147,19 +146,8 @@ mod tests {
             },
         };
         let mut w = Window::new(20);
-        for _ in 0..steps {
-            let x = pair.relative(sc);
-            let a2 = hdv::respond(sc, &x, truth);
-            let next = Pair {
-                cav: pair.cav.advance(sc, 0.0),
-                hdv: pair.hdv.advance(sc, a2),
-            };
-            w.push(Transition {
-                x,
-                u2: a2,
-                next: next.relative(sc),
-            });
-            pair = next;
+        for t in human_data(sc, truth, pair, steps) {
+            w.push(t);
         }
         w
     }
