@@ -1,5 +1,6 @@
 //! Helpers shared by the integration-test modules: a temporary project directory that runs
 //! the real `mpcbo` binary.
+use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -50,4 +51,34 @@ impl Proj {
 
 pub fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).to_string()
+}
+
+/// Every non-hidden file of a store except run records: relative path -> bytes.
+pub fn snapshot(store: &Path, ext: Option<&str>) -> BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, d: &Path, ext: Option<&str>, out: &mut BTreeMap<String, Vec<u8>>) {
+        let Ok(rd) = fs::read_dir(d) else { return };
+        for e in rd.filter_map(Result::ok) {
+            let name = e.file_name().to_string_lossy().to_string();
+            let p = e.path();
+            if name.starts_with('.') || (d == root && name == "runs") {
+                continue;
+            }
+            if p.is_dir() {
+                walk(root, &p, ext, out);
+            } else if ext.is_none_or(|x| name.ends_with(x)) {
+                out.insert(
+                    p.strip_prefix(root).unwrap().display().to_string(),
+                    fs::read(&p).unwrap(),
+                );
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(store, store, ext, &mut out);
+    out
+}
+
+/// Every Parquet file of the store's entries (units included, run records excluded).
+pub fn parquet(store: &Path) -> BTreeMap<String, Vec<u8>> {
+    snapshot(store, Some(".parquet"))
 }

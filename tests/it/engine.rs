@@ -1,7 +1,6 @@
 //! The pipeline engine through the real binary, with the test-only `toy_*` stage kinds:
 //! caching, selective reruns, exact resume after SIGKILL, thread-count independence,
 //! corruption repair, concurrent runs, bad input, sweeps with aggregates, runs/diff/show/gc.
-use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -10,7 +9,7 @@ use std::time::{Duration, Instant};
 use mpcbo::pipeline::store::read_parquet;
 use mpcbo::pipeline::table::col_f64;
 
-use super::common::{text, Proj};
+use super::common::{parquet, snapshot, text, Proj};
 
 /// `stage (kind key): computed N of M units` -> N; `cached` -> 0.
 fn computed(out: &str, stage: &str) -> usize {
@@ -26,35 +25,6 @@ fn computed(out: &str, stage: &str) -> usize {
         .nth(1)
         .unwrap_or_else(|| panic!("{line}"));
     after.split_whitespace().next().unwrap().parse().unwrap()
-}
-
-/// Every non-hidden file of a store except run records: relative path -> bytes.
-fn snapshot(store: &Path, ext: Option<&str>) -> BTreeMap<String, Vec<u8>> {
-    fn walk(root: &Path, d: &Path, ext: Option<&str>, out: &mut BTreeMap<String, Vec<u8>>) {
-        let Ok(rd) = fs::read_dir(d) else { return };
-        for e in rd.filter_map(Result::ok) {
-            let name = e.file_name().to_string_lossy().to_string();
-            let p = e.path();
-            if name.starts_with('.') || (d == root && name == "runs") {
-                continue;
-            }
-            if p.is_dir() {
-                walk(root, &p, ext, out);
-            } else if ext.is_none_or(|x| name.ends_with(x)) {
-                out.insert(
-                    p.strip_prefix(root).unwrap().display().to_string(),
-                    fs::read(&p).unwrap(),
-                );
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    walk(store, store, ext, &mut out);
-    out
-}
-
-fn parquet(store: &Path) -> BTreeMap<String, Vec<u8>> {
-    snapshot(store, Some(".parquet"))
 }
 
 /// Finished unit records of stage `stage` in the store.

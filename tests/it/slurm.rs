@@ -4,7 +4,6 @@
 //! `squeue` scripts on PATH) and always run. The tests against a real Slurm run only with
 //! `MPCBO_SLURM_TESTS=1` and `sbatch` on PATH (see `.ci/slurm-tests`, which starts a
 //! single-node Slurm on localhost); otherwise they print a line and return.
-use std::collections::BTreeMap;
 use std::fs;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -12,35 +11,10 @@ use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use super::common::{text, Proj};
+use super::common::{parquet, text, Proj};
 
 /// The real-Slurm tests run one at a time (they share the cluster's few CPUs).
 static SLURM: Mutex<()> = Mutex::new(());
-
-/// Every Parquet file of the store's entries (units included, run records excluded).
-fn parquet(store: &Path) -> BTreeMap<String, Vec<u8>> {
-    fn walk(root: &Path, d: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
-        let Ok(rd) = fs::read_dir(d) else { return };
-        for e in rd.filter_map(Result::ok) {
-            let name = e.file_name().to_string_lossy().to_string();
-            let p = e.path();
-            if name.starts_with('.') || (d == root && name == "runs") {
-                continue;
-            }
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else if name.ends_with(".parquet") {
-                out.insert(
-                    p.strip_prefix(root).unwrap().display().to_string(),
-                    fs::read(&p).unwrap(),
-                );
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    walk(store, store, &mut out);
-    out
-}
 
 fn assert_same_parquet(a: &Path, b: &Path) {
     let (pa, pb) = (parquet(a), parquet(b));
