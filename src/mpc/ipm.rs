@@ -54,6 +54,23 @@ fn fmax(a: f64, b: f64) -> f64 {
     }
 }
 
+/// Maximum of non-negative values (0 for none), reduced in 4 independent lanes.
+#[inline]
+fn max4(v: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let mut c = v.chunks_exact(4);
+    for x in &mut c {
+        for k in 0..4 {
+            acc[k] = fmax(acc[k], x[k]);
+        }
+    }
+    let mut m = fmax(fmax(acc[0], acc[1]), fmax(acc[2], acc[3]));
+    for &x in c.remainder() {
+        m = fmax(m, x);
+    }
+    m
+}
+
 /// Largest step in (0, a] keeping `v + step dv >= (1 - tau) v` componentwise, from the
 /// reciprocals `inv_v = 1 / v`: `min(a, tau / max_i(-dv_i / v_i))`. Multiplications only
 /// (the reciprocals are computed once per iteration; this runs 16-24 times per iteration), and
@@ -197,7 +214,10 @@ pub(crate) fn solve(
         let jty = p.jt_mul(&ev.traj, &it.y);
         let rd =
             ev.grad - jty - Vec20::from_column_slice(&it.zl) + Vec20::from_column_slice(&it.zu);
-        let mut err = rd.amax();
+        // the KKT error is a max of per-row maxima reduced in 4 lanes (max is exact, so the
+        // order does not change it): one running max over the rows was a serial dependency
+        // chain that cost ~5 % of a closed loop
+        let mut row_err = [0.0; NC + NU];
         let mut comp_sum = 0.0;
         let mut rp = [0.0; NC];
         let rw = &mut nw.rw;
@@ -206,7 +226,7 @@ pub(crate) fn solve(
             rw[i] = rho - it.y[i] - it.w[i];
             let (c1, c2) = (it.s[i] * it.y[i], it.e[i] * it.w[i]);
             comp_sum += c1 + c2;
-            err = fmax(fmax(err, rp[i].abs()), fmax(fmax(c1, c2), rw[i].abs()));
+            row_err[i] = fmax(fmax(rp[i].abs(), rw[i].abs()), fmax(c1, c2));
         }
         let (dl, du) = (&mut nw.dl, &mut nw.du);
         for i in 0..NU {
@@ -214,8 +234,9 @@ pub(crate) fn solve(
             du[i] = hi - it.x[i];
             let (c1, c2) = (dl[i] * it.zl[i], du[i] * it.zu[i]);
             comp_sum += c1 + c2;
-            err = fmax(err, fmax(c1, c2));
+            row_err[NC + i] = fmax(c1, c2);
         }
+        let err = fmax(rd.amax(), max4(&row_err));
         let (dl, du) = (&nw.dl, &nw.du);
         if !err.is_finite() || !comp_sum.is_finite() {
             return fail(iter);
