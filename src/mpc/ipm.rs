@@ -152,6 +152,11 @@ pub(crate) fn solve(
             return fail(0);
         }
     }
+    // the current point's evaluation and the line search's trial one: two buffers whose
+    // references are swapped when a trial is accepted
+    let mut ev_bufs = [ev, ev];
+    let [ev_cur, ev_trial] = &mut ev_bufs;
+    let (mut ev, mut evt) = (ev_cur, ev_trial);
     let mut it = Iterate {
         x,
         s: [0.0; NC],
@@ -203,11 +208,22 @@ pub(crate) fn solve(
     let mut chol = Chol20::zeroed();
     let mut nw = Newton::zeroed();
     let mut dirs = [Direction::zeroed(); 3];
-    let mut trial = Trial {
-        x: Vec20::zeros(),
-        s: [0.0; NC],
-        e: [0.0; NC],
+    let mut corr = Corrector {
+        cs: [0.0; NC],
+        ce: [0.0; NC],
+        cl: [0.0; NU],
+        cu: [0.0; NU],
+        dx: Vec20::zeros(),
+        jdx: [0.0; NC],
     };
+    // per-row scratch, every entry rewritten each iteration
+    let mut row_err = [0.0; NC + NU];
+    let (mut rp, mut v0, mut v1, mut v2) = ([0.0; NC], [0.0; NC], [0.0; NC], [0.0; NC]);
+    // the iterate and the next one (the line search's trial point, then the new duals): two
+    // buffers whose references are swapped on every step instead of copying ~1.7 KB
+    let mut it_bufs = [it, it];
+    let [it_cur, it_next] = &mut it_bufs;
+    let (mut it, mut nxt) = (it_cur, it_next);
 
     for iter in 0..set.max_iter {
         // ---- residuals and convergence ----
@@ -217,9 +233,7 @@ pub(crate) fn solve(
         // the KKT error is a max of per-row maxima reduced in 4 lanes (max is exact, so the
         // order does not change it): one running max over the rows was a serial dependency
         // chain that cost ~5 % of a closed loop
-        let mut row_err = [0.0; NC + NU];
         let mut comp_sum = 0.0;
-        let mut rp = [0.0; NC];
         let rw = &mut nw.rw;
         for i in 0..NC {
             rp[i] = ev.c[i] + it.e[i] - it.s[i];
@@ -277,8 +291,6 @@ pub(crate) fn solve(
         }
 
         // ---- directions, affine in mu: dx = dx0 + mu dx1 ----
-        let mut v0 = [0.0; NC];
-        let mut v1 = [0.0; NC];
         for i in 0..NC {
             v0[i] = it.y[i] + sigma[i] * (nw.erw_w[i] - ev.c[i]);
             v1[i] = sigma[i] * (nw.inv_y[i] - nw.inv_w[i]);
@@ -288,9 +300,9 @@ pub(crate) fn solve(
         for i in 0..NU {
             rhs1[i] += nw.inv_dl[i] - nw.inv_du[i];
         }
-        (nw.dx0, nw.dx1) = chol.solve2(&rhs0, &rhs1);
-        nw.jdx0 = p.j_mul(&ev.traj, &nw.dx0);
-        nw.jdx1 = p.j_mul(&ev.traj, &nw.dx1);
+        chol.solve2_into(&rhs0, &rhs1, &mut nw.dx0, &mut nw.dx1);
+        p.j_mul_into(&ev.traj, &nw.dx0, &mut nw.jdx0);
+        p.j_mul_into(&ev.traj, &nw.dx1, &mut nw.jdx1);
         let nw = &nw;
         let sigma = &nw.sigma;
 
@@ -312,15 +324,6 @@ pub(crate) fn solve(
         let mu = (sigma_c * mu_avg).max(mu_min).min(1e3);
 
         // Mehrotra corrector: targets mu - (affine products); its part of dx is one more solve
-        let mut corr = Corrector {
-            cs: [0.0; NC],
-            ce: [0.0; NC],
-            cl: [0.0; NU],
-            cu: [0.0; NU],
-            dx: Vec20::zeros(),
-            jdx: [0.0; NC],
-        };
-        let mut v2 = [0.0; NC];
         for i in 0..NC {
             corr.cs[i] = aff.ds[i] * aff.dy[i];
             corr.ce[i] = aff.de[i] * aff.dw[i];
@@ -332,8 +335,8 @@ pub(crate) fn solve(
             corr.cu[i] = -aff.dx[i] * aff.dzu[i];
             rhs2[i] += -corr.cl[i] * nw.inv_dl[i] + corr.cu[i] * nw.inv_du[i];
         }
-        corr.dx = chol.solve(&rhs2);
-        corr.jdx = p.j_mul(&ev.traj, &corr.dx);
+        chol.solve_into(&rhs2, &mut corr.dx);
+        p.j_mul_into(&ev.traj, &corr.dx, &mut corr.jdx);
         // fraction to the boundary: tends to 1 only as the iterate converges (with the
         // barrier parameter alone, a tiny probed mu far from the solution drives box distances
         // below rounding)
@@ -390,16 +393,18 @@ pub(crate) fn solve(
         // merit change phi(alpha) - phi(0), with the barrier logs as logs of products of ratios
         let mut accepted = false;
         let mut alpha = ap_max;
+        let mut de_sum = 0.0;
+        for v in d.de.iter() {
+            de_sum += v;
+        }
         for _ in 0..40 {
-            trial.step(&it, d, alpha);
-            let (st, et) = (&trial.s, &trial.e);
-            let evt = p.eval_value(&trial.x);
+            nxt.step_primal(it, d, alpha);
+            let (st, et) = (&nxt.s, &nxt.e);
+            p.eval_value_into(&nxt.x, evt);
             let mut dphi_t = evt.f - ev.f;
             let mut rpt1 = 0.0;
-            let mut de_sum = 0.0;
             for i in 0..NC {
                 rpt1 += (evt.c[i] + et[i] - st[i]).abs();
-                de_sum += d.de[i];
             }
             dphi_t +=
                 rho * alpha * de_sum + nu * (rpt1 - rp1) - mu * barrier_log_change(nw, d, alpha);
@@ -407,7 +412,7 @@ pub(crate) fn solve(
                 && (dphi_t <= ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && dphi_t <= 0.0)
             {
                 accepted = true;
-                ev = evt;
+                std::mem::swap(&mut ev, &mut evt);
                 break;
             }
             alpha *= 0.5;
@@ -418,30 +423,31 @@ pub(crate) fn solve(
             // no sufficient decrease: take a short step anyway to escape, give up if it repeats
             ls_fail += 1;
             if ls_fail > 3 {
-                return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
+                return finish(p, it, iter + 1, IpmOutcome::NumericalError);
             }
             alpha = ap_max.min(1e-2);
-            trial.step(&it, d, alpha);
-            let evt = p.eval_value(&trial.x);
+            nxt.step_primal(it, d, alpha);
+            p.eval_value_into(&nxt.x, evt);
             if !evt.f.is_finite() {
                 return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
             }
-            ev = evt;
+            std::mem::swap(&mut ev, &mut evt);
         }
-        it.x = trial.x;
-        it.s = trial.s;
-        it.e = trial.e;
-        ev.grad = p.gradient_at(&it.x, &ev.traj, &ev.q);
-        if !eval_finite(&ev) {
-            return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
-        }
+        // the new iterate: the accepted primal point (already in `nxt`) and the dual step
         for i in 0..NC {
-            it.y[i] += ad_max * d.dy[i];
-            it.w[i] += ad_max * d.dw[i];
+            nxt.y[i] = it.y[i] + ad_max * d.dy[i];
+            nxt.w[i] = it.w[i] + ad_max * d.dw[i];
         }
         for i in 0..NU {
-            it.zl[i] += ad_max * d.dzl[i];
-            it.zu[i] += ad_max * d.dzu[i];
+            nxt.zl[i] = it.zl[i] + ad_max * d.dzl[i];
+            nxt.zu[i] = it.zu[i] + ad_max * d.dzu[i];
+        }
+        std::mem::swap(&mut it, &mut nxt);
+        p.gradient_into(&it.x, &ev.traj, &ev.q, &mut ev.grad);
+        if !eval_finite(ev) {
+            // the accepted primal point with the duals it was reached with
+            (it.y, it.w, it.zl, it.zu) = (nxt.y, nxt.w, nxt.zl, nxt.zu);
+            return finish(p, it, iter + 1, IpmOutcome::NumericalError);
         }
         // keep the duals within a factor KAPPA_SIGMA of the primal-dual central values
         // (products first: the divisions are only needed when a bound is active, which is rare)
@@ -466,7 +472,7 @@ pub(crate) fn solve(
             }
         }
     }
-    finish(p, &it, set.max_iter, IpmOutcome::MaxIterations)
+    finish(p, it, set.max_iter, IpmOutcome::MaxIterations)
 }
 
 fn finish(p: &Problem, it: &Iterate, iterations: u32, outcome: IpmOutcome) -> IpmResult {
@@ -559,9 +565,10 @@ impl Chol20 {
         true
     }
 
-    /// Solves `L L^T x = b` for two right-hand sides at once: the same operations as two
-    /// `solve` calls (bit-identical), interleaved so that their dependency chains overlap.
-    pub(crate) fn solve2(&self, b0: &Vec20, b1: &Vec20) -> (Vec20, Vec20) {
+    /// Solves `L L^T x = b` for two right-hand sides at once into `x0`, `x1`: the same
+    /// operations as two `solve_into` calls (bit-identical), interleaved so that their
+    /// dependency chains overlap.
+    pub(crate) fn solve2_into(&self, b0: &Vec20, b1: &Vec20, x0: &mut Vec20, x1: &mut Vec20) {
         let mut y0 = [0.0; NU];
         let mut y1 = [0.0; NU];
         for i in 0..NU {
@@ -574,8 +581,6 @@ impl Chol20 {
             y0[i] = v0 * self.inv_diag[i];
             y1[i] = v1 * self.inv_diag[i];
         }
-        let mut x0 = Vec20::zeros();
-        let mut x1 = Vec20::zeros();
         for i in (0..NU).rev() {
             let (xi0, xi1) = (y0[i] * self.inv_diag[i], y1[i] * self.inv_diag[i]);
             x0[i] = xi0;
@@ -586,11 +591,18 @@ impl Chol20 {
                 y1[k] -= ri[k] * xi1;
             }
         }
-        (x0, x1)
     }
 
     /// Solves `L L^T x = b`.
+    #[cfg(test)]
     pub(crate) fn solve(&self, b: &Vec20) -> Vec20 {
+        let mut x = Vec20::zeros();
+        self.solve_into(b, &mut x);
+        x
+    }
+
+    /// Solves `L L^T x = b` into `x`.
+    pub(crate) fn solve_into(&self, b: &Vec20, x: &mut Vec20) {
         let mut y = [0.0; NU];
         for i in 0..NU {
             let mut v = b[i];
@@ -600,7 +612,6 @@ impl Chol20 {
             }
             y[i] = v * self.inv_diag[i];
         }
-        let mut x = Vec20::zeros();
         for i in (0..NU).rev() {
             let xi = y[i] * self.inv_diag[i];
             x[i] = xi;
@@ -609,7 +620,6 @@ impl Chol20 {
                 y[k] -= ri[k] * xi;
             }
         }
-        x
     }
 }
 
@@ -680,16 +690,12 @@ impl Direction {
     }
 }
 
-/// A trial primal point of the line search: `(x, s, e) + alpha d`.
-struct Trial {
-    x: Vec20,
-    s: [f64; NC],
-    e: [f64; NC],
-}
-
-impl Trial {
-    fn step(&mut self, it: &Iterate, d: &Direction, alpha: f64) {
-        self.x = it.x + d.dx * alpha;
+impl Iterate {
+    /// Sets the primal part to the line search's trial point `(x, s, e) + alpha d` of `it`.
+    fn step_primal(&mut self, it: &Iterate, d: &Direction, alpha: f64) {
+        for i in 0..NU {
+            self.x[i] = it.x[i] + d.dx[i] * alpha;
+        }
         for i in 0..NC {
             self.s[i] = it.s[i] + alpha * d.ds[i];
             self.e[i] = it.e[i] + alpha * d.de[i];
@@ -904,7 +910,8 @@ mod tests {
             let c = Chol20::new(&a).unwrap();
             let x = c.solve(&b);
             let b1 = b * 2.0 - Vec20::from_element(0.3);
-            let (x0, x1) = c.solve2(&b, &b1);
+            let (mut x0, mut x1) = (Vec20::zeros(), Vec20::zeros());
+            c.solve2_into(&b, &b1, &mut x0, &mut x1);
             assert_eq!((x0, x1), (x, c.solve(&b1)), "solve2 is two solves");
             let xr = a.cholesky().unwrap().solve(&b);
             assert!((x - xr).amax() < 1e-9 * (1.0 + xr.amax()));

@@ -432,15 +432,29 @@ impl Problem {
 
     /// Scaled objective, its gradient and the scaled rows at `u`, in O(H).
     pub(crate) fn eval(&self, u: &Vec20) -> Eval {
-        let mut ev = self.eval_value(u);
-        ev.grad = self.gradient_at(u, &ev.traj, &ev.q);
+        let mut ev = Eval {
+            traj: Trajectory {
+                v1: [0.0; H],
+                d1: [0.0; H],
+                v2: [0.0; H],
+                d2: [0.0; H],
+            },
+            q: [0.0; H],
+            f: 0.0,
+            grad: Vec20::zeros(),
+            c: [0.0; NC],
+        };
+        self.eval_value_into(u, &mut ev);
+        self.gradient_into(u, &ev.traj, &ev.q, &mut ev.grad);
         ev
     }
 
-    /// Like [`Problem::eval`] without the gradient (line searches). The log terms are summed
-    /// as one logarithm of the product (the product of 10 values of `gamma q` stays well inside
-    /// the floating-point range).
-    pub(crate) fn eval_value(&self, u: &Vec20) -> Eval {
+    /// Like [`Problem::eval`] without the gradient (line searches), into `out` (its `grad` is
+    /// left as it was): the line search evaluates into a second buffer and swaps references on
+    /// acceptance instead of copying ~900 bytes. The log terms are summed as one logarithm of
+    /// the product (the product of 10 values of `gamma q` stays well inside the floating-point
+    /// range).
+    pub(crate) fn eval_value_into(&self, u: &Vec20, out: &mut Eval) {
         let mut ua = [0.0; NU];
         ua.copy_from_slice(u.as_slice());
         let uu = &ua;
@@ -458,24 +472,28 @@ impl Problem {
             prod *= self.gamma * q[k];
         }
         f -= w.s * prod.ln();
-        let c = self.constraints_of(&traj);
-        Eval {
-            traj,
-            q,
-            f: self.obj_scale * f,
-            grad: Vec20::zeros(),
-            c,
-        }
+        out.c = self.constraints_of(&traj);
+        out.traj = traj;
+        out.q = q;
+        out.f = self.obj_scale * f;
     }
 
     /// Gradient of the scaled objective by suffix sums:
     /// `sum_{k>=j} g_k (k - j + 1/2) = S1_j - (j - 1/2) S0_j`.
-    pub(crate) fn gradient_at(&self, u: &Vec20, traj: &Trajectory, q: &[f64; H]) -> Vec20 {
+    ///
+    /// Written into `grad` (every entry is overwritten): the interior-point loop keeps its
+    /// vectors in place instead of copying returned arrays.
+    pub(crate) fn gradient_into(
+        &self,
+        u: &Vec20,
+        traj: &Trajectory,
+        q: &[f64; H],
+        grad: &mut Vec20,
+    ) {
         let w = &self.weights;
         let sc = self.obj_scale;
         let t = self.dt;
         let t2 = t * t;
-        let mut grad = Vec20::zeros();
         let (mut sv1, mut sv2) = (0.0, 0.0);
         let (mut s01, mut s11, mut s02, mut s12) = (0.0, 0.0, 0.0, 0.0);
         for j in (0..H).rev() {
@@ -494,7 +512,6 @@ impl Problem {
             grad[H + j] =
                 sc * (2.0 * w.h_u * u[H + j] + 2.0 * w.h_v * t * sv2 + t2 * (s12 - off * s02));
         }
-        grad
     }
 
     /// `J^T v` for the scaled rows, in O(H).
@@ -522,11 +539,10 @@ impl Problem {
         out
     }
 
-    /// `J dx` for the scaled rows, in O(H).
-    pub(crate) fn j_mul(&self, tr: &Trajectory, dx: &Vec20) -> [f64; NC] {
+    /// `J dx` for the scaled rows, in O(H), into `out` (every entry is overwritten).
+    pub(crate) fn j_mul_into(&self, tr: &Trajectory, dx: &Vec20, out: &mut [f64; NC]) {
         let t = self.dt;
         let r2 = self.r * self.r;
-        let mut out = [0.0; NC];
         let (mut dv1, mut dd1, mut dv2, mut dd2) = (0.0, 0.0, 0.0, 0.0);
         for k in 0..H {
             dd1 += t * dv1 + 0.5 * t * t * dx[k];
@@ -538,7 +554,6 @@ impl Problem {
             out[V2MIN + k] = dv2 / self.v_max;
             out[SAFE + k] = 2.0 * (tr.d1[k] * dd1 + tr.d2[k] * dd2) / r2;
         }
-        out
     }
 
     /// The condensed Newton matrix `W = Hess_L(u, y) + J^T diag(sigma) J + diag(sigma_box)`,
@@ -805,7 +820,8 @@ pub(crate) mod tests {
             let jtv_dense = jm.transpose() * SVector::<f64, NC>::from_column_slice(&v);
             assert!((jtv - jtv_dense).amax() < 1e-12 * (1.0 + jtv_dense.amax()));
             let dx = Vec20::from_fn(|i, _| (i as f64 * 0.37).sin());
-            let jdx = p.j_mul(&ev.traj, &dx);
+            let mut jdx = [0.0; NC];
+            p.j_mul_into(&ev.traj, &dx, &mut jdx);
             let jdx_dense = jm * dx;
             for r in 0..NC {
                 assert!((jdx[r] - jdx_dense[r]).abs() < 1e-12 * (1.0 + jdx_dense.amax()));
