@@ -71,26 +71,33 @@ fn max4(v: &[f64]) -> f64 {
     m
 }
 
-/// Largest step in (0, a] keeping `v + step dv >= (1 - tau) v` componentwise, from the
-/// reciprocals `inv_v = 1 / v`: `min(a, tau / max_i(-dv_i / v_i))`. Multiplications only
-/// (the reciprocals are computed once per iteration; this runs 16-24 times per iteration), and
-/// branch-free over 4 lanes so that it vectorises.
+/// `max(0, max_i(-dv_i / v_i))` from the reciprocals `inv_v = 1 / v` (with `NEG`, of `+dv_i`:
+/// the upper box distance moves by `-dx`). Multiplications only (the reciprocals are computed
+/// once per iteration) and branch-free over 4 lanes so that it vectorises.
 #[inline]
-fn max_step(inv_v: &[f64], dv: &[f64], tau: f64, a: f64) -> f64 {
+fn max_ratio<const NEG: bool>(inv_v: &[f64], dv: &[f64]) -> f64 {
+    let ratio = |d: f64, x: f64| if NEG { d * x } else { -d * x };
     let mut acc = [0.0f64; 4];
     let mut vc = inv_v.chunks_exact(4);
     let mut dc = dv.chunks_exact(4);
     for (x, d) in (&mut vc).zip(&mut dc) {
         for k in 0..4 {
-            let r = -d[k] * x[k];
-            acc[k] = if r > acc[k] { r } else { acc[k] };
+            acc[k] = fmax(acc[k], ratio(d[k], x[k]));
         }
     }
     let mut m = fmax(fmax(acc[0], acc[1]), fmax(acc[2], acc[3]));
     for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
-        m = fmax(m, -d * x);
+        m = fmax(m, ratio(*d, *x));
     }
-    a.min(tau / m)
+    m
+}
+
+/// Largest step in (0, 1] keeping every component at least `(1 - tau)` of its value, from the
+/// largest ratio `m` of [`max_ratio`]. One division for all the variables of a kind:
+/// `tau / max_i m_i = min_i tau / m_i` exactly, as correctly rounded division is monotone.
+#[inline]
+fn step_from_ratio(m: f64, tau: f64) -> f64 {
+    1.0f64.min(tau / m)
 }
 
 /// Primal-dual iterate (scaled problem).
@@ -808,20 +815,16 @@ fn direction(
 
 /// Fraction-to-boundary step lengths (primal: s, e, box distances; dual: y, w, z).
 fn step_lengths(nw: &Newton, d: &Direction, tau: f64) -> (f64, f64) {
-    let mut ap = max_step(&nw.inv_s, &d.ds, tau, 1.0);
-    ap = max_step(&nw.inv_e, &d.de, tau, ap);
     let dxs: &[f64] = d.dx.as_slice();
-    ap = max_step(&nw.inv_dl, dxs, tau, ap);
-    let mut ndx = [0.0; NU];
-    for i in 0..NU {
-        ndx[i] = -dxs[i];
-    }
-    ap = max_step(&nw.inv_du, &ndx, tau, ap);
-    let mut ad = max_step(&nw.inv_y, &d.dy, tau, 1.0);
-    ad = max_step(&nw.inv_w, &d.dw, tau, ad);
-    ad = max_step(&nw.inv_zl, &d.dzl, tau, ad);
-    ad = max_step(&nw.inv_zu, &d.dzu, tau, ad);
-    (ap, ad)
+    let mp = fmax(
+        fmax(max_ratio::<false>(&nw.inv_s, &d.ds), max_ratio::<false>(&nw.inv_e, &d.de)),
+        fmax(max_ratio::<false>(&nw.inv_dl, dxs), max_ratio::<true>(&nw.inv_du, dxs)),
+    );
+    let md = fmax(
+        fmax(max_ratio::<false>(&nw.inv_y, &d.dy), max_ratio::<false>(&nw.inv_w, &d.dw)),
+        fmax(max_ratio::<false>(&nw.inv_zl, &d.dzl), max_ratio::<false>(&nw.inv_zu, &d.dzu)),
+    );
+    (step_from_ratio(mp, tau), step_from_ratio(md, tau))
 }
 
 /// `sum ln(1 + alpha d_i / v_i)` over all barrier terms (slacks s, e and box distances), as
@@ -858,7 +861,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     #[test]
-    fn max_step_matches_dividing_every_component() {
+    fn step_from_ratio_matches_dividing_every_component() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for case in 0..20_000 {
             let n = 1 + case % 41;
@@ -885,7 +888,13 @@ mod tests {
             }
             let want = a.min(tau * m);
             let inv: Vec<f64> = v.iter().map(|x| 1.0 / x).collect();
-            let got = max_step(&inv, &dv, tau, a);
+            let got = a.min(step_from_ratio(max_ratio::<false>(&inv, &dv), tau));
+            // the negated form is the same ratio of -dv
+            let ndv: Vec<f64> = dv.iter().map(|d| -d).collect();
+            assert_eq!(
+                max_ratio::<true>(&inv, &ndv).to_bits(),
+                max_ratio::<false>(&inv, &dv).to_bits()
+            );
             assert!(
                 (got - want).abs() <= 4.0 * f64::EPSILON * want,
                 "case {case}: {got} vs {want}"
