@@ -54,6 +54,23 @@ fn fmax(a: f64, b: f64) -> f64 {
     }
 }
 
+/// Sum in 4 independent lanes (one running sum is a serial chain of additions).
+#[inline]
+fn sum4(v: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let mut c = v.chunks_exact(4);
+    for x in &mut c {
+        for k in 0..4 {
+            acc[k] += x[k];
+        }
+    }
+    let mut m = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for &x in c.remainder() {
+        m += x;
+    }
+    m
+}
+
 /// Maximum of non-negative values (0 for none), reduced in 4 independent lanes.
 #[inline]
 fn max4(v: &[f64]) -> f64 {
@@ -223,8 +240,10 @@ pub(crate) fn solve(
         dx: Vec20::zeros(),
         jdx: [0.0; NC],
     };
-    // per-row scratch, every entry rewritten each iteration
+    // per-row scratch, every entry rewritten before use (`row_sum` holds the terms of each
+    // sum over the rows, added in 4 lanes by `sum4`)
     let mut row_err = [0.0; NC + NU];
+    let mut row_sum = [0.0; NC + NU];
     let (mut rp, mut v0, mut v1, mut v2) = ([0.0; NC], [0.0; NC], [0.0; NC], [0.0; NC]);
     // the iterate and the next one (the line search's trial point, then the new duals): two
     // buffers whose references are swapped on every step instead of copying ~1.7 KB
@@ -237,16 +256,15 @@ pub(crate) fn solve(
         let jty = p.jt_mul(&ev.traj, &it.y);
         let rd =
             ev.grad - jty - Vec20::from_column_slice(&it.zl) + Vec20::from_column_slice(&it.zu);
-        // the KKT error is a max of per-row maxima reduced in 4 lanes (max is exact, so the
-        // order does not change it): one running max over the rows was a serial dependency
-        // chain that cost ~5 % of a closed loop
-        let mut comp_sum = 0.0;
+        // the KKT error and the complementarity are reduced over per-row values in 4 lanes:
+        // one running max and one running sum over the rows were serial dependency chains
+        // (the running max alone cost ~5 % of a closed loop)
         let rw = &mut nw.rw;
         for i in 0..NC {
             rp[i] = ev.c[i] + it.e[i] - it.s[i];
             rw[i] = rho - it.y[i] - it.w[i];
             let (c1, c2) = (it.s[i] * it.y[i], it.e[i] * it.w[i]);
-            comp_sum += c1 + c2;
+            row_sum[i] = c1 + c2;
             row_err[i] = fmax(fmax(rp[i].abs(), rw[i].abs()), fmax(c1, c2));
         }
         let (dl, du) = (&mut nw.dl, &mut nw.du);
@@ -254,10 +272,11 @@ pub(crate) fn solve(
             dl[i] = it.x[i] - lo;
             du[i] = hi - it.x[i];
             let (c1, c2) = (dl[i] * it.zl[i], du[i] * it.zu[i]);
-            comp_sum += c1 + c2;
+            row_sum[NC + i] = c1 + c2;
             row_err[NC + i] = fmax(c1, c2);
         }
         let err = fmax(rd.amax(), max4(&row_err));
+        let comp_sum = sum4(&row_sum);
         let (dl, du) = (&nw.dl, &nw.du);
         if !err.is_finite() || !comp_sum.is_finite() {
             return fail(iter);
@@ -317,15 +336,15 @@ pub(crate) fn solve(
         let [aff, dc, dplain] = &mut dirs;
         direction(aff, &it, &ev, nw, 0.0, None);
         let (ap, ad) = step_lengths(nw, aff, 1.0);
-        let mut comp_aff = 0.0;
         for i in 0..NC {
-            comp_aff += (it.s[i] + ap * aff.ds[i]) * (it.y[i] + ad * aff.dy[i])
+            row_sum[i] = (it.s[i] + ap * aff.ds[i]) * (it.y[i] + ad * aff.dy[i])
                 + (it.e[i] + ap * aff.de[i]) * (it.w[i] + ad * aff.dw[i]);
         }
         for i in 0..NU {
-            comp_aff += (dl[i] + ap * aff.dx[i]) * (it.zl[i] + ad * aff.dzl[i])
+            row_sum[NC + i] = (dl[i] + ap * aff.dx[i]) * (it.zl[i] + ad * aff.dzl[i])
                 + (du[i] - ap * aff.dx[i]) * (it.zu[i] + ad * aff.dzu[i]);
         }
+        let comp_aff = sum4(&row_sum);
         let mu_aff = (comp_aff / n_comp).max(0.0);
         let sigma_c = (mu_aff / mu_avg).powi(3).min(10.0);
         let mu = (sigma_c * mu_avg).max(mu_min).min(1e3);
@@ -374,17 +393,17 @@ pub(crate) fn solve(
         };
 
         // ---- merit line search on (x, s, e) ----
-        let mut rp1 = 0.0;
-        for v in rp.iter() {
-            rp1 += v.abs();
-        }
-        let mut dphi_b = ev.grad.dot(&d.dx);
         for i in 0..NC {
-            dphi_b += rho * d.de[i] - mu * (d.ds[i] * nw.inv_s[i] + d.de[i] * nw.inv_e[i]);
+            row_sum[i] = rp[i].abs();
+        }
+        let rp1 = sum4(&row_sum[..NC]);
+        for i in 0..NC {
+            row_sum[i] = rho * d.de[i] - mu * (d.ds[i] * nw.inv_s[i] + d.de[i] * nw.inv_e[i]);
         }
         for i in 0..NU {
-            dphi_b -= mu * (d.dx[i] * nw.inv_dl[i] - d.dx[i] * nw.inv_du[i]);
+            row_sum[NC + i] = -mu * (d.dx[i] * nw.inv_dl[i] - d.dx[i] * nw.inv_du[i]);
         }
+        let dphi_b = ev.grad.dot(&d.dx) + sum4(&row_sum);
         // raise the penalty only while the slack equations are violated by more than rounding
         // noise: with rp1 ~ 1e-9 the rule asked for nu ~ 1e6-1e7, after which the curvature
         // of the safety rows times nu allowed only steps ~1e-5 and the solve stalled until
@@ -409,10 +428,10 @@ pub(crate) fn solve(
             let (st, et) = (&nxt.s, &nxt.e);
             p.eval_value_into(&nxt.x, evt);
             let mut dphi_t = evt.f - ev.f;
-            let mut rpt1 = 0.0;
             for i in 0..NC {
-                rpt1 += (evt.c[i] + et[i] - st[i]).abs();
+                row_sum[i] = (evt.c[i] + et[i] - st[i]).abs();
             }
+            let rpt1 = sum4(&row_sum[..NC]);
             dphi_t +=
                 rho * alpha * de_sum + nu * (rpt1 - rp1) - mu * barrier_log_change(nw, d, alpha);
             if dphi_t.is_finite()
@@ -817,41 +836,54 @@ fn direction(
 fn step_lengths(nw: &Newton, d: &Direction, tau: f64) -> (f64, f64) {
     let dxs: &[f64] = d.dx.as_slice();
     let mp = fmax(
-        fmax(max_ratio::<false>(&nw.inv_s, &d.ds), max_ratio::<false>(&nw.inv_e, &d.de)),
-        fmax(max_ratio::<false>(&nw.inv_dl, dxs), max_ratio::<true>(&nw.inv_du, dxs)),
+        fmax(
+            max_ratio::<false>(&nw.inv_s, &d.ds),
+            max_ratio::<false>(&nw.inv_e, &d.de),
+        ),
+        fmax(
+            max_ratio::<false>(&nw.inv_dl, dxs),
+            max_ratio::<true>(&nw.inv_du, dxs),
+        ),
     );
     let md = fmax(
-        fmax(max_ratio::<false>(&nw.inv_y, &d.dy), max_ratio::<false>(&nw.inv_w, &d.dw)),
-        fmax(max_ratio::<false>(&nw.inv_zl, &d.dzl), max_ratio::<false>(&nw.inv_zu, &d.dzu)),
+        fmax(
+            max_ratio::<false>(&nw.inv_y, &d.dy),
+            max_ratio::<false>(&nw.inv_w, &d.dw),
+        ),
+        fmax(
+            max_ratio::<false>(&nw.inv_zl, &d.dzl),
+            max_ratio::<false>(&nw.inv_zu, &d.dzu),
+        ),
     );
     (step_from_ratio(mp, tau), step_from_ratio(md, tau))
 }
 
 /// `sum ln(1 + alpha d_i / v_i)` over all barrier terms (slacks s, e and box distances), as
-/// logarithms of products of 8 ratios (each ratio is at least 1 - tau after the
-/// fraction-to-boundary rule, so the products stay in range).
+/// 8 logarithms of products of 16 ratios, each product taken in 4 lanes. Each ratio is at
+/// least `1 - tau >= ~1e-9` after the fraction-to-boundary rule, so a product stays above
+/// 1e-144; one that overflowed (16 ratios above 1e19) would make the merit change non-finite
+/// and the line search would halve the step, which is the right answer to such a step.
 fn barrier_log_change(nw: &Newton, d: &Direction, alpha: f64) -> f64 {
-    let mut total = 0.0;
-    let mut prod = 1.0;
-    let mut n = 0;
-    let mut push = |r: f64| {
-        prod *= r;
-        n += 1;
-        if n == 8 {
-            total += prod.ln();
-            prod = 1.0;
-            n = 0;
-        }
-    };
+    let mut r = [1.0; 2 * NC + 2 * NU + 8];
     for i in 0..NC {
-        push(1.0 + alpha * d.ds[i] * nw.inv_s[i]);
-        push(1.0 + alpha * d.de[i] * nw.inv_e[i]);
+        r[2 * i] = 1.0 + alpha * d.ds[i] * nw.inv_s[i];
+        r[2 * i + 1] = 1.0 + alpha * d.de[i] * nw.inv_e[i];
     }
     for i in 0..NU {
-        push(1.0 + alpha * d.dx[i] * nw.inv_dl[i]);
-        push(1.0 - alpha * d.dx[i] * nw.inv_du[i]);
+        r[2 * NC + 2 * i] = 1.0 + alpha * d.dx[i] * nw.inv_dl[i];
+        r[2 * NC + 2 * i + 1] = 1.0 - alpha * d.dx[i] * nw.inv_du[i];
     }
-    total + prod.ln()
+    let mut total = 0.0;
+    for c in r.chunks_exact(16) {
+        let mut acc = [1.0f64; 4];
+        for q in c.chunks_exact(4) {
+            for k in 0..4 {
+                acc[k] *= q[k];
+            }
+        }
+        total += ((acc[0] * acc[1]) * (acc[2] * acc[3])).ln();
+    }
+    total
 }
 
 #[cfg(test)]
@@ -906,6 +938,70 @@ mod tests {
                     "case {case}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn barrier_log_change_is_the_sum_of_the_logs() {
+        // against one ln per ratio, on directions whose ratios span 1 - tau (~1e-9) to 1e6
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut nw = Newton::zeroed();
+        let mut d = Direction::zeroed();
+        for case in 0..2000 {
+            let mut pos = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-12.0..2.0));
+            for i in 0..NC {
+                nw.inv_s[i] = 1.0 / pos(&mut rng);
+                nw.inv_e[i] = 1.0 / pos(&mut rng);
+            }
+            for i in 0..NU {
+                nw.inv_dl[i] = 1.0 / pos(&mut rng);
+                nw.inv_du[i] = 1.0 / pos(&mut rng);
+            }
+            let mut ratio = |inv: f64, rng: &mut ChaCha8Rng| match rng.random_range(0..3) {
+                0 => -(1.0 - 1e-9) / inv,
+                1 => rng.random_range(-0.99..0.99) / inv,
+                _ => rng.random_range(0.0..1e6) / inv,
+            };
+            for i in 0..NC {
+                d.ds[i] = ratio(nw.inv_s[i], &mut rng);
+                d.de[i] = ratio(nw.inv_e[i], &mut rng);
+            }
+            // dx enters both box distances with opposite signs: keep both ratios above -1
+            for i in 0..NU {
+                let lim = 0.99 / nw.inv_dl[i].max(nw.inv_du[i]);
+                d.dx[i] = rng.random_range(-lim..lim);
+            }
+            let alpha = [1.0, 0.5, 1e-3][case % 3];
+            let mut want = 0.0;
+            for i in 0..NC {
+                want += (alpha * d.ds[i] * nw.inv_s[i]).ln_1p();
+                want += (alpha * d.de[i] * nw.inv_e[i]).ln_1p();
+            }
+            for i in 0..NU {
+                want += (alpha * d.dx[i] * nw.inv_dl[i]).ln_1p();
+                want += (-alpha * d.dx[i] * nw.inv_du[i]).ln_1p();
+            }
+            let got = barrier_log_change(&nw, &d, alpha);
+            // each ratio 1 + r carries one rounding of its own, relative to the ratio
+            assert!(
+                (got - want).abs() <= 1e-12 * (1.0 + want.abs()),
+                "case {case}: {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn four_lane_reductions_match_sequential_ones() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        for n in 0..70 {
+            let v: Vec<f64> = (0..n).map(|_| rng.random_range(0.0..10.0)).collect();
+            let (mut s, mut m) = (0.0, 0.0f64);
+            for x in &v {
+                s += x;
+                m = m.max(*x);
+            }
+            assert!((sum4(&v) - s).abs() <= 1e-13 * (1.0 + s), "n {n}");
+            assert_eq!(max4(&v), m, "n {n}");
         }
     }
 

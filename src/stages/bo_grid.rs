@@ -85,7 +85,7 @@ struct Evaluation {
 
 impl Stage for BoGrid {
     const KIND: &'static str = "bo_grid";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = crate::sim::CLOSED_LOOP_VERSION;
     const USES_SEED: bool = true;
     const INPUTS: &'static [&'static str] = &[INITIAL_CONDITIONS];
 

@@ -127,7 +127,7 @@ fn scenarios(ctx: &StageCtx) -> Result<Vec<ScenarioRow>, StageError> {
 
 impl Stage for Evaluate {
     const KIND: &'static str = "evaluate";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = crate::sim::CLOSED_LOOP_VERSION;
     const USES_SEED: bool = false;
     const INPUTS: &'static [&'static str] = &[SCENARIOS, MAP];
 
