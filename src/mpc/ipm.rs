@@ -282,7 +282,7 @@ pub(crate) fn solve(
             return fail(iter);
         }
         if err <= set.tol {
-            return finish(p, &it, iter, IpmOutcome::Converged);
+            return finish(p, it, iter, IpmOutcome::Converged);
         }
         let mu_avg = comp_sum / n_comp;
 
@@ -308,7 +308,7 @@ pub(crate) fn solve(
             sbox[i] = nw.zl_dl[i] + nw.zu_du[i];
         }
         let sigma = &nw.sigma;
-        p.condensed_matrix_into(&ev, &it.y, sigma, &sbox, &mut wmat);
+        p.condensed_matrix_into(ev, &it.y, sigma, &sbox, &mut wmat);
         let Some(delta) = factor(&mut wmat, &mut chol, delta_last) else {
             return fail(iter);
         };
@@ -334,7 +334,7 @@ pub(crate) fn solve(
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
         let [aff, dc, dplain] = &mut dirs;
-        direction(aff, &it, &ev, nw, 0.0, None);
+        direction(aff, it, ev, nw, 0.0, None);
         let (ap, ad) = step_lengths(nw, aff, 1.0);
         for i in 0..NC {
             row_sum[i] = (it.s[i] + ap * aff.ds[i]) * (it.y[i] + ad * aff.dy[i])
@@ -368,14 +368,14 @@ pub(crate) fn solve(
         // below rounding)
         let tau = (1.0 - mu.max(err)).max(0.99);
         let plain_dir = |plain: &mut Direction| {
-            direction(plain, &it, &ev, nw, mu, None);
+            direction(plain, it, ev, nw, mu, None);
             step_lengths(nw, plain, tau)
         };
         // keep the corrected direction only when it does not shorten the step (safeguard for
         // the nonconvex case); the plain step is never longer than 1, so a corrected step of
         // at least 0.9 passes that test without computing the plain direction
         let (d, ap_max, ad_max) = if set.mehrotra_corrector {
-            direction(dc, &it, &ev, nw, mu, Some(&corr));
+            direction(dc, it, ev, nw, mu, Some(&corr));
             let (apc, adc) = step_lengths(nw, dc, tau);
             if apc.min(adc) >= 0.9 {
                 (&*dc, apc, adc)
@@ -455,7 +455,7 @@ pub(crate) fn solve(
             nxt.step_primal(it, d, alpha);
             p.eval_value_into(&nxt.x, evt);
             if !evt.f.is_finite() {
-                return finish(p, &it, iter + 1, IpmOutcome::NumericalError);
+                return finish(p, it, iter + 1, IpmOutcome::NumericalError);
             }
             std::mem::swap(&mut ev, &mut evt);
         }
@@ -948,7 +948,7 @@ mod tests {
         let mut nw = Newton::zeroed();
         let mut d = Direction::zeroed();
         for case in 0..2000 {
-            let mut pos = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-12.0..2.0));
+            let pos = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-12.0..2.0));
             for i in 0..NC {
                 nw.inv_s[i] = 1.0 / pos(&mut rng);
                 nw.inv_e[i] = 1.0 / pos(&mut rng);
@@ -957,7 +957,7 @@ mod tests {
                 nw.inv_dl[i] = 1.0 / pos(&mut rng);
                 nw.inv_du[i] = 1.0 / pos(&mut rng);
             }
-            let mut ratio = |inv: f64, rng: &mut ChaCha8Rng| match rng.random_range(0..3) {
+            let ratio = |inv: f64, rng: &mut ChaCha8Rng| match rng.random_range(0..3) {
                 0 => -(1.0 - 1e-9) / inv,
                 1 => rng.random_range(-0.99..0.99) / inv,
                 _ => rng.random_range(0.0..1e6) / inv,
