@@ -19,6 +19,11 @@
 //! fraction-to-boundary on primal and dual steps (tending to 1 with the KKT error).
 //! Warm start: previous primal and dual solution shifted by one step (see `Mpc::step`), small
 //! barrier parameter, duals floored.
+//!
+//! Speed (it is ~95 % of a closed loop): no allocation and no array copies in the loop
+//! (workspaces, swapped iterate and evaluation buffers), reciprocals once per iteration,
+//! reductions over the rows in 4 lanes. Changing the arithmetic here changes closed-loop
+//! outcomes at rounding level: bump `sim::CLOSED_LOOP_VERSION`.
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
 use super::problem::{clip, Eval, Mat20, Multipliers, Problem, Vec20, NC};
