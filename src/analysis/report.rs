@@ -1,6 +1,8 @@
 //! The reproduction report of a run: `report.md` (our Table I and improvement next to the
 //! paper's, SPEC sec. 8) and the figures (Fig. 2 heat maps, Fig. 3 histogram, trajectories of
-//! an altruistic and an egoistic human), all read from the run's artifacts.
+//! an altruistic and an egoistic human), all read from the run's artifacts; for a seed sweep,
+//! the headline metrics across its points next to the paper's.
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -367,12 +369,136 @@ pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportE
     Ok(md)
 }
 
-/// Writes `report.md` and the figures of `run` into `out`.
+/// The paper's value of a `statistics` headline metric, where the paper reports one.
+fn paper_metric(metric: &str) -> Option<f64> {
+    if metric == "mean_improvement_pct" {
+        return Some(PAPER_MEAN_IMPROVEMENT);
+    }
+    let find = |table: &[(&str, u32, f64)], prefix: &str| {
+        let strategy = metric.strip_prefix(prefix)?;
+        table
+            .iter()
+            .find(|(s, _, _)| *s == strategy)
+            .map(|(_, n, _)| f64::from(*n))
+    };
+    find(&PAPER_SAFE, "safe_").or_else(|| find(&PAPER_LOWER_COST, "lower_cost_"))
+}
+
+/// The report of a seed sweep's `seed_summary` stage: every headline metric across the sweep
+/// points (mean, sd, range) next to the paper's value and its distance in standard deviations
+/// (the bootstrap CI of one run covers only the scenario draw; this is the run-to-run spread),
+/// then the metrics of every point.
+pub fn seed_summary_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportError> {
+    let art = Art::open(store, stage_of_kind(run, "seed_summary")?)?;
+    let sum = art.table("summary")?;
+    let per = art.table("per_run")?;
+    let (metric, n, mean, sd, min, max) = (
+        col_str(&sum, "metric").map_err(read_err)?,
+        col_u32(&sum, "n").map_err(read_err)?,
+        col_f64(&sum, "mean").map_err(read_err)?,
+        col_f64(&sum, "sd").map_err(read_err)?,
+        col_f64(&sum, "min").map_err(read_err)?,
+        col_f64(&sum, "max").map_err(read_err)?,
+    );
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# Seed sweep report: run {}
+",
+        run.run_id
+    );
+    let _ = writeln!(
+        md,
+        "Pipeline `{}`{}, {}.
+",
+        run.pipeline,
+        run.experiment
+            .as_ref()
+            .map(|e| format!(" (experiment `{e}`)"))
+            .unwrap_or_default(),
+        run.tool_version
+    );
+    let points = (0..sum.num_rows()).map(|i| n.value(i)).max().unwrap_or(0);
+    let _ = writeln!(
+        md,
+        "## Headline metrics across {points} sweep points
+"
+    );
+    let _ = writeln!(md, "Standard deviation over the points (n - 1). Paper: Table I and the Fig. 3 mean; `paper - mean` is in standard deviations.
+");
+    let _ = writeln!(
+        md,
+        "| metric | n | mean | sd | min | max | paper | paper - mean |\n|---|---|---|---|---|---|---|---|"
+    );
+    for i in 0..sum.num_rows() {
+        let m = metric.value(i);
+        let paper = paper_metric(m);
+        let _ = writeln!(
+            md,
+            "| {m} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} |",
+            n.value(i),
+            mean.value(i),
+            sd.value(i),
+            min.value(i),
+            max.value(i),
+            paper.map(|p| format!("{p}")).unwrap_or_default(),
+            paper
+                .filter(|_| sd.value(i) > 0.0)
+                .map(|p| format!("{:+.1} sd", (p - mean.value(i)) / sd.value(i)))
+                .unwrap_or_default(),
+        );
+    }
+    let (pt, label, pm, pv) = (
+        col_u32(&per, "point").map_err(read_err)?,
+        col_str(&per, "sweep_point").map_err(read_err)?,
+        col_str(&per, "metric").map_err(read_err)?,
+        col_f64(&per, "value").map_err(read_err)?,
+    );
+    let metrics: Vec<&str> = (0..sum.num_rows()).map(|i| metric.value(i)).collect();
+    let _ = writeln!(md, "\n## Per sweep point\n");
+    let _ = writeln!(
+        md,
+        "| point | {} |\n|---|{}",
+        metrics.join(" | "),
+        "---|".repeat(metrics.len())
+    );
+    let mut rows: BTreeMap<u32, (String, BTreeMap<&str, f64>)> = BTreeMap::new();
+    for i in 0..per.num_rows() {
+        let row = rows
+            .entry(pt.value(i))
+            .or_insert_with(|| (label.value(i).to_string(), BTreeMap::new()));
+        row.1.insert(pm.value(i), pv.value(i));
+    }
+    for (label, values) in rows.values() {
+        let cells: Vec<String> = metrics
+            .iter()
+            .map(|m| values.get(m).map(|v| format!("{v:.2}")).unwrap_or_default())
+            .collect();
+        let _ = writeln!(md, "| `{label}` | {} |", cells.join(" | "));
+    }
+    Ok(md)
+}
+
+/// Writes `report.md` and the figures of `run` into `out`: the reproduction report of a run
+/// with a `statistics` stage, or the seed-sweep report of a run with a `seed_summary` stage.
 pub fn write_report(
     store: &Store,
     run: &RunRecord,
     out: &Path,
 ) -> Result<Vec<PathBuf>, ReportError> {
+    if stage_of_kind(run, "statistics").is_err() && stage_of_kind(run, "seed_summary").is_ok() {
+        let md = seed_summary_markdown(store, run)?;
+        std::fs::create_dir_all(out).map_err(|source| ReportError::Io {
+            path: out.display().to_string(),
+            source,
+        })?;
+        let path = out.join("report.md");
+        std::fs::write(&path, md).map_err(|source| ReportError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        return Ok(vec![path]);
+    }
     let md = report_markdown(store, run)?;
     let mut files = write_figures(store, run, out)?;
     let path = out.join("report.md");

@@ -1,6 +1,6 @@
 //! `mpcbo report [RUN]` writes `report.md` and the figures of a run; `mpcbo plot [RUN]` only
-//! the figures. RUN is a run id or prefix (default: the latest run with a `statistics` stage
-//! for `report`, with a `gp_map` or `statistics` stage for `plot`).
+//! the figures. RUN is a run id or prefix (default: the latest run with a `statistics` or
+//! `seed_summary` stage for `report`, with a `gp_map` or `statistics` stage for `plot`).
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -61,7 +61,7 @@ fn out_dir(store: &Store, run: &RunRecord, out: Option<PathBuf>) -> PathBuf {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let store = Store::new(&args.store);
-    let run = find_run(&store, args.run.as_deref(), &["statistics"])?;
+    let run = find_run(&store, args.run.as_deref(), &["statistics", "seed_summary"])?;
     let out = out_dir(&store, &run, args.out);
     for f in
         write_report(&store, &run, &out).with_context(|| format!("report of run {}", run.run_id))?
@@ -83,11 +83,13 @@ pub fn plot(args: Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// After `mpcbo run`: the report of a finished run that has a `statistics` stage, in
-/// `<store>/reports/<statistics key>/` (skipped if already there, so a cached rerun does no
-/// work). Returns the report file.
+/// After `mpcbo run`: the report of a finished run that has a `statistics` stage (or, for a
+/// sweep's aggregate, a `seed_summary` stage), in `<store>/reports/<that stage's key>/`
+/// (skipped if already there, so a cached rerun does no work). Returns the report file.
 pub fn after_run(store: &Store, run: &RunRecord) -> Option<Result<PathBuf, anyhow::Error>> {
-    let stats = run.stages.iter().find(|s| s.kind == "statistics")?;
+    let stats = ["statistics", "seed_summary"]
+        .iter()
+        .find_map(|k| run.stages.iter().find(|s| s.kind == *k))?;
     let dir = store.root().join("reports").join(stats.key.short());
     let md = dir.join("report.md");
     if md.exists() {

@@ -199,3 +199,74 @@ fn tiny_science_pipeline_runs_reports_and_is_thread_count_independent() {
     let again = run(dir.path(), "s1", "2");
     assert!(again.contains("0 computed, 6 cached"), "{again}");
 }
+
+/// A seed sweep of the tiny pipeline with a `seed_summary` aggregate: the aggregate's report
+/// appears, and its mean improvement is the mean of the points' own `statistics` artifacts.
+#[test]
+fn seed_sweep_reports_the_spread_of_the_points_statistics() {
+    let dir = tempfile::tempdir().unwrap();
+    fs::write(dir.path().join("tiny.yaml"), TINY).unwrap();
+    fs::write(
+        dir.path().join("sweep.yaml"),
+        "pipeline: tiny.yaml\nsweep:\n  seed: [1, 2]\naggregate:\n  across_seeds:\n    kind: seed_summary\n    inputs: {each: statistics}\n",
+    )
+    .unwrap();
+    let o = Command::new(BIN)
+        .args(["run", "sweep.yaml", "--store", "s"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        o.status.success(),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let store = dir.path().join("s");
+
+    // the two points' own statistics: bayopt's mean improvement in each
+    let mut means = Vec::new();
+    for e in fs::read_dir(store.join("statistics")).unwrap() {
+        let (imp, _) = read_parquet(&e.unwrap().path().join("improvement.parquet")).unwrap();
+        let (s, m) = (
+            col_str(&imp, "strategy").unwrap(),
+            col_f64(&imp, "mean").unwrap(),
+        );
+        let i = (0..imp.num_rows())
+            .find(|&i| s.value(i) == "bayopt")
+            .unwrap();
+        means.push(m.value(i));
+    }
+    assert_eq!(means.len(), 2, "one statistics artifact per seed");
+    let want = (means[0] + means[1]) / 2.0;
+    let want_sd = (means[0] - means[1]).abs() / 2f64.sqrt();
+
+    let agg = only_entry(&store, "across_seeds");
+    let (sum, _) = read_parquet(&agg.join("summary.parquet")).unwrap();
+    let (metric, mean, sd) = (
+        col_str(&sum, "metric").unwrap(),
+        col_f64(&sum, "mean").unwrap(),
+        col_f64(&sum, "sd").unwrap(),
+    );
+    let i = (0..sum.num_rows())
+        .find(|&i| metric.value(i) == "mean_improvement_pct")
+        .unwrap();
+    assert!((mean.value(i) - want).abs() < 1e-9 * (1.0 + want.abs()));
+    assert!((sd.value(i) - want_sd).abs() < 1e-9 * (1.0 + want_sd));
+
+    // the aggregate's report: next to the two points' own reports, the row of the metric with
+    // the paper's value
+    let key = agg.file_name().unwrap().to_string_lossy().to_string();
+    let md = fs::read_to_string(store.join("reports").join(&key[..12]).join("report.md"))
+        .unwrap_or_else(|e| panic!("aggregate report under reports/{}: {e}", &key[..12]));
+    let row = format!(
+        "| mean_improvement_pct | 2 | {:.2} | {:.2} |",
+        want, want_sd
+    );
+    assert!(
+        md.contains("across 2 sweep points") && md.contains(&row),
+        "{row}\n{md}"
+    );
+    assert!(md.contains("| 20.7 |"), "{md}");
+    assert_eq!(fs::read_dir(store.join("reports")).unwrap().count(), 3);
+}
