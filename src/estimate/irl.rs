@@ -11,6 +11,27 @@ use crate::hdv::HumanWeights;
 use crate::model::cost::RangeError;
 use crate::model::Scenario;
 
+/// How the features enter the IRL step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IrlFeatures {
+    /// Unweighted features (paper eq. 7-9, SPEC sec. 4):
+    /// `theta <- theta + eta (mean f_pred - mean f_obs)`.
+    #[default]
+    Unweighted,
+    /// The authors' code (SPEC sec. 9): features multiplied by the current weights, i.e.
+    /// `theta_i <- theta_i + eta theta_i (mean f_pred_i - mean f_obs_i)`, a step proportional to
+    /// the weight itself (multiplicative, as a gradient step in log theta). Off by default;
+    /// for the ablation of that departure.
+    Weighted,
+}
+
+impl IrlFeatures {
+    fn is_unweighted(&self) -> bool {
+        *self == IrlFeatures::Unweighted
+    }
+}
+
 /// IRL settings; defaults are SPEC sec. 4's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -26,6 +47,10 @@ pub struct IrlSettings {
     /// Clamp range of every component (default [1e-5, 1e5]).
     pub lower: f64,
     pub upper: f64,
+    /// Unweighted (default, SPEC) or weighted by the current estimate (the authors' code).
+    /// Not serialised at its default, so the keys of existing configurations are unchanged.
+    #[serde(skip_serializing_if = "IrlFeatures::is_unweighted")]
+    pub features: IrlFeatures,
 }
 
 impl Default for IrlSettings {
@@ -37,6 +62,7 @@ impl Default for IrlSettings {
             theta0: [1.0, 1.0, 1e3],
             lower: 1e-5,
             upper: 1e5,
+            features: IrlFeatures::Unweighted,
         }
     }
 }
@@ -123,7 +149,12 @@ impl Irl {
             let pred = mean_predicted(sc, &w, window.iter());
             let mut change = 0.0f64;
             for i in 0..3 {
-                let next = (self.theta[i] + st.eta * (pred[i] - obs[i])).clamp(st.lower, st.upper);
+                let scale = match st.features {
+                    IrlFeatures::Unweighted => 1.0,
+                    IrlFeatures::Weighted => self.theta[i],
+                };
+                let next =
+                    (self.theta[i] + st.eta * scale * (pred[i] - obs[i])).clamp(st.lower, st.upper);
                 change = change.max((next.log10() - self.theta[i].log10()).abs());
                 self.theta[i] = next;
             }
@@ -232,6 +263,51 @@ pub(crate) mod tests {
             );
             assert!(log_err(&irl, &truth) < 1e-12);
         }
+    }
+
+    #[test]
+    fn weighted_features_scale_the_step_by_the_weight() {
+        // with every component of theta equal to c, one weighted step is one unweighted step
+        // of eta c; the default is unweighted and is not serialised (keys unchanged)
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let truth = HumanWeights {
+            h_u: 0.05,
+            h_v: 20.0,
+            s: sc.s,
+        };
+        let data = human_data(&sc, &truth, random_start(&mut rng), 15);
+        let mut window = Window::new(20);
+        data.iter().for_each(|t| window.push(*t));
+        // (Irl::new rescales theta0 to s = sc.s, so c = sc.s keeps it as given)
+        let c = sc.s;
+        let one_step = |features, eta| {
+            let mut irl = Irl::new(
+                &sc,
+                IrlSettings {
+                    theta0: [c, c, c],
+                    max_iter: 1,
+                    eta,
+                    features,
+                    ..Default::default()
+                },
+            );
+            irl.update(&sc, &window);
+            irl.weights()
+        };
+        let (w, u) = (
+            one_step(IrlFeatures::Weighted, 0.01),
+            one_step(IrlFeatures::Unweighted, 0.01 * c),
+        );
+        for (a, b) in [(w.h_u, u.h_u), (w.h_v, u.h_v)] {
+            assert!((a - b).abs() <= 1e-12 * b.abs(), "{a} vs {b}");
+        }
+        assert_ne!(one_step(IrlFeatures::Unweighted, 0.01).h_v, w.h_v);
+        let json = serde_json::to_value(IrlSettings::default()).unwrap();
+        assert!(json.get("features").is_none(), "{json}");
+        let parsed: IrlSettings = serde_json::from_str(r#"{"features": "weighted"}"#).unwrap();
+        assert_eq!(parsed.features, IrlFeatures::Weighted);
+        assert!(serde_json::from_str::<IrlSettings>(r#"{"features": "squared"}"#).is_err());
     }
 
     #[test]
