@@ -270,3 +270,42 @@ fn seed_sweep_reports_the_spread_of_the_points_statistics() {
     assert!(md.contains("| 20.7 |"), "{md}");
     assert_eq!(fs::read_dir(store.join("reports")).unwrap().count(), 3);
 }
+
+/// Every shipped pipeline and experiment parses, validates and plans (`--dry-run` computes
+/// nothing), so a broken YAML in the repository fails here and not in a user's hands.
+#[test]
+fn every_shipped_pipeline_and_experiment_plans() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let store = tempfile::tempdir().unwrap();
+    let mut n = 0;
+    for dir in ["pipelines", "experiments"] {
+        for e in fs::read_dir(root.join(dir)).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_none_or(|x| x != "yaml") {
+                continue;
+            }
+            let o = Command::new(BIN)
+                .arg("run")
+                .arg(&p)
+                .args(["--dry-run", "--store"])
+                .arg(store.path())
+                .current_dir(root)
+                .output()
+                .unwrap();
+            assert!(
+                o.status.success(),
+                "{}: {}{}",
+                p.display(),
+                String::from_utf8_lossy(&o.stdout),
+                String::from_utf8_lossy(&o.stderr)
+            );
+            assert!(
+                String::from_utf8_lossy(&o.stdout).contains("to run"),
+                "{}",
+                p.display()
+            );
+            n += 1;
+        }
+    }
+    assert!(n >= 7, "{n} files");
+}
