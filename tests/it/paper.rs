@@ -4,13 +4,12 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use arrow_array::Array;
 use mpcbo::pipeline::store::read_parquet;
 use mpcbo::pipeline::table::{col_bool, col_f64, col_str, col_u32};
 
-const BIN: &str = env!("CARGO_BIN_EXE_mpcbo");
+use super::common::{snapshot, Proj};
 
 /// The stages of pipelines/quick.yaml, shrunk to seconds: 2x2 grid, 3 initial conditions,
 /// 2 + 1 BO evaluations, 12 scenarios in shards of 5, four strategies.
@@ -34,42 +33,6 @@ stages:
   statistics: {kind: statistics, inputs: {evaluation: evaluation}, params: {bootstrap_resamples: 200}}
 "#;
 
-fn run(dir: &Path, store: &str, jobs: &str) -> String {
-    let o = Command::new(BIN)
-        .args(["run", "tiny.yaml", "--store", store, "--jobs", jobs])
-        .current_dir(dir)
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout).to_string();
-    assert!(
-        o.status.success(),
-        "run failed: {}\n{out}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    out
-}
-
-/// Every Parquet file under `root` (relative path -> bytes), reports and run records excluded.
-fn parquet_files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<PathBuf, Vec<u8>>) {
-        for e in fs::read_dir(dir).unwrap() {
-            let p = e.unwrap().path();
-            let rel = p.strip_prefix(root).unwrap().to_path_buf();
-            if rel.starts_with("runs") || rel.starts_with("reports") {
-                continue;
-            }
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else if p.extension().is_some_and(|x| x == "parquet") {
-                out.insert(rel, fs::read(&p).unwrap());
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    walk(root, root, &mut out);
-    out
-}
-
 fn only_entry(store: &Path, stage: &str) -> PathBuf {
     let mut dirs: Vec<PathBuf> = fs::read_dir(store.join(stage))
         .unwrap()
@@ -81,14 +44,16 @@ fn only_entry(store: &Path, stage: &str) -> PathBuf {
 
 #[test]
 fn tiny_science_pipeline_runs_reports_and_is_thread_count_independent() {
-    let dir = tempfile::tempdir().unwrap();
-    fs::write(dir.path().join("tiny.yaml"), TINY).unwrap();
-    let out = run(dir.path(), "s1", "1");
+    let proj = Proj::new();
+    proj.write("tiny.yaml", TINY);
+    let run =
+        |store: &str, jobs: &str| proj.ok(&["run", "tiny.yaml", "--store", store, "--jobs", jobs]);
+    let out = run("s1", "1");
     assert!(out.contains("report "), "report path printed: {out}");
-    run(dir.path(), "s2", "2");
+    run("s2", "2");
     let (a, b) = (
-        parquet_files(&dir.path().join("s1")),
-        parquet_files(&dir.path().join("s2")),
+        snapshot(&proj.path().join("s1"), Some(".parquet")),
+        snapshot(&proj.path().join("s2"), Some(".parquet")),
     );
     assert!(
         a.len() >= 10,
@@ -97,14 +62,10 @@ fn tiny_science_pipeline_runs_reports_and_is_thread_count_independent() {
     );
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     for (k, v) in &a {
-        assert!(
-            v == &b[k],
-            "{} differs between --jobs 1 and --jobs 2",
-            k.display()
-        );
+        assert!(v == &b[k], "{} differs between --jobs 1 and --jobs 2", k);
     }
 
-    let store = dir.path().join("s1");
+    let store = proj.path().join("s1");
     // The report and figures exist and are non-trivial.
     let reports: Vec<PathBuf> = fs::read_dir(store.join("reports"))
         .unwrap()
@@ -196,7 +157,7 @@ fn tiny_science_pipeline_runs_reports_and_is_thread_count_independent() {
     }
 
     // A rerun is fully cached.
-    let again = run(dir.path(), "s1", "2");
+    let again = run("s1", "2");
     assert!(again.contains("0 computed, 6 cached"), "{again}");
 }
 
@@ -204,25 +165,14 @@ fn tiny_science_pipeline_runs_reports_and_is_thread_count_independent() {
 /// appears, and its mean improvement is the mean of the points' own `statistics` artifacts.
 #[test]
 fn seed_sweep_reports_the_spread_of_the_points_statistics() {
-    let dir = tempfile::tempdir().unwrap();
-    fs::write(dir.path().join("tiny.yaml"), TINY).unwrap();
-    fs::write(
-        dir.path().join("sweep.yaml"),
+    let proj = Proj::new();
+    proj.write("tiny.yaml", TINY);
+    proj.write(
+        "sweep.yaml",
         "pipeline: tiny.yaml\nsweep:\n  seed: [1, 2]\naggregate:\n  across_seeds:\n    kind: seed_summary\n    inputs: {each: statistics}\n",
-    )
-    .unwrap();
-    let o = Command::new(BIN)
-        .args(["run", "sweep.yaml", "--store", "s"])
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout).to_string();
-    assert!(
-        o.status.success(),
-        "{out}{}",
-        String::from_utf8_lossy(&o.stderr)
     );
-    let store = dir.path().join("s");
+    proj.ok(&["run", "sweep.yaml", "--store", "s"]);
+    let store = proj.path().join("s");
 
     // the two points' own statistics: bayopt's mean improvement in each
     let mut means = Vec::new();
@@ -276,7 +226,7 @@ fn seed_sweep_reports_the_spread_of_the_points_statistics() {
 #[test]
 fn every_shipped_pipeline_and_experiment_plans() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let store = tempfile::tempdir().unwrap();
+    let proj = Proj::new(); // the store goes here, the files are read from the repository
     let mut n = 0;
     for dir in ["pipelines", "experiments"] {
         for e in fs::read_dir(root.join(dir)).unwrap() {
@@ -284,26 +234,9 @@ fn every_shipped_pipeline_and_experiment_plans() {
             if p.extension().is_none_or(|x| x != "yaml") {
                 continue;
             }
-            let o = Command::new(BIN)
-                .arg("run")
-                .arg(&p)
-                .args(["--dry-run", "--store"])
-                .arg(store.path())
-                .current_dir(root)
-                .output()
-                .unwrap();
-            assert!(
-                o.status.success(),
-                "{}: {}{}",
-                p.display(),
-                String::from_utf8_lossy(&o.stdout),
-                String::from_utf8_lossy(&o.stderr)
-            );
-            assert!(
-                String::from_utf8_lossy(&o.stdout).contains("to run"),
-                "{}",
-                p.display()
-            );
+            let file = p.to_str().unwrap();
+            let out = proj.ok(&["run", file, "--dry-run", "--store", "s"]);
+            assert!(out.contains("to run"), "{file}: {out}");
             n += 1;
         }
     }
