@@ -1,22 +1,10 @@
 //! `mpcbo bench bo` through the binary: JSON shape, and bad input exits with code 2.
-use std::process::Command;
-
-fn mpcbo() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_mpcbo"))
-}
+use super::common::{text, Proj};
 
 #[test]
 fn bench_bo_json_has_one_object_per_function_with_ordered_quartiles() {
-    let out = mpcbo()
-        .args(["bench", "bo", "--seeds", "2", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let out = Proj::new().ok(&["bench", "bo", "--seeds", "2", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let obj = v.as_object().unwrap();
     let names = [
         "branin",
@@ -42,28 +30,17 @@ fn bench_bo_json_has_one_object_per_function_with_ordered_quartiles() {
 
 #[test]
 fn bench_bo_rejects_bad_settings_with_exit_code_2() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("bo.yaml");
-    std::fs::write(&path, "j_max: 3\nj_inti: 2\n").unwrap();
-    let out = mpcbo()
-        .args(["bench", "bo", "--seeds", "1", "--settings"])
-        .arg(&path)
-        .output()
-        .unwrap();
+    let proj = Proj::new();
+    let with_settings = &["bench", "bo", "--seeds", "1", "--settings", "bo.yaml"];
+    proj.write("bo.yaml", "j_max: 3\nj_inti: 2\n");
+    let out = proj.run(with_settings);
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("j_inti"));
-    std::fs::write(&path, "j_init: 0\n").unwrap();
-    let out = mpcbo()
-        .args(["bench", "bo", "--seeds", "1", "--settings"])
-        .arg(&path)
-        .output()
-        .unwrap();
+    assert!(text(&out.stderr).contains("j_inti"));
+    proj.write("bo.yaml", "j_init: 0\n");
+    let out = proj.run(with_settings);
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("j_init"));
-    let out = mpcbo()
-        .args(["bench", "bo", "--seeds", "0"])
-        .output()
-        .unwrap();
+    assert!(text(&out.stderr).contains("j_init"));
+    let out = proj.run(&["bench", "bo", "--seeds", "0"]);
     assert_eq!(out.status.code(), Some(2));
 }
 
@@ -71,18 +48,10 @@ fn bench_bo_rejects_bad_settings_with_exit_code_2() {
 fn bench_bo_first_seed_selects_the_seeds_run() {
     // Seeds 0..2 = the union of seeds 0..1 and 1..2: the two one-seed medians are the
     // two-seed quartile extremes (linear interpolation: q25 and q75 lie between them).
+    let proj = Proj::new();
     let median = |args: &[&str]| {
-        let out = mpcbo()
-            .args(["bench", "bo", "--json", "--function", "branin"])
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let all = [&["bench", "bo", "--json", "--function", "branin"], args].concat();
+        let v: serde_json::Value = serde_json::from_str(&proj.ok(&all)).unwrap();
         let row = v["branin"].clone();
         (row["median_regret"].as_f64().unwrap(), row)
     };
