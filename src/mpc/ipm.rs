@@ -59,38 +59,35 @@ fn fmax(a: f64, b: f64) -> f64 {
     }
 }
 
-/// Sum in 4 independent lanes (one running sum is a serial chain of additions).
-#[inline]
-fn sum4(v: &[f64]) -> f64 {
+/// `v[0] op v[1] op ...` reduced in 4 independent lanes (a running reduction is a serial
+/// dependency chain): lanes start at 0 (the identity of `+` and of `max` over non-negative
+/// values) and are combined as `(l0 op l1) op (l2 op l3)`, then the remainder in order.
+#[inline(always)]
+fn reduce4(v: &[f64], op: impl Fn(f64, f64) -> f64) -> f64 {
     let mut acc = [0.0f64; 4];
     let mut c = v.chunks_exact(4);
     for x in &mut c {
         for k in 0..4 {
-            acc[k] += x[k];
+            acc[k] = op(acc[k], x[k]);
         }
     }
-    let mut m = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    let mut m = op(op(acc[0], acc[1]), op(acc[2], acc[3]));
     for &x in c.remainder() {
-        m += x;
+        m = op(m, x);
     }
     m
 }
 
-/// Maximum of non-negative values (0 for none), reduced in 4 independent lanes.
+/// Sum in 4 lanes.
+#[inline]
+fn sum4(v: &[f64]) -> f64 {
+    reduce4(v, |a, b| a + b)
+}
+
+/// Maximum of non-negative values (0 for none), in 4 lanes.
 #[inline]
 fn max4(v: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 4];
-    let mut c = v.chunks_exact(4);
-    for x in &mut c {
-        for k in 0..4 {
-            acc[k] = fmax(acc[k], x[k]);
-        }
-    }
-    let mut m = fmax(fmax(acc[0], acc[1]), fmax(acc[2], acc[3]));
-    for &x in c.remainder() {
-        m = fmax(m, x);
-    }
-    m
+    reduce4(v, fmax)
 }
 
 /// `max(0, max_i(-dv_i / v_i))` from the reciprocals `inv_v = 1 / v` (with `NEG`, of `+dv_i`:
