@@ -240,12 +240,8 @@ pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportE
     let _ = writeln!(md, "# Reproduction report: run {}\n", run.run_id);
     let _ = writeln!(
         md,
-        "Pipeline `{}`{}, seed {}, {}.\n",
-        run.pipeline,
-        run.experiment
-            .as_ref()
-            .map(|e| format!(" (experiment `{e}`)"))
-            .unwrap_or_default(),
+        "{}, seed {}, {}.\n",
+        source_of(run),
         run.seed,
         run.tool_version
     );
@@ -369,6 +365,15 @@ pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportE
     Ok(md)
 }
 
+/// "Pipeline `p` (experiment `e`)": what a run ran.
+fn source_of(run: &RunRecord) -> String {
+    let exp = run.experiment.as_ref();
+    let exp = exp
+        .map(|e| format!(" (experiment `{e}`)"))
+        .unwrap_or_default();
+    format!("Pipeline `{}`{exp}", run.pipeline)
+}
+
 /// The paper's value of a `statistics` headline metric, where the paper reports one.
 fn paper_metric(metric: &str) -> Option<f64> {
     if metric == "mean_improvement_pct" {
@@ -407,17 +412,7 @@ pub fn seed_summary_markdown(store: &Store, run: &RunRecord) -> Result<String, R
 ",
         run.run_id
     );
-    let _ = writeln!(
-        md,
-        "Pipeline `{}`{}, {}.
-",
-        run.pipeline,
-        run.experiment
-            .as_ref()
-            .map(|e| format!(" (experiment `{e}`)"))
-            .unwrap_or_default(),
-        run.tool_version
-    );
+    let _ = writeln!(md, "{}, {}.\n", source_of(run), run.tool_version);
     let points = (0..sum.num_rows()).map(|i| n.value(i)).max().unwrap_or(0);
     let _ = writeln!(
         md,
@@ -486,20 +481,13 @@ pub fn write_report(
     run: &RunRecord,
     out: &Path,
 ) -> Result<Vec<PathBuf>, ReportError> {
-    if stage_of_kind(run, "statistics").is_err() && stage_of_kind(run, "seed_summary").is_ok() {
-        let md = seed_summary_markdown(store, run)?;
-        std::fs::create_dir_all(out).map_err(|source| ReportError::Io {
-            path: out.display().to_string(),
-            source,
-        })?;
-        let path = out.join("report.md");
-        std::fs::write(&path, md).map_err(|source| ReportError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        return Ok(vec![path]);
-    }
-    let md = report_markdown(store, run)?;
+    let sweep =
+        stage_of_kind(run, "statistics").is_err() && stage_of_kind(run, "seed_summary").is_ok();
+    let md = if sweep {
+        seed_summary_markdown(store, run)?
+    } else {
+        report_markdown(store, run)?
+    };
     let mut files = write_figures(store, run, out)?;
     let path = out.join("report.md");
     std::fs::write(&path, md).map_err(|source| ReportError::Io {
