@@ -608,14 +608,9 @@ mod tests {
     #[test]
     fn resuming_from_a_truncated_trace_reproduces_the_uninterrupted_run() {
         let dom = TestFunction::Branin.domain();
-        let full = run(&mut Bo::new(small(), dom.clone(), 3).unwrap());
-        let obs: Vec<Observation> = full
-            .iter()
-            .map(|r| Observation {
-                x: r.x.clone(),
-                y: r.y,
-            })
-            .collect();
+        let mut whole = Bo::new(small(), dom.clone(), 3).unwrap();
+        let full = run(&mut whole);
+        let obs = whole.observations();
         for cut in [2, 4, 5, 9] {
             let mut bo = Bo::replay(small(), dom.clone(), 3, &obs[..cut]).unwrap();
             assert_eq!(
@@ -640,14 +635,9 @@ mod tests {
             ..small()
         };
         let dom = TestFunction::Branin.domain();
-        let full = run(&mut Bo::new(settings.clone(), dom.clone(), 11).unwrap());
-        let obs: Vec<Observation> = full
-            .iter()
-            .map(|r| Observation {
-                x: r.x.clone(),
-                y: r.y,
-            })
-            .collect();
+        let mut whole = Bo::new(settings.clone(), dom.clone(), 11).unwrap();
+        let full = run(&mut whole);
+        let obs = whole.observations();
         for cut in [4, 7, 10, 11] {
             let mut bo = Bo::replay(settings.clone(), dom.clone(), 11, &obs[..cut]).unwrap();
             assert_eq!(run(&mut bo)[cut..], full[cut..], "cut at {cut}");
@@ -687,14 +677,9 @@ mod tests {
             ..small()
         };
         let dom = TestFunction::Branin.domain();
-        let full = run(&mut Bo::new(settings.clone(), dom.clone(), 13).unwrap());
-        let obs: Vec<Observation> = full
-            .iter()
-            .map(|r| Observation {
-                x: r.x.clone(),
-                y: r.y,
-            })
-            .collect();
+        let mut whole = Bo::new(settings.clone(), dom.clone(), 13).unwrap();
+        let full = run(&mut whole);
+        let obs = whole.observations();
         let span: Vec<f64> = dom.iter().map(|b| b.1 - b.0).collect();
         let mut outside_before = 0;
         for t in 4..12 {
