@@ -175,7 +175,9 @@ impl Claims {
     }
 
     /// Removes `path` if stale; true if it was removed (then the caller may claim again).
-    fn reap_if_stale(&self, path: &Path) -> io::Result<bool> {
+    /// Also for claims left beside a finished unit: a process killed after storing a unit but
+    /// before releasing its claim leaves one that no later claim attempt would reap.
+    pub fn reap_if_stale(&self, path: &Path) -> io::Result<bool> {
         if !self.is_stale(path) {
             return Ok(false);
         }

@@ -306,8 +306,10 @@ fn compute_pass(
                 report.lock().expect("report").skipped += 1;
                 return;
             }
+            let cp = claim_path(dir, u);
             match unit_state(dir, u) {
                 UnitState::Done(_) => {
+                    let _ = claims.reap_if_stale(&cp);
                     report.lock().expect("report").reused += 1;
                     return;
                 }
@@ -318,7 +320,6 @@ fn compute_pass(
                 }
                 UnitState::Missing => {}
             }
-            let cp = claim_path(dir, u);
             match claims.try_claim(&cp) {
                 Ok(Claim::Acquired) => {}
                 Ok(Claim::Busy) => {
@@ -815,6 +816,44 @@ mod tests {
             run_stage(&st2, m, false, &opts, &obs).status,
             StageStatus::Cached
         );
+    }
+
+    #[test]
+    fn claims_of_dead_processes_are_cleared_whether_their_unit_was_stored_or_not() {
+        use crate::pipeline::claim::{host_name, ClaimInfo};
+        let obs: Arc<dyn Observer> = Arc::new(Silent);
+        let opts = ExecOptions {
+            jobs: 1,
+            keep_going: false,
+        };
+        let d = tempfile::tempdir().unwrap();
+        let (st, plan, reg) = setup(d.path());
+        run_stage(&st, &plan.stages[0], false, &opts, &obs);
+        let m = &plan.stages[1];
+        prepare(&st, m, &obs).unwrap();
+        assert_eq!(
+            work(&st, &reg, &m.key, 0..1, &opts, &obs).unwrap().computed,
+            1
+        );
+        // A process killed after storing unit 0 but before releasing its claim, and one
+        // killed while computing unit 2.
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = ClaimInfo {
+            pid: child.id(),
+            host: host_name(),
+        };
+        child.wait().unwrap();
+        let dir = st.entry_dir("m", &m.key);
+        for u in [0, 2] {
+            std::fs::write(claim_path(&dir, u), serde_json::to_vec(&dead).unwrap()).unwrap();
+        }
+        let r = work(&st, &reg, &m.key, 0..3, &opts, &obs).unwrap();
+        assert_eq!((r.computed, r.reused), (2, 1));
+        let left: Vec<_> = entry_files(&dir)
+            .into_iter()
+            .filter(|p| p.extension().is_some_and(|e| e == "claim"))
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
     }
 
     #[test]
