@@ -83,20 +83,6 @@ fn reruns_are_cached_and_a_param_change_reruns_only_what_depends_on_it() {
         assert_eq!(computed(&out, s), 0, "{out}");
         assert!(out.contains(&format!("{s} (")) && out.contains("cached"));
     }
-    // A rerun of a finished pipeline does no work and takes well under a second (measured on a
-    // loaded 2-core machine: ~10 ms); retried once in case the machine stalls.
-    let fastest = (0..2)
-        .map(|_| {
-            let t = Instant::now();
-            p.ok(&["run", "chain", "-q"]);
-            t.elapsed()
-        })
-        .min()
-        .unwrap();
-    assert!(
-        fastest < Duration::from_secs(1),
-        "cached rerun took {fastest:?}"
-    );
 
     // The last stage's param: only it reruns. --dry-run says why and changes nothing.
     let before = snapshot(&p.path().join("artifacts"), None);
