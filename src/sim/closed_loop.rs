@@ -615,6 +615,67 @@ mod tests {
     }
 
     #[test]
+    fn map_ablations_read_each_weight_at_the_estimate_or_at_the_truth() {
+        use crate::sim::{HdvBelief, MapInput::*};
+        let sc = Scenario::default();
+        let map = linear_map;
+        // linear_map by hand, with the map's input clamp to [-2, 2].
+        let by_hand = |w: [f64; 2]| {
+            let l = w.map(|x| x.log10().clamp(-2.0, 2.0));
+            [
+                10f64.powf(0.2 * l[0] - 0.1 * l[1]),
+                10f64.powf(0.5 + 0.1 * l[1]),
+            ]
+        };
+        let mut mpc = crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
+        let settings = SimSettings {
+            steps_max: 200,
+            record_trajectory: true,
+            ..SimSettings::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let mut estimate_differs = 0;
+        for _ in 0..6 {
+            let x0 = InitialState {
+                p1: 0.0,
+                v1: 10.0,
+                p2: rng.random_range(-10.0..10.0),
+                v2: rng.random_range(5.0..12.0),
+            };
+            // Some true weights lie outside the map's input box, so that the clamp matters.
+            let truth = [(); 2].map(|_| 10f64.powf(rng.random_range(-3.0..3.0)));
+            let mut run = |st: Strategy| {
+                simulate(&sc, &mut mpc, &st, Some(&map), &x0, truth, &settings).unwrap()
+            };
+            let rows = |r: &Run| r.trajectory.clone().unwrap().rows;
+            // Runs compared whole; Debug text because trajectories hold NaN (phi, last inputs).
+            let same = |a: Run, b: Run| assert_eq!(format!("{a:?}"), format!("{b:?}"));
+            let map_at = |a_u, a_v| Strategy::MapAt { a_u, a_v };
+            same(run(map_at(Estimate, Estimate)), run(Strategy::Bayopt));
+            let at_truth = by_hand(truth);
+            same(
+                run(map_at(Truth, Truth)),
+                run(Strategy::Fixed {
+                    omega1: at_truth,
+                    hdv: HdvBelief::Irl,
+                }),
+            );
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b;
+            for r in rows(&run(map_at(Truth, Estimate))) {
+                let at_est = by_hand([r.h_u, r.h_v]);
+                assert!(r.a_u == at_truth[0] && close(r.a_v, at_est[1]), "{r:?}");
+                estimate_differs += usize::from(!close(at_est[1], at_truth[1]));
+            }
+            for r in rows(&run(map_at(Estimate, Truth))) {
+                let at_est = by_hand([r.h_u, r.h_v]);
+                assert!(close(r.a_u, at_est[0]) && r.a_v == at_truth[1], "{r:?}");
+            }
+        }
+        // The two inputs differ in most steps, so the checks above tell them apart.
+        assert!(estimate_differs > 100, "{estimate_differs}");
+    }
+
+    #[test]
     fn runs_reset_the_planner_and_count_solver_statuses() {
         let sc = Scenario::default();
         let x0 = InitialState {

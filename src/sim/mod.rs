@@ -25,4 +25,4 @@ pub use map::{BilinearTable, MapError, WeightMap};
 pub use outcome::{First, Outcome, Trajectory, TrajectoryRow};
 pub use planner::{CruisePlanner, Planner};
 pub use settings::{InitialState, SimSettings};
-pub use strategy::{HdvBelief, Strategy};
+pub use strategy::{HdvBelief, MapInput, Strategy};

@@ -20,6 +20,16 @@ pub enum HdvBelief {
     True,
 }
 
+/// Where an ablation of `bayopt` reads the map for one CAV weight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MapInput {
+    /// At the IRL estimate, as `bayopt` does.
+    Estimate,
+    /// At the human's true weights, as the oracle does.
+    Truth,
+}
+
 /// A weight strategy. Weights are linear (not log10), `(u, v)` pairs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
@@ -33,6 +43,10 @@ pub enum Strategy {
     Svo,
     /// A constant omega_1 with the IRL estimate or the true omega_2.
     Fixed { omega1: [f64; 2], hdv: HdvBelief },
+    /// Ablation of `bayopt`: the IRL estimate as omega_2, each CAV weight read off the map,
+    /// re-read every step, at the estimate or at the truth. `(Estimate, Estimate)` is
+    /// `bayopt`; `(Truth, Truth)` is the oracle's map reading with the online human model.
+    MapAt { a_u: MapInput, a_v: MapInput },
 }
 
 impl Strategy {
@@ -42,11 +56,12 @@ impl Strategy {
             Strategy::Bayopt => "bayopt",
             Strategy::Svo => "svo",
             Strategy::Fixed { .. } => "fixed",
+            Strategy::MapAt { .. } => "map_at",
         }
     }
 
     pub fn needs_map(&self) -> bool {
-        matches!(self, Strategy::Bayopt)
+        matches!(self, Strategy::Bayopt | Strategy::MapAt { .. })
     }
 
     /// Constant weights must be finite and > 0.
@@ -76,6 +91,7 @@ impl Estimator {
                 ..
             } => Estimator::None,
             Strategy::Bayopt
+            | Strategy::MapAt { .. }
             | Strategy::Fixed {
                 hdv: HdvBelief::Irl,
                 ..
@@ -129,11 +145,16 @@ pub(crate) fn weights(
     let [a_u, a_v] = match (strategy, est) {
         (Strategy::Known { omega1 } | Strategy::Fixed { omega1, .. }, _) => *omega1,
         (Strategy::Svo, Estimator::Svo(svo)) => svo.cav_weights(),
-        (Strategy::Bayopt, _) => {
-            let [lo, hi] = settings.map_input_range;
-            let x = [h_u.log10().clamp(lo, hi), h_v.log10().clamp(lo, hi)];
-            let map = map.expect("simulate checks that bayopt has a map");
-            map.log10_cav_weights(x).map(|l| 10f64.powf(l))
+        (Strategy::Bayopt, _) => read_map(map, [h_u, h_v], settings),
+        (Strategy::MapAt { a_u, a_v }, _) => {
+            let at = |input: &MapInput| match input {
+                MapInput::Estimate => [h_u, h_v],
+                MapInput::Truth => truth,
+            };
+            [
+                read_map(map, at(a_u), settings)[0],
+                read_map(map, at(a_v), settings)[1],
+            ]
         }
         (Strategy::Svo, _) => unreachable!("svo runs the SVO estimator"),
     };
@@ -144,6 +165,14 @@ pub(crate) fn weights(
         h_v,
         s: sc.s,
     }
+}
+
+/// `10^map(clamp(log10 omega_2))`: the CAV weights the map gives for human weights `omega2`.
+fn read_map(map: Option<&dyn WeightMap>, omega2: [f64; 2], settings: &SimSettings) -> [f64; 2] {
+    let [lo, hi] = settings.map_input_range;
+    let x = omega2.map(|w| w.log10().clamp(lo, hi));
+    let map = map.expect("simulate checks that map strategies have a map");
+    map.log10_cav_weights(x).map(|l| 10f64.powf(l))
 }
 
 #[cfg(test)]

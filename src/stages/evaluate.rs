@@ -12,7 +12,9 @@ use crate::pipeline::table::{col_f64, col_u32, TableBuilder, TableSpec, Tables};
 use crate::pipeline::{
     check_finite_range, check_range, Metrics, ParamError, Stage, StageCtx, StageError,
 };
-use crate::sim::{simulate_many, HdvBelief, InitialState, Job, SimSettings, Strategy, WeightMap};
+use crate::sim::{
+    simulate_many, HdvBelief, InitialState, Job, MapInput, SimSettings, Strategy, WeightMap,
+};
 
 /// A strategy as the evaluation names it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -26,6 +28,10 @@ pub enum EvalStrategy {
     Oracle,
     /// Floor: constant CAV weights `10^log10_omega1` with the IRL estimate.
     Fixed { log10_omega1: [f64; 2] },
+    /// Ablation of `bayopt` (the IRL estimate in the MPC): each CAV weight read off the map at
+    /// the estimate or at the human's true weights; it tells which weight's map reading the
+    /// online estimate costs.
+    MapAt { a_u: MapInput, a_v: MapInput },
 }
 
 impl EvalStrategy {
@@ -35,6 +41,12 @@ impl EvalStrategy {
             EvalStrategy::Svo => "svo",
             EvalStrategy::Oracle => "oracle",
             EvalStrategy::Fixed { .. } => "fixed",
+            EvalStrategy::MapAt { a_u, a_v } => match (a_u, a_v) {
+                (MapInput::Estimate, MapInput::Estimate) => "map_at_estimate",
+                (MapInput::Truth, MapInput::Truth) => "map_at_truth",
+                (MapInput::Estimate, MapInput::Truth) => "map_a_u_at_estimate",
+                (MapInput::Truth, MapInput::Estimate) => "map_a_v_at_estimate",
+            },
         }
     }
 
@@ -55,6 +67,7 @@ impl EvalStrategy {
                 omega1: exp(log10_omega1),
                 hdv: HdvBelief::Irl,
             },
+            EvalStrategy::MapAt { a_u, a_v } => Strategy::MapAt { a_u, a_v },
         }
     }
 }

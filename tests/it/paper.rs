@@ -12,7 +12,8 @@ use mpcbo::pipeline::table::{col_bool, col_f64, col_str, col_u32};
 use super::common::{snapshot, Proj};
 
 /// The stages of pipelines/quick.yaml, shrunk to seconds: 2x2 grid, 3 initial conditions,
-/// 2 + 1 BO evaluations, 12 scenarios in shards of 5, four strategies.
+/// 2 + 1 BO evaluations, 12 scenarios in shards of 5, five strategies (`map_at` read at the
+/// estimate is `bayopt` by another path).
 const TINY: &str = r#"
 seed: 11
 stages:
@@ -27,7 +28,7 @@ stages:
     kind: evaluate
     inputs: {scenarios: scenarios, map: map}
     params:
-      strategies: [bayopt, svo, oracle, {fixed: {log10_omega1: [0, 0]}}]
+      strategies: [bayopt, svo, oracle, {fixed: {log10_omega1: [0, 0]}}, {map_at: {a_u: estimate, a_v: estimate}}]
       shard_size: 5
       sim: {steps_max: 150}
   statistics: {kind: statistics, inputs: {evaluation: evaluation}, params: {bootstrap_resamples: 200}}
@@ -111,7 +112,7 @@ fn tiny_science_pipeline_runs_reports_and_is_thread_count_independent() {
 
     // Table I recounted independently from the evaluate table.
     let (runs, _) = read_parquet(&only_entry(&store, "evaluation").join("runs.parquet")).unwrap();
-    assert_eq!(runs.num_rows(), 12 * 4);
+    assert_eq!(runs.num_rows(), 12 * 5);
     let (sc, st, safe, cost) = (
         col_u32(&runs, "scenario").unwrap(),
         col_str(&runs, "strategy").unwrap(),
@@ -127,7 +128,14 @@ fn tiny_science_pipeline_runs_reports_and_is_thread_count_independent() {
         );
     }
     let strategies: BTreeSet<String> = by.keys().map(|k| k.0.clone()).collect();
-    assert_eq!(strategies.len(), 4);
+    assert_eq!(strategies.len(), 5);
+    for k in 0..12u32 {
+        let (a, b) = (
+            by[&("map_at_estimate".to_string(), k)],
+            by[&("bayopt".to_string(), k)],
+        );
+        assert!(a.0 == b.0 && a.1.to_bits() == b.1.to_bits(), "scenario {k}");
+    }
     let (t1, _) = read_parquet(&only_entry(&store, "statistics").join("table1.parquet")).unwrap();
     let (names, t1_safe, lower, both) = (
         col_str(&t1, "strategy").unwrap(),
