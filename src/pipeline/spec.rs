@@ -427,6 +427,14 @@ pub fn apply_override(
                 .get_mut("stages")
                 .and_then(Yaml::as_mapping_mut)
                 .ok_or("the document has no `stages` mapping")?;
+            if rest.is_empty() {
+                // A whole stage: adds one (after the others) or replaces it; checked like any.
+                if !value.is_mapping() {
+                    return Err(format!("stages.{name} must be a mapping with kind, inputs, params"));
+                }
+                stages.insert(Yaml::String((*name).into()), value);
+                return Ok(());
+            }
             let names: Vec<String> = stages.keys().filter_map(|k| k.as_str().map(str::to_string)).collect();
             let stage = stages
                 .get_mut(*name)
@@ -459,8 +467,8 @@ pub fn apply_override(
                 _ => Err(format!("allowed under stages.{name}: kind, inputs, params[.KEY...]")),
             }
         }
-        _ if allow_top => Err("allowed paths: seed, description, stages.NAME.{kind,inputs,params.KEY}, aggregate.NAME.{...}".into()),
-        _ => Err("allowed paths: aggregate.NAME.{kind,inputs,params.KEY}".into()),
+        _ if allow_top => Err("allowed paths: seed, description, stages.NAME[.{kind,inputs,params.KEY}], aggregate.NAME[.{...}]".into()),
+        _ => Err("allowed paths: aggregate.NAME[.{kind,inputs,params.KEY}]".into()),
     }
 }
 
@@ -609,6 +617,20 @@ mod tests {
             vec![("source".to_string(), "a".to_string())]
         );
         assert_eq!(t.overrides, vec!["stages.b.params.scale=2.5", "seed=9"]);
+        // A whole stage: added after the others, or replacing one in place.
+        let add = "stages.c={kind: toy_map, inputs: {source: b}, params: {scale: 3}}";
+        let swap = "stages.a={kind: toy_sample, params: {units: 5}}";
+        let t = load_target(&f, &[add.into(), swap.into()]).unwrap();
+        let p = &t.points[0].pipeline;
+        assert_eq!(
+            p.stages.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(),
+            ["a", "b", "c"]
+        );
+        assert_eq!(p.stages[0].params, serde_json::json!({"units": 5}));
+        assert_eq!(
+            p.stages[2].inputs,
+            vec![("source".to_string(), "b".to_string())]
+        );
     }
 
     #[test]
@@ -642,6 +664,8 @@ mod tests {
         for (set, needle) in [
             ("stages.zz.params.x=1", "no stage `zz` (stages: a, b)"),
             ("stages.a.colour=1", "allowed under stages.a"),
+            ("stages.c=1", "stages.c must be a mapping"),
+            ("stages.c={kindd: toy_map}", "kindd"),
             ("bogus=1", "allowed paths"),
             ("noequals", "PATH=VALUE"),
         ] {
