@@ -13,7 +13,8 @@ use crate::pipeline::{
     check_finite_range, check_range, Metrics, ParamError, Stage, StageCtx, StageError,
 };
 use crate::sim::{
-    simulate_many, HdvBelief, InitialState, Job, MapInput, SimSettings, Strategy, WeightMap,
+    simulate_many, HdvBelief, InitialState, Job, MapInput, Run, SimError, SimSettings, Strategy,
+    WeightMap,
 };
 
 /// A strategy as the evaluation names it.
@@ -101,17 +102,42 @@ impl Default for Evaluate {
     }
 }
 
+/// Checks a `strategies` list: 1 to 16 entries, finite fixed weights, no name twice.
+pub(crate) fn validate_strategies(strategies: &[EvalStrategy]) -> Result<(), ParamError> {
+    check_range("strategies (length)", strategies.len(), 1, 16)?;
+    for (i, s) in strategies.iter().enumerate() {
+        if let EvalStrategy::Fixed { log10_omega1 } = s {
+            for (j, v) in log10_omega1.iter().enumerate() {
+                check_finite_range(
+                    &format!("strategies[{i}].fixed.log10_omega1[{j}]"),
+                    *v,
+                    -8.0,
+                    8.0,
+                )?;
+            }
+        }
+        if strategies[..i].iter().any(|t| t.name() == s.name()) {
+            return Err(ParamError::new(
+                format!("strategies[{i}]"),
+                format!("`{}` is listed twice", s.name()),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Input roles.
 pub const SCENARIOS: &str = "scenarios";
 pub const MAP: &str = "map";
 
 /// One scenario of the `scenarios` table.
-struct ScenarioRow {
-    id: u32,
-    x0: InitialState,
-    log10_h: [f64; 2],
+pub(crate) struct ScenarioRow {
+    pub id: u32,
+    pub x0: InitialState,
+    pub log10_h: [f64; 2],
 }
 
+/// The rows of the `scenarios` input.
 fn scenarios(ctx: &StageCtx) -> Result<Vec<ScenarioRow>, StageError> {
     let t = ctx.input(SCENARIOS)?.table("scenarios")?;
     let id = col_u32(&t, "id")?;
@@ -138,6 +164,53 @@ fn scenarios(ctx: &StageCtx) -> Result<Vec<ScenarioRow>, StageError> {
         .collect())
 }
 
+/// What `evaluate` and `trajectories` simulate: every strategy on shards of `shard_size`
+/// scenarios, among the first `limit` of the input.
+pub(crate) struct Shards<'a> {
+    pub strategies: &'a [EvalStrategy],
+    pub shard_size: usize,
+    pub limit: usize,
+    pub scenario: &'a Scenario,
+    pub mpc: &'a MpcSettings,
+    pub sim: SimSettings,
+}
+
+/// One shard's scenarios and runs, scenario-major (run `i` is scenario `i / strategies`).
+pub(crate) struct ShardRuns {
+    pub scenarios: Vec<ScenarioRow>,
+    pub runs: Vec<Result<Run, SimError>>,
+}
+
+impl Shards<'_> {
+    /// Simulates shard `unit`.
+    pub(crate) fn run(&self, ctx: &StageCtx, unit: usize) -> Result<ShardRuns, StageError> {
+        let mut all = scenarios(ctx)?;
+        let map = load_map(ctx.input(MAP)?)?;
+        let lo = unit * self.shard_size;
+        all.truncate((lo + self.shard_size).min(self.limit));
+        let shard = all.split_off(lo.min(all.len()));
+        let sim = self.sim;
+        let jobs: Vec<Job> = shard
+            .iter()
+            .flat_map(|s| {
+                self.strategies.iter().map(|st| Job {
+                    strategy: st.to_sim(&map, s.log10_h, sim.map_input_range),
+                    x0: s.x0,
+                    omega2_true: [10f64.powf(s.log10_h[0]), 10f64.powf(s.log10_h[1])],
+                    settings: sim,
+                })
+            })
+            .collect();
+        let planner = Mpc::new(*self.scenario, self.mpc.clone());
+        let runs = simulate_many(self.scenario, &planner, Some(&map), &jobs);
+        ctx.tick(shard.len() as u64);
+        Ok(ShardRuns {
+            scenarios: shard,
+            runs,
+        })
+    }
+}
+
 impl Stage for Evaluate {
     const KIND: &'static str = "evaluate";
     const VERSION: u32 = crate::sim::CLOSED_LOOP_VERSION;
@@ -145,25 +218,7 @@ impl Stage for Evaluate {
     const INPUTS: &'static [&'static str] = &[SCENARIOS, MAP];
 
     fn validate(&self) -> Result<(), ParamError> {
-        check_range("strategies (length)", self.strategies.len(), 1, 16)?;
-        for (i, s) in self.strategies.iter().enumerate() {
-            if let EvalStrategy::Fixed { log10_omega1 } = s {
-                for (j, v) in log10_omega1.iter().enumerate() {
-                    check_finite_range(
-                        &format!("strategies[{i}].fixed.log10_omega1[{j}]"),
-                        *v,
-                        -8.0,
-                        8.0,
-                    )?;
-                }
-            }
-            if self.strategies[..i].iter().any(|t| t.name() == s.name()) {
-                return Err(ParamError::new(
-                    format!("strategies[{i}]"),
-                    format!("`{}` is listed twice", s.name()),
-                ));
-            }
-        }
+        validate_strategies(&self.strategies)?;
         check_range("shard_size", self.shard_size, 1, 100_000)?;
         validate_science(&self.scenario, &self.mpc, &self.sim)
     }
@@ -183,30 +238,19 @@ impl Stage for Evaluate {
         unit: usize,
         _rng: &mut ChaCha8Rng,
     ) -> Result<Tables, StageError> {
-        let all = scenarios(ctx)?;
-        let map = load_map(ctx.input(MAP)?)?;
-        let lo = unit * self.shard_size;
-        let shard = &all[lo..(lo + self.shard_size).min(all.len())];
-        let settings = self.sim;
-        let jobs: Vec<Job> = shard
-            .iter()
-            .flat_map(|s| {
-                self.strategies.iter().map(|st| Job {
-                    strategy: st.to_sim(&map, s.log10_h, settings.map_input_range),
-                    x0: s.x0,
-                    omega2_true: [10f64.powf(s.log10_h[0]), 10f64.powf(s.log10_h[1])],
-                    settings,
-                })
-            })
-            .collect();
-        let planner = Mpc::new(self.scenario, self.mpc.clone());
-        let runs = simulate_many(&self.scenario, &planner, Some(&map), &jobs);
-        ctx.tick(shard.len() as u64);
-
+        let ShardRuns { scenarios, runs } = Shards {
+            strategies: &self.strategies,
+            shard_size: self.shard_size,
+            limit: usize::MAX,
+            scenario: &self.scenario,
+            mpc: &self.mpc,
+            sim: self.sim,
+        }
+        .run(ctx, unit)?;
         let k = self.strategies.len();
         let mut b = Rows::default();
         for (i, run) in runs.into_iter().enumerate() {
-            let s = &shard[i / k];
+            let s = &scenarios[i / k];
             b.push(
                 s,
                 self.strategies[i % k].name(),

@@ -6,6 +6,7 @@ pub mod evaluate;
 pub mod gp_map;
 pub mod sample;
 pub mod statistics;
+pub mod trajectories;
 
 use crate::pipeline::Registry;
 
@@ -18,6 +19,7 @@ pub fn registry() -> Registry {
         .register::<bo_grid::BoGrid>()
         .register::<gp_map::GpMapStage>()
         .register::<evaluate::Evaluate>()
+        .register::<trajectories::Trajectories>()
         .register::<statistics::Statistics>()
         .register::<statistics::SeedSummary>();
     r

@@ -231,6 +231,59 @@ fn seed_sweep_reports_the_spread_of_the_points_statistics() {
 
 /// Every shipped pipeline and experiment parses, validates and plans (`--dry-run` computes
 /// nothing), so a broken YAML in the repository fails here and not in a user's hands.
+/// The `trajectories` stage records the same runs as `evaluate`: a trajectory's last solve
+/// before the outcome settled holds the weights `evaluate` reports, bit for bit.
+#[test]
+fn trajectories_record_the_runs_that_evaluate_summarises() {
+    let proj = Proj::new();
+    let yaml = format!(
+        "{TINY}  trajectories:\n    kind: trajectories\n    inputs: {{scenarios: scenarios, map: map}}\n    params: {{strategies: [bayopt, svo, oracle], n: 5, shard_size: 3, sim: {{steps_max: 150}}}}\n"
+    );
+    proj.write("t.yaml", &yaml);
+    let out = proj.ok(&["run", "t.yaml", "--store", "s", "--no-report"]);
+    assert!(out.contains("computed 2 of 2 units"), "{out}");
+    let store = proj.path().join("s");
+    let (runs, _) = read_parquet(&only_entry(&store, "evaluation").join("runs.parquet")).unwrap();
+    let (steps, _) =
+        read_parquet(&only_entry(&store, "trajectories").join("steps.parquet")).unwrap();
+    let (rs, rst, rn) = (
+        col_u32(&runs, "scenario").unwrap(),
+        col_str(&runs, "strategy").unwrap(),
+        col_u32(&runs, "steps").unwrap(),
+    );
+    let (ts, tst, tn) = (
+        col_u32(&steps, "scenario").unwrap(),
+        col_str(&steps, "strategy").unwrap(),
+        col_u32(&steps, "step").unwrap(),
+    );
+    let mut seen = BTreeSet::new();
+    for i in 0..steps.num_rows() {
+        seen.insert((ts.value(i), tst.value(i).to_string()));
+    }
+    let ids: BTreeSet<u32> = seen.iter().map(|k| k.0).collect();
+    assert_eq!(ids.len(), 5, "the first five scenarios: {ids:?}");
+    assert_eq!(seen.len(), 5 * 3);
+    let mut checked = 0;
+    for i in 0..runs.num_rows() {
+        let key = (rs.value(i), rst.value(i).to_string());
+        if !seen.contains(&key) {
+            continue;
+        }
+        let last = (0..steps.num_rows())
+            .find(|&j| {
+                ts.value(j) == key.0 && tst.value(j) == key.1 && tn.value(j) + 1 == rn.value(i)
+            })
+            .unwrap_or_else(|| panic!("{key:?}: no step {}", rn.value(i) - 1));
+        for c in ["a_u", "a_v", "h_u", "h_v"] {
+            let e = col_f64(&runs, &format!("final_{c}")).unwrap();
+            let t = col_f64(&steps, c).unwrap();
+            assert_eq!(e.value(i).to_bits(), t.value(last).to_bits(), "{key:?} {c}");
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 15);
+}
+
 #[test]
 fn every_shipped_pipeline_and_experiment_plans() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
