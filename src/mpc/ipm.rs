@@ -60,11 +60,12 @@ fn fmax(a: f64, b: f64) -> f64 {
 }
 
 /// `v[0] op v[1] op ...` reduced in 4 independent lanes (a running reduction is a serial
-/// dependency chain): lanes start at 0 (the identity of `+` and of `max` over non-negative
-/// values) and are combined as `(l0 op l1) op (l2 op l3)`, then the remainder in order.
+/// dependency chain): lanes start at `identity` (0 for `+` and for `max` over non-negative
+/// values, 1 for `*`) and are combined as `(l0 op l1) op (l2 op l3)`, then the remainder in
+/// order.
 #[inline(always)]
-fn reduce4(v: &[f64], op: impl Fn(f64, f64) -> f64) -> f64 {
-    let mut acc = [0.0f64; 4];
+fn reduce4(v: &[f64], identity: f64, op: impl Fn(f64, f64) -> f64) -> f64 {
+    let mut acc = [identity; 4];
     let mut c = v.chunks_exact(4);
     for x in &mut c {
         for k in 0..4 {
@@ -81,13 +82,13 @@ fn reduce4(v: &[f64], op: impl Fn(f64, f64) -> f64) -> f64 {
 /// Sum in 4 lanes.
 #[inline]
 fn sum4(v: &[f64]) -> f64 {
-    reduce4(v, |a, b| a + b)
+    reduce4(v, 0.0, |a, b| a + b)
 }
 
 /// Maximum of non-negative values (0 for none), in 4 lanes.
 #[inline]
 fn max4(v: &[f64]) -> f64 {
-    reduce4(v, fmax)
+    reduce4(v, 0.0, fmax)
 }
 
 /// `max(0, max_i(-dv_i / v_i))` from the reciprocals `inv_v = 1 / v` (with `NEG`, of `+dv_i`:
@@ -861,9 +862,9 @@ fn step_lengths(nw: &Newton, d: &Direction, tau: f64) -> (f64, f64) {
 }
 
 /// `sum ln(1 + alpha d_i / v_i)` over all barrier terms (slacks s, e and box distances), as
-/// 8 logarithms of products of 16 ratios, each product taken in 4 lanes. Each ratio is at
-/// least `1 - tau >= ~1e-9` after the fraction-to-boundary rule, so a product stays above
-/// 1e-144; one that overflowed (16 ratios above 1e19) would make the merit change non-finite
+/// 8 logarithms of products of 16 ratios, each product taken in 4 lanes ([`reduce4`]). Each
+/// ratio is at least `1 - tau >= ~1e-9` after the fraction-to-boundary rule, so a product
+/// stays above 1e-144; one that overflowed (16 ratios above 1e19) would make the merit change non-finite
 /// and the line search would halve the step, which is the right answer to such a step.
 fn barrier_log_change(nw: &Newton, d: &Direction, alpha: f64) -> f64 {
     let mut r = [1.0; 2 * NC + 2 * NU + 8];
@@ -877,13 +878,7 @@ fn barrier_log_change(nw: &Newton, d: &Direction, alpha: f64) -> f64 {
     }
     let mut total = 0.0;
     for c in r.chunks_exact(16) {
-        let mut acc = [1.0f64; 4];
-        for q in c.chunks_exact(4) {
-            for k in 0..4 {
-                acc[k] *= q[k];
-            }
-        }
-        total += ((acc[0] * acc[1]) * (acc[2] * acc[3])).ln();
+        total += reduce4(c, 1.0, |a, b| a * b).ln();
     }
     total
 }
