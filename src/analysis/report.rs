@@ -406,21 +406,15 @@ pub fn seed_summary_markdown(store: &Store, run: &RunRecord) -> Result<String, R
         col_f64(&sum, "max").map_err(read_err)?,
     );
     let mut md = String::new();
-    let _ = writeln!(
-        md,
-        "# Seed sweep report: run {}
-",
-        run.run_id
-    );
+    let _ = writeln!(md, "# Seed sweep report: run {}\n", run.run_id);
     let _ = writeln!(md, "{}, {}.\n", source_of(run), run.tool_version);
     let points = (0..sum.num_rows()).map(|i| n.value(i)).max().unwrap_or(0);
+    let _ = writeln!(md, "## Headline metrics across {points} sweep points\n");
     let _ = writeln!(
         md,
-        "## Headline metrics across {points} sweep points
-"
+        "Standard deviation over the points (n - 1). Paper: Table I and the Fig. 3 mean; \
+         `paper - mean` is in standard deviations.\n"
     );
-    let _ = writeln!(md, "Standard deviation over the points (n - 1). Paper: Table I and the Fig. 3 mean; `paper - mean` is in standard deviations.
-");
     let _ = writeln!(
         md,
         "| metric | n | mean | sd | min | max | paper | paper - mean |\n|---|---|---|---|---|---|---|---|"

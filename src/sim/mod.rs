@@ -11,11 +11,11 @@ pub mod settings;
 pub mod strategy;
 
 /// Version of the closed loop's arithmetic, the kind version of every stage that runs closed
-/// loops (`bo_grid`, `evaluation`). Bump it with any change to the MPC solver, the simulated
-/// human, the estimators or the loop that changes a computed bit, even at rounding level (the
-/// closed loop amplifies rounding: a 1e-16 change moves a few of 1000 `svo` runs by up to
-/// 18 % in t_f), so that such stages get new keys and a store never serves an artifact that
-/// the running build would not reproduce.
+/// loops (`bo_grid`, `evaluate`, `trajectories`). Bump it with any change to the MPC solver,
+/// the simulated human, the estimators or the loop that changes a computed bit, even at
+/// rounding level (the closed loop amplifies rounding: a 1e-16 change moves a few of 1000
+/// `svo` runs by up to 18 % in t_f), so that such stages get new keys and a store never serves
+/// an artifact that the running build would not reproduce.
 /// 2: four-lane sums and 16-ratio barrier logarithms in the interior-point method.
 pub const CLOSED_LOOP_VERSION: u32 = 2;
 
