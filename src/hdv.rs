@@ -7,6 +7,7 @@
 //! (estimated weights).
 use serde::{Deserialize, Serialize};
 
+use crate::model::options::Root;
 use crate::model::{Scenario, Vehicle};
 use crate::mpc::MpcState;
 
@@ -90,6 +91,18 @@ pub fn cost(sc: &Scenario, x: &MpcState, w: &HumanWeights, u: f64) -> f64 {
 /// The global minimiser of `J2` (unclamped), or `None` if `J2` has none: not coercive
 /// (`h_u + T^2 h_v <= 0`) or so close to it that the cubic's roots are not finite.
 pub fn best_response(sc: &Scenario, x: &MpcState, w: &HumanWeights) -> Option<f64> {
+    best_response_with(sc, x, w, Root::Global)
+}
+
+/// The root of `dJ2/du = 0` that `root` picks (unclamped): the global minimiser, or the
+/// smallest real root (the authors' code; `u` grows with `y`, so it is the smallest `y`).
+/// `None` as for [`best_response`].
+pub fn best_response_with(
+    sc: &Scenario,
+    x: &MpcState,
+    w: &HumanWeights,
+    root: Root,
+) -> Option<f64> {
     let prob = OneStep::new(sc, x, w);
     let curvature = w.h_u + sc.dt * sc.dt * w.h_v;
     if curvature.is_nan() || curvature <= 0.0 {
@@ -97,6 +110,14 @@ pub fn best_response(sc: &Scenario, x: &MpcState, w: &HumanWeights) -> Option<f6
     }
     let [c3, c2, c1, c0] = prob.cubic();
     let mut roots = cubic_roots_unpolished(c3, c2, c1, c0);
+    if root == Root::Smallest {
+        let y = roots.r[..roots.n]
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        let u = (polish(c3, c2, c1, c0, y) - prob.b) / prob.c;
+        return (u.is_finite() && prob.j2_is_finite(u).is_finite()).then_some(u);
+    }
     // With leading coefficient p > 0, dJ2/du has the sign of the cubic: with three roots
     // y_a < y_b < y_c, J2 falls, rises, falls, rises, so y_b is a local maximum and only the
     // outer roots compete; a single real root is the unique critical point, hence the minimum.
@@ -130,8 +151,13 @@ pub fn best_response(sc: &Scenario, x: &MpcState, w: &HumanWeights) -> Option<f6
 /// admissible bound with the lower `J2`, the limit of the clamped minimiser as the weights
 /// vanish.
 pub fn respond(sc: &Scenario, x: &MpcState, w: &HumanWeights) -> f64 {
+    respond_with(sc, x, w, Root::Global)
+}
+
+/// [`respond`] with the root that `root` picks.
+pub fn respond_with(sc: &Scenario, x: &MpcState, w: &HumanWeights, root: Root) -> f64 {
     let car = Vehicle { p: 0.0, v: x.v2 };
-    match best_response(sc, x, w) {
+    match best_response_with(sc, x, w, root) {
         Some(u) => car.clamp_accel(sc, u),
         None => {
             let lo = car.clamp_accel(sc, sc.a_min);

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use arrow_array::{Array, RecordBatch};
 
-use crate::mpc::{Mpc, MpcSettings};
+use crate::mpc::Mpc;
 use crate::pipeline::runs::{RunRecord, StageRun};
 use crate::pipeline::store::{read_parquet, Manifest, Store};
 use crate::pipeline::table::{col_f64, col_str, col_u32, col_u64};
@@ -129,10 +129,19 @@ pub fn write_figures(
             plot::heat_map(&path, title, ("log10 h_u", "log10 h_v"), &field, &points)?;
             files.push(path);
         }
-        let map = map_from(&art)?;
-        let path = out.join("trajectories.png");
-        trajectory_figure(&path, &map)?;
-        files.push(path);
+        // The closed loops of the figure use the evaluation's recorded settings, so that a
+        // run under another model is drawn with that model.
+        if let Ok(e) = stage_of_kind(run, "evaluate") {
+            let eval = Art::open(store, e)?;
+            let settings: crate::stages::evaluate::Evaluate =
+                serde_json::from_value(eval.manifest.params.clone()).map_err(|err| {
+                    ReportError::Read(format!("artifact {}: params: {err}", eval.dir.display()))
+                })?;
+            let map = map_from(&art)?;
+            let path = out.join("trajectories.png");
+            trajectory_figure(&path, &map, &settings)?;
+            files.push(path);
+        }
     }
     if let Ok(s) = stage_of_kind(run, "statistics") {
         let art = Art::open(store, s)?;
@@ -184,14 +193,16 @@ const HUMANS: [(&str, [f64; 2]); 2] = [
 ];
 
 /// Closed loops of `bayopt` on `map` for the two humans of [`HUMANS`], from the evaluation's
-/// standard start with the HDV level with the CAV.
-fn trajectory_figure(path: &Path, map: &GpMap) -> Result<(), ReportError> {
-    let sc = crate::model::Scenario::default();
-    let mut mpc = Mpc::new(sc, MpcSettings::default());
+/// standard start with the HDV level with the CAV, under the evaluation's settings.
+pub fn figure_trajectories(
+    map: &GpMap,
+    eval: &crate::stages::evaluate::Evaluate,
+) -> Result<Vec<(&'static str, Vec<crate::sim::TrajectoryRow>)>, ReportError> {
+    let sc = eval.scenario;
+    let mut mpc = Mpc::new(sc, eval.mpc.clone());
     let settings = SimSettings {
-        steps_max: 200,
         record_trajectory: true,
-        ..SimSettings::default()
+        ..eval.sim
     };
     let x0 = InitialState {
         p1: 0.0,
@@ -199,7 +210,7 @@ fn trajectory_figure(path: &Path, map: &GpMap) -> Result<(), ReportError> {
         p2: 0.0,
         v2: 10.0,
     };
-    let mut lines = Vec::new();
+    let mut out = Vec::new();
     for (label, l) in HUMANS {
         let run = simulate(
             &sc,
@@ -211,12 +222,21 @@ fn trajectory_figure(path: &Path, map: &GpMap) -> Result<(), ReportError> {
             &settings,
         )
         .map_err(read_err)?;
-        lines.push(trajectory_lines(
-            label,
-            run.trajectory.as_ref().map_or(&[][..], |t| &t.rows[..]),
-        ));
+        out.push((label, run.trajectory.map(|t| t.rows).unwrap_or_default()));
     }
-    plot::trajectories(path, &lines, sc.r)?;
+    Ok(out)
+}
+
+fn trajectory_figure(
+    path: &Path,
+    map: &GpMap,
+    eval: &crate::stages::evaluate::Evaluate,
+) -> Result<(), ReportError> {
+    let lines: Vec<TrajectoryLines> = figure_trajectories(map, eval)?
+        .iter()
+        .map(|(label, rows)| trajectory_lines(label, rows))
+        .collect();
+    plot::trajectories(path, &lines, eval.scenario.r)?;
     Ok(())
 }
 

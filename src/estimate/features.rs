@@ -3,6 +3,7 @@
 //! observed `u2` by the clamped best response under the current estimate, from `x_k`, and
 //! keeps the observed `d1'`.
 use crate::hdv::{self, HumanWeights};
+use crate::model::options::{Prediction, Root};
 use crate::model::Scenario;
 use crate::mpc::MpcState;
 
@@ -50,7 +51,17 @@ impl Transition {
 
     /// Features of what a human with weights `w` would have done from `x`.
     pub fn predicted(&self, sc: &Scenario, w: &HumanWeights) -> Features {
-        let u = hdv::respond(sc, &self.x, w);
+        self.predicted_by(sc, w, Predictor::default())
+    }
+
+    /// [`Transition::predicted`] with the human's root and the clamp that `p` picks.
+    pub fn predicted_by(&self, sc: &Scenario, w: &HumanWeights, p: Predictor) -> Features {
+        let u = match p.prediction {
+            Prediction::Clamped => hdv::respond_with(sc, &self.x, w, p.root),
+            // Without a minimiser (degenerate weights) the clamped answer is the only one.
+            Prediction::Unclamped => hdv::best_response_with(sc, &self.x, w, p.root)
+                .unwrap_or_else(|| hdv::respond_with(sc, &self.x, w, p.root)),
+        };
         let t = sc.dt;
         let v2 = self.x.v2 + t * u;
         let d2 = self.x.d2 + t * self.x.v2 + 0.5 * t * t * u;
@@ -63,13 +74,21 @@ pub fn mean_observed<'a>(sc: &Scenario, ts: impl Iterator<Item = &'a Transition>
     mean(ts.map(|t| t.observed(sc)))
 }
 
+/// How an estimator predicts the human's action: which root of its cubic, clamped or not.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Predictor {
+    pub root: Root,
+    pub prediction: Prediction,
+}
+
 /// Mean predicted features under `w`.
 pub fn mean_predicted<'a>(
     sc: &Scenario,
     w: &HumanWeights,
+    p: Predictor,
     ts: impl Iterator<Item = &'a Transition>,
 ) -> Features {
-    mean(ts.map(|t| t.predicted(sc, w)))
+    mean(ts.map(|t| t.predicted_by(sc, w, p)))
 }
 
 fn mean(fs: impl Iterator<Item = Features>) -> Features {

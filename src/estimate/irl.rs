@@ -5,32 +5,12 @@
 //! scenario's shared weight (scaling all weights does not change the human's choice).
 use serde::{Deserialize, Serialize};
 
-use super::features::{mean_observed, mean_predicted};
+use super::features::{mean_observed, mean_predicted, Predictor};
 use super::Window;
 use crate::hdv::HumanWeights;
 use crate::model::cost::RangeError;
-use crate::model::Scenario;
-
-/// How the features enter the IRL step.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum IrlFeatures {
-    /// Unweighted features (paper eq. 7-9, SPEC sec. 4):
-    /// `theta <- theta + eta (mean f_pred - mean f_obs)`.
-    #[default]
-    Unweighted,
-    /// The authors' code (SPEC sec. 9): features multiplied by the current weights, i.e.
-    /// `theta_i <- theta_i + eta theta_i (mean f_pred_i - mean f_obs_i)`, a step proportional to
-    /// the weight itself (multiplicative, as a gradient step in log theta). Off by default;
-    /// for the ablation of that departure.
-    Weighted,
-}
-
-impl IrlFeatures {
-    fn is_unweighted(&self) -> bool {
-        *self == IrlFeatures::Unweighted
-    }
-}
+use crate::model::options::{Features, Rescale, StopNorm};
+use crate::model::{ModelOptions, Scenario};
 
 /// IRL settings; defaults are SPEC sec. 4's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -47,10 +27,6 @@ pub struct IrlSettings {
     /// Clamp range of every component (default [1e-5, 1e5]).
     pub lower: f64,
     pub upper: f64,
-    /// Unweighted (default, SPEC) or weighted by the current estimate (the authors' code).
-    /// Not serialised at its default, so the keys of existing configurations are unchanged.
-    #[serde(skip_serializing_if = "IrlFeatures::is_unweighted")]
-    pub features: IrlFeatures,
 }
 
 impl Default for IrlSettings {
@@ -62,7 +38,6 @@ impl Default for IrlSettings {
             theta0: [1.0, 1.0, 1e3],
             lower: 1e-5,
             upper: 1e5,
-            features: IrlFeatures::Unweighted,
         }
     }
 }
@@ -104,14 +79,31 @@ impl IrlSettings {
 pub struct Irl {
     theta: [f64; 3],
     settings: IrlSettings,
+    features: Features,
+    rescale: Rescale,
+    stop: StopNorm,
+    #[serde(skip)]
+    predictor: Predictor,
 }
 
 impl Irl {
-    /// Starts from `settings.theta0`, rescaled to the scenario's shared weight.
+    /// SPEC's estimator, from `settings.theta0` rescaled to the scenario's shared weight.
     pub fn new(sc: &Scenario, settings: IrlSettings) -> Self {
+        Irl::with_model(sc, settings, &ModelOptions::default())
+    }
+
+    /// The estimator under `model`'s IRL options (features, prediction, rescaling, stop).
+    pub fn with_model(sc: &Scenario, settings: IrlSettings, model: &ModelOptions) -> Self {
         let mut irl = Irl {
             theta: settings.theta0,
             settings,
+            features: model.irl_features,
+            rescale: model.irl_rescale,
+            stop: model.irl_stop,
+            predictor: Predictor {
+                root: model.hdv_root,
+                prediction: model.irl_prediction,
+            },
         };
         irl.rescale(sc);
         irl
@@ -127,8 +119,24 @@ impl Irl {
     }
 
     fn rescale(&mut self, sc: &Scenario) {
-        let k = sc.s / self.theta[2];
-        self.theta = [self.theta[0] * k, self.theta[1] * k, sc.s];
+        match self.rescale {
+            Rescale::Scale => {
+                let k = sc.s / self.theta[2];
+                self.theta = [self.theta[0] * k, self.theta[1] * k, sc.s];
+            }
+            // The authors' `W ./ (W[3] / log10 s_0)` on the log10 weights: a power map (SPEC sec.
+            // 9). At log10 s = 0 it is undefined; the estimate is then left as it is.
+            Rescale::LogPower => {
+                let k = sc.s.log10() / self.theta[2].log10();
+                if k.is_finite() {
+                    self.theta = [
+                        10f64.powf(self.theta[0].log10() * k),
+                        10f64.powf(self.theta[1].log10() * k),
+                        sc.s,
+                    ];
+                }
+            }
+        }
     }
 
     /// One step of moving-horizon IRL over the window; returns the iterations done.
@@ -146,18 +154,24 @@ impl Irl {
                 h_v: self.theta[1],
                 s: self.theta[2],
             };
-            let pred = mean_predicted(sc, &w, window.iter());
-            let mut change = 0.0f64;
+            let pred = mean_predicted(sc, &w, self.predictor, window.iter());
+            let (mut change_max, mut change_sq) = (0.0f64, 0.0f64);
             for i in 0..3 {
-                let scale = match st.features {
-                    IrlFeatures::Unweighted => 1.0,
-                    IrlFeatures::Weighted => self.theta[i],
+                let scale = match self.features {
+                    Features::Unweighted => 1.0,
+                    Features::Weighted => self.theta[i],
                 };
                 let next =
                     (self.theta[i] + st.eta * scale * (pred[i] - obs[i])).clamp(st.lower, st.upper);
-                change = change.max((next.log10() - self.theta[i].log10()).abs());
+                let change = next.log10() - self.theta[i].log10();
+                change_max = change_max.max(change.abs());
+                change_sq += change * change;
                 self.theta[i] = next;
             }
+            let change = match self.stop {
+                StopNorm::Max => change_max,
+                StopNorm::Euclidean => change_sq.sqrt(),
+            };
             if change < st.tol {
                 break;
             }
@@ -282,32 +296,64 @@ pub(crate) mod tests {
         // (Irl::new rescales theta0 to s = sc.s, so c = sc.s keeps it as given)
         let c = sc.s;
         let one_step = |features, eta| {
-            let mut irl = Irl::new(
-                &sc,
-                IrlSettings {
-                    theta0: [c, c, c],
-                    max_iter: 1,
-                    eta,
-                    features,
-                    ..Default::default()
-                },
-            );
+            let model = ModelOptions {
+                irl_features: features,
+                ..Default::default()
+            };
+            let settings = IrlSettings {
+                theta0: [c, c, c],
+                max_iter: 1,
+                eta,
+                ..Default::default()
+            };
+            let mut irl = Irl::with_model(&sc, settings, &model);
             irl.update(&sc, &window);
             irl.weights()
         };
         let (w, u) = (
-            one_step(IrlFeatures::Weighted, 0.01),
-            one_step(IrlFeatures::Unweighted, 0.01 * c),
+            one_step(Features::Weighted, 0.01),
+            one_step(Features::Unweighted, 0.01 * c),
         );
         for (a, b) in [(w.h_u, u.h_u), (w.h_v, u.h_v)] {
             assert!((a - b).abs() <= 1e-12 * b.abs(), "{a} vs {b}");
         }
-        assert_ne!(one_step(IrlFeatures::Unweighted, 0.01).h_v, w.h_v);
-        let json = serde_json::to_value(IrlSettings::default()).unwrap();
-        assert!(json.get("features").is_none(), "{json}");
-        let parsed: IrlSettings = serde_json::from_str(r#"{"features": "weighted"}"#).unwrap();
-        assert_eq!(parsed.features, IrlFeatures::Weighted);
-        assert!(serde_json::from_str::<IrlSettings>(r#"{"features": "squared"}"#).is_err());
+        assert_ne!(one_step(Features::Unweighted, 0.01).h_v, w.h_v);
+    }
+
+    /// The authors' rescaling, by hand: log10 (h_u, h_v, s) = (1, -0.5, 3.3) after the
+    /// iterations becomes (1, -0.5) * 3 / 3.3 with s = 1e3, where SPEC's scaling gives
+    /// (1, -0.5) - 0.3 in log10.
+    #[test]
+    fn log_power_rescaling_by_hand() {
+        let sc = Scenario::default();
+        let theta = [10.0, 10f64.powf(-0.5), 10f64.powf(3.3)];
+        let mut irl = Irl::with_model(
+            &sc,
+            IrlSettings::default(),
+            &ModelOptions {
+                irl_rescale: Rescale::LogPower,
+                ..Default::default()
+            },
+        );
+        irl.theta = theta;
+        irl.rescale(&sc);
+        let w = irl.weights();
+        assert!(
+            (w.h_u.log10() - 3.0 / 3.3).abs() < 1e-12,
+            "{}",
+            w.h_u.log10()
+        );
+        assert!(
+            (w.h_v.log10() + 1.5 / 3.3).abs() < 1e-12,
+            "{}",
+            w.h_v.log10()
+        );
+        assert_eq!(w.s, 1e3);
+        let mut spec = Irl::new(&sc, IrlSettings::default());
+        spec.theta = theta;
+        spec.rescale(&sc);
+        assert!((spec.weights().h_u.log10() - 0.7).abs() < 1e-12);
+        assert!((spec.weights().h_v.log10() + 0.8).abs() < 1e-12);
     }
 
     #[test]

@@ -7,6 +7,6 @@ pub mod svo;
 pub mod window;
 
 pub use features::Transition;
-pub use irl::{Irl, IrlFeatures, IrlSettings};
+pub use irl::{Irl, IrlSettings};
 pub use svo::{Svo, SvoSettings};
 pub use window::Window;

@@ -6,11 +6,12 @@
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
 
-use super::features::{mean_observed, mean_predicted};
+use super::features::{mean_observed, mean_predicted, Predictor};
 use super::Window;
 use crate::hdv::HumanWeights;
 use crate::model::cost::{sigmoid, RangeError};
-use crate::model::Scenario;
+use crate::model::options::Features;
+use crate::model::{ModelOptions, Scenario};
 
 /// SVO settings; defaults are SPEC sec. 4-5's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -73,13 +74,27 @@ impl SvoSettings {
 pub struct Svo {
     psi: f64,
     settings: SvoSettings,
+    features: Features,
+    #[serde(skip)]
+    predictor: Predictor,
 }
 
 impl Svo {
+    /// SPEC's estimator.
     pub fn new(settings: SvoSettings) -> Self {
+        Svo::with_model(settings, &ModelOptions::default())
+    }
+
+    /// The estimator under `model`'s SVO feature weighting and prediction.
+    pub fn with_model(settings: SvoSettings, model: &ModelOptions) -> Self {
         Svo {
             psi: settings.psi0,
             settings,
+            features: model.svo_features,
+            predictor: Predictor {
+                root: model.hdv_root,
+                prediction: model.svo_prediction,
+            },
         }
     }
 
@@ -116,8 +131,13 @@ impl Svo {
         while iters < st.max_iter {
             iters += 1;
             let phi = self.phi();
-            let pred = mean_predicted(sc, &self.human_weights(sc), window.iter());
-            let e = [pred[0] + pred[1] - obs[0], pred[2] - obs[1]];
+            let w = self.human_weights(sc);
+            let pred = mean_predicted(sc, &w, self.predictor, window.iter());
+            let mut e = [pred[0] + pred[1] - obs[0], pred[2] - obs[1]];
+            if self.features == Features::Weighted {
+                // The authors' features `[cot phi (f_u + f_v), s f_d]`.
+                e = [w.h_u * e[0], w.s * e[1]];
+            }
             let sig = sigmoid(self.psi);
             let grad = (-phi.sin() * e[0] + phi.cos() * e[1]) * FRAC_PI_2 * sig * (1.0 - sig);
             self.psi = (self.psi + st.eta * grad).clamp(-st.psi_bound, st.psi_bound);

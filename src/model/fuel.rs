@@ -27,6 +27,23 @@ pub fn integral(v0: f64, a: f64, tau: f64) -> f64 {
     speed + accel
 }
 
+/// Points of the authors' Riemann sum.
+pub const RIEMANN_POINTS: usize = 1000;
+
+/// The authors' fuel over one step (SPEC sec. 9): a right Riemann sum of the rate at the
+/// speeds `v0 + i a dt / n`, `i = 1..=n`, `n = 1000`, each weighted `dt / n`. Its error
+/// against [`integral`] is O(1/n).
+pub fn right_riemann(v0: f64, a: f64, dt: f64) -> f64 {
+    let h = dt / RIEMANN_POINTS as f64;
+    let mut v = v0;
+    let mut e = 0.0;
+    for _ in 0..RIEMANN_POINTS {
+        v += a * h;
+        e += rate(v, a) * h;
+    }
+    e
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

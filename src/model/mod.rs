@@ -2,9 +2,11 @@
 //! Pure: no IO.
 pub mod cost;
 pub mod fuel;
+pub mod options;
 pub mod scenario;
 pub mod vehicle;
 
 pub use cost::CostWeights;
+pub use options::{ModelOptions, Preset};
 pub use scenario::Scenario;
 pub use vehicle::{Pair, Vehicle};

@@ -36,6 +36,8 @@ pub struct Mpc {
     /// Multipliers of the last solve (scaled problem).
     last_multipliers: Multipliers,
     qp: sqp_clarabel::QpCache,
+    /// Rows the model's options change (SPEC's by default).
+    constraints: Constraints,
 }
 
 impl Mpc {
@@ -49,7 +51,13 @@ impl Mpc {
             previous: None,
             last_multipliers: Multipliers::default(),
             qp: sqp_clarabel::QpCache::default(),
+            constraints: Constraints::default(),
         }
+    }
+
+    /// Solves under other constraint rows from now on (see [`Constraints`]).
+    pub fn set_constraints(&mut self, c: Constraints) {
+        self.constraints = c;
     }
 
     pub fn settings(&self) -> &MpcSettings {
@@ -62,7 +70,7 @@ impl Mpc {
 
     /// The condensed problem this MPC solves for a state and weights (for checks and tests).
     pub fn problem(&self, x: &MpcState, w: &MpcWeights) -> Problem {
-        Problem::new(&self.scenario, *x, *w)
+        Problem::new(&self.scenario, *x, *w).with_constraints(&self.constraints)
     }
 
     /// Multipliers of the last solve, for [`Problem::kkt_residual`] with

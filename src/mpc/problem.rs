@@ -19,7 +19,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::types::{MpcState, MpcWeights, NU};
+use super::types::{Constraints, MpcState, MpcWeights, NU};
 use crate::model::Scenario;
 
 /// `v` limited to `[lo, hi]` without `f64::clamp`'s panics (NaN in, NaN or a bound out):
@@ -152,6 +152,13 @@ pub struct Problem {
     pub gamma: f64,
     /// Objective scale used by the solvers: `1 / max(a_u, a_v, h_u, h_v, s)`.
     pub obj_scale: f64,
+    /// Lower bound of the HDV's predicted speed (0; see [`Constraints`]).
+    pub v2_floor: f64,
+    /// Right-hand side of the safety rows, `r^2 + margin` (0 when they are dropped); the rows
+    /// stay scaled by `1 / r^2`.
+    pub safety_r2: f64,
+    /// `sqrt(safety_r2)`: the distance below which a state violates the safety rows.
+    pub safety_radius: f64,
 }
 
 impl Problem {
@@ -177,7 +184,24 @@ impl Problem {
             r: scenario.r,
             gamma: scenario.gamma,
             obj_scale,
+            v2_floor: 0.0,
+            safety_r2: scenario.r * scenario.r,
+            safety_radius: scenario.r,
         }
+    }
+
+    /// This problem under other constraint rows (the model options of SPEC sec. 9).
+    pub fn with_constraints(mut self, c: &Constraints) -> Self {
+        self.v2_floor = c.hdv_speed_floor;
+        (self.safety_r2, self.safety_radius) = match c.safety_margin {
+            Some(m) if m == 0.0 => (self.r * self.r, self.r),
+            Some(m) => {
+                let r2 = self.r * self.r + m;
+                (r2, r2.sqrt())
+            }
+            None => (0.0, 0.0),
+        };
+        self
     }
 
     /// True when every input number is finite, the weights nonnegative and the scenario
@@ -316,8 +340,8 @@ impl Problem {
         for k in 0..H {
             c[V1MIN + k] = tr.v1[k] / self.v_max;
             c[V1MAX + k] = (self.v_max - tr.v1[k]) / self.v_max;
-            c[V2MIN + k] = tr.v2[k] / self.v_max;
-            c[SAFE + k] = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k] - r2) / r2;
+            c[V2MIN + k] = (tr.v2[k] - self.v2_floor) / self.v_max;
+            c[SAFE + k] = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k] - self.safety_r2) / r2;
         }
         c
     }
@@ -374,9 +398,12 @@ impl Problem {
             v = v.max(self.a_min - a).max(a - self.a_max);
         }
         for k in 0..H {
-            v = v.max(-tr.v1[k]).max(tr.v1[k] - self.v_max).max(-tr.v2[k]);
+            v = v
+                .max(-tr.v1[k])
+                .max(tr.v1[k] - self.v_max)
+                .max(self.v2_floor - tr.v2[k]);
             let dist = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k]).sqrt();
-            v = v.max(self.r - dist);
+            v = v.max(self.safety_radius - dist);
         }
         if v.is_nan() {
             f64::INFINITY

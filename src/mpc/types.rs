@@ -14,6 +14,44 @@ pub struct MpcState {
     pub v2: f64,
 }
 
+/// The constraint rows that the model's options change (SPEC sec. 2 and 9).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Constraints {
+    /// Lower bound on the HDV's predicted speed (m/s): 0 (SPEC), or out of reach (no bound:
+    /// below the speed that full braking can reach within the horizon).
+    pub hdv_speed_floor: f64,
+    /// The safety rows `d1^2 + d2^2 >= r^2 + margin` with this margin (m^2); `None` drops them
+    /// (the rows then read `d1^2 + d2^2 >= 0`, which every state meets).
+    pub safety_margin: Option<f64>,
+}
+
+impl Default for Constraints {
+    fn default() -> Self {
+        Constraints {
+            hdv_speed_floor: 0.0,
+            safety_margin: Some(0.0),
+        }
+    }
+}
+
+impl Constraints {
+    /// The constraints of a model; an absent HDV bound sits at `-2 v_max`, which the HDV's
+    /// predicted speed (>= v2 - 5 m/s^2 * 2 s with v2 >= 0) never reaches.
+    pub fn of(model: &crate::model::ModelOptions) -> Self {
+        use crate::model::options::{HdvSpeedBound, Safety};
+        Constraints {
+            hdv_speed_floor: match model.hdv_speed_bound {
+                HdvSpeedBound::Lower => 0.0,
+                HdvSpeedBound::None => -24.0,
+            },
+            safety_margin: match model.safety {
+                Safety::Hard => Some(model.safety_margin),
+                Safety::None => None,
+            },
+        }
+    }
+}
+
 /// Objective weights: CAV (a_u, a_v) = omega_1, HDV as believed (h_u, h_v) = omega_2, shared s.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MpcWeights {

@@ -4,7 +4,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
-use serde_json::Value;
+use serde_json::{Map, Value};
 
 use super::hash::{Key, KeyMaterial, KEY_SCHEMA};
 use super::spec::{PipelineSpec, SpecError, StageSpec};
@@ -73,10 +73,76 @@ impl Plan {
     }
 }
 
+/// `over` merged onto `base`: mappings key by key (recursively), anything else replaced.
+fn merge_over(base: &Value, over: &Value) -> Value {
+    match (base, over) {
+        (Value::Object(b), Value::Object(o)) => {
+            let mut m = b.clone();
+            for (k, v) in o {
+                let merged = match m.get(k) {
+                    Some(bv) => merge_over(bv, v),
+                    None => v.clone(),
+                };
+                m.insert(k.clone(), merged);
+            }
+            Value::Object(m)
+        }
+        _ => over.clone(),
+    }
+}
+
+/// A stage's params with the pipeline's `shared` settings that its kind reads merged under
+/// its own ([`crate::pipeline::Stage::SHARED`]).
+fn with_shared(params: &Value, shared: &Map<String, Value>, reads: &[&str]) -> Value {
+    let mut out = match params {
+        Value::Object(m) => m.clone(),
+        _ => return params.clone(),
+    };
+    for name in reads {
+        if let Some(s) = shared.get(*name) {
+            let merged = match out.get(*name) {
+                Some(own) => merge_over(s, own),
+                None => s.clone(),
+            };
+            out.insert((*name).to_string(), merged);
+        }
+    }
+    Value::Object(out)
+}
+
+/// Every key of `shared` must be read by some stage of the pipeline (else it is a typo).
+fn check_shared_is_read(p: &PipelineSpec, registry: &Registry) -> Result<(), SpecError> {
+    let readers: BTreeSet<&str> = p
+        .stages
+        .iter()
+        .filter_map(|s| registry.get(&s.kind))
+        .flat_map(|i| i.shared.iter().copied())
+        .collect();
+    for k in p.shared.keys() {
+        if !readers.contains(k.as_str()) {
+            let allowed: Vec<&str> = readers.iter().copied().collect();
+            return Err(SpecError::new(
+                &p.file,
+                format!("shared.{k}"),
+                if allowed.is_empty() {
+                    "no stage of this pipeline reads shared settings".to_string()
+                } else {
+                    format!(
+                        "no stage of this pipeline reads it; its stages read shared: {}",
+                        allowed.join(", ")
+                    )
+                },
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn build_stage(
     registry: &Registry,
     spec: &StageSpec,
     section: &str,
+    shared: &Map<String, Value>,
 ) -> Result<Arc<dyn DynStage>, SpecError> {
     let at = |p: &str| format!("{section}.{}.{p}", spec.name);
     let info = registry.get(&spec.kind).ok_or_else(|| {
@@ -106,13 +172,23 @@ fn build_stage(
             ),
         ));
     }
-    info.build(&spec.params).map_err(|e| {
+    let params = with_shared(&spec.params, shared, info.shared);
+    info.build(&params).map_err(|e| {
         let path = if e.path.is_empty() {
             at("params").trim_end_matches('.').to_string()
         } else {
             at(&format!("params.{}", e.path))
         };
-        SpecError::new(&spec.file, path, e.message)
+        let top = e.path.split('.').next().unwrap_or("");
+        let message = if shared.contains_key(top) && info.shared.contains(&top) {
+            format!(
+                "{} (the stage's `{top}` is merged over `shared.{top}`)",
+                e.message
+            )
+        } else {
+            e.message
+        };
+        SpecError::new(&spec.file, path, message)
     })
 }
 
@@ -130,8 +206,9 @@ pub fn plan_pipeline(p: &PipelineSpec, registry: &Registry) -> Result<Plan, Spec
                 ));
             }
         }
-        built.push(build_stage(registry, s, "stages")?);
+        built.push(build_stage(registry, s, "stages", &p.shared)?);
     }
+    check_shared_is_read(p, registry)?;
     let order = topo_order(p)?;
     let mut keys: BTreeMap<String, Key> = BTreeMap::new();
     let mut stages = Vec::new();
@@ -197,7 +274,7 @@ pub fn plan_aggregates(
 ) -> Result<Plan, SpecError> {
     let mut stages = Vec::new();
     for a in aggs {
-        let stage = build_stage(registry, a, "aggregate")?;
+        let stage = build_stage(registry, a, "aggregate", &Map::new())?;
         let mut inputs = BTreeMap::new();
         let mut in_keys = BTreeMap::new();
         for (role, input) in &a.inputs {
@@ -351,6 +428,7 @@ mod tests {
             file: "p.yaml".into(),
             description: None,
             seed: 1,
+            shared: Map::new(),
             stages,
             doc: json!({}),
         }

@@ -109,6 +109,9 @@ pub struct PipelineSpec {
     pub description: Option<String>,
     /// The run seed.
     pub seed: u64,
+    /// The `shared:` block: top-level params that every stage whose kind declares them in
+    /// [`crate::pipeline::Stage::SHARED`] reads (a JSON object; empty if omitted).
+    pub shared: serde_json::Map<String, serde_json::Value>,
     /// Stages in declaration order.
     pub stages: Vec<StageSpec>,
     /// The resolved document (recorded in the run).
@@ -150,6 +153,9 @@ struct PipelineRaw {
     #[serde(default)]
     #[allow(dead_code)]
     seed: u64,
+    #[serde(default)]
+    #[allow(dead_code)]
+    shared: Option<Mapping>,
     #[allow(dead_code)]
     stages: BTreeMap<String, StageRaw>,
 }
@@ -405,7 +411,8 @@ fn yaml_to_json(v: &Yaml) -> Result<serde_json::Value, String> {
 }
 
 /// Sets `path` (dotted) in a pipeline document. Allowed paths: `seed`, `description`,
-/// `stages.NAME.kind`, `stages.NAME.inputs`, `stages.NAME.params[.KEY...]`; NAME must exist.
+/// `shared[.KEY...]`, `stages.NAME` (a whole stage), `stages.NAME.kind`, `stages.NAME.inputs`,
+/// `stages.NAME.params[.KEY...]`; NAME must exist unless the whole stage is set.
 pub fn apply_override(
     doc: &mut Yaml,
     path: &str,
@@ -422,6 +429,11 @@ pub fn apply_override(
             map.insert(Yaml::String(segs[0].into()), value);
             Ok(())
         }
+        ["shared"] if allow_top => {
+            map.insert(Yaml::String("shared".into()), value);
+            Ok(())
+        }
+        ["shared", keys @ ..] if allow_top => set_nested(map, "shared", keys, value),
         ["stages", name, rest @ ..] => {
             let stages = map
                 .get_mut("stages")
@@ -445,31 +457,44 @@ pub fn apply_override(
                     stage.insert(Yaml::String(rest[0].into()), value);
                     Ok(())
                 }
-                ["params", keys @ ..] => {
-                    let mut cur = stage
-                        .entry(Yaml::String("params".into()))
-                        .or_insert_with(|| Yaml::Mapping(Mapping::new()));
-                    if cur.is_null() {
-                        *cur = Yaml::Mapping(Mapping::new());
-                    }
-                    for (i, k) in keys.iter().enumerate() {
-                        let m = cur
-                            .as_mapping_mut()
-                            .ok_or_else(|| format!("`{}` is not a mapping", keys[..i].join(".")))?;
-                        if i + 1 == keys.len() {
-                            m.insert(Yaml::String((*k).into()), value);
-                            return Ok(());
-                        }
-                        cur = m.entry(Yaml::String((*k).into())).or_insert_with(|| Yaml::Mapping(Mapping::new()));
-                    }
-                    Ok(())
-                }
+                ["params", keys @ ..] => set_nested(stage, "params", keys, value),
                 _ => Err(format!("allowed under stages.{name}: kind, inputs, params[.KEY...]")),
             }
         }
-        _ if allow_top => Err("allowed paths: seed, description, stages.NAME[.{kind,inputs,params.KEY}], aggregate.NAME[.{...}]".into()),
+        _ if allow_top => Err("allowed paths: seed, description, shared.KEY[.KEY...], stages.NAME[.{kind,inputs,params.KEY}], aggregate.NAME[.{...}]".into()),
         _ => Err("allowed paths: aggregate.NAME[.{kind,inputs,params.KEY}]".into()),
     }
+}
+
+/// Sets `parent[top].keys...` = `value`, creating the mappings on the way.
+fn set_nested(parent: &mut Mapping, top: &str, keys: &[&str], value: Yaml) -> Result<(), String> {
+    let mut cur = parent
+        .entry(Yaml::String(top.into()))
+        .or_insert_with(|| Yaml::Mapping(Mapping::new()));
+    if cur.is_null() {
+        *cur = Yaml::Mapping(Mapping::new());
+    }
+    for (i, k) in keys.iter().enumerate() {
+        let at = || {
+            [top]
+                .iter()
+                .chain(&keys[..i])
+                .copied()
+                .collect::<Vec<_>>()
+                .join(".")
+        };
+        let m = cur
+            .as_mapping_mut()
+            .ok_or_else(|| format!("`{}` is not a mapping", at()))?;
+        if i + 1 == keys.len() {
+            m.insert(Yaml::String((*k).into()), value);
+            return Ok(());
+        }
+        cur = m
+            .entry(Yaml::String((*k).into()))
+            .or_insert_with(|| Yaml::Mapping(Mapping::new()));
+    }
+    Ok(())
 }
 
 /// Builds a [`PipelineSpec`] from a (possibly overridden) document.
@@ -484,6 +509,21 @@ fn pipeline_from_doc(file: &Path, doc: &Yaml) -> Result<PipelineSpec, SpecError>
         .get("description")
         .and_then(Yaml::as_str)
         .map(str::to_string);
+    let shared = match doc.get("shared") {
+        None | Some(Yaml::Null) => serde_json::Map::new(),
+        Some(v @ Yaml::Mapping(_)) => match yaml_to_json(v) {
+            Ok(serde_json::Value::Object(m)) => m,
+            Ok(_) => unreachable!("a YAML mapping converts to a JSON object"),
+            Err(m) => return Err(SpecError::new(file, "shared", m)),
+        },
+        Some(_) => {
+            return Err(SpecError::new(
+                file,
+                "shared",
+                "must be a mapping of param names to values, e.g. shared: {sim: {...}}",
+            ))
+        }
+    };
     let mut stages = Vec::new();
     if let Some(Yaml::Mapping(m)) = doc.get("stages") {
         for (k, sv) in m {
@@ -499,6 +539,7 @@ fn pipeline_from_doc(file: &Path, doc: &Yaml) -> Result<PipelineSpec, SpecError>
         file: file.to_path_buf(),
         description,
         seed,
+        shared,
         stages,
         doc,
     })

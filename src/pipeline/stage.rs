@@ -172,6 +172,16 @@ pub trait Stage: Serialize + DeserializeOwned + Send + Sync + 'static {
     const USES_SEED: bool;
     /// Input roles the stage needs (`inputs: {role: stage}` in YAML); exactly these.
     const INPUTS: &'static [&'static str] = &[];
+    /// Top-level params this kind also takes from the pipeline's `shared:` block: the stage's
+    /// own value is merged over the shared one (mappings key by key, anything else replaced),
+    /// so one setting can serve every stage that reads it.
+    const SHARED: &'static [&'static str] = &[];
+
+    /// Resets params that the kind does not read to their defaults, so that they cannot
+    /// change its key (e.g. estimator settings in a stage that runs no estimator).
+    fn normalized(self) -> Self {
+        self
+    }
 
     /// Checks the params; name the field and the allowed range in the error.
     fn validate(&self) -> Result<(), ParamError> {
@@ -298,6 +308,7 @@ fn build_erased<S: Stage>(params: &Value) -> Result<Arc<dyn DynStage>, ParamErro
             return Err(ParamError::new("", e.to_string()));
         }
     };
+    let parsed = parsed.normalized();
     parsed.validate()?;
     Ok(Arc::new(Erased(parsed)))
 }
@@ -313,6 +324,8 @@ pub struct KindInfo {
     pub uses_seed: bool,
     /// [`Stage::INPUTS`].
     pub inputs: &'static [&'static str],
+    /// [`Stage::SHARED`].
+    pub shared: &'static [&'static str],
     build: fn(&Value) -> Result<Arc<dyn DynStage>, ParamError>,
 }
 
@@ -352,6 +365,7 @@ impl Registry {
             version: S::VERSION,
             uses_seed: S::USES_SEED,
             inputs: S::INPUTS,
+            shared: S::SHARED,
             build: build_erased::<S>,
         };
         assert!(

@@ -16,6 +16,7 @@ use super::strategy::{self, Estimator, Strategy};
 use crate::estimate::{Transition, Window};
 use crate::hdv::{self, HumanWeights};
 use crate::model::cost::RangeError;
+use crate::model::options::{Accounting, Perception};
 use crate::model::{fuel, Scenario, Vehicle};
 use crate::mpc::MpcStatus;
 
@@ -80,6 +81,9 @@ pub fn simulate<P: Planner + ?Sized>(
         return Err(SimError::MissingMap(strategy.name()));
     }
     planner.reset();
+    planner.configure(&settings.model);
+    let model = &settings.model;
+    let authors = model.accounting == Accounting::Authors;
 
     let truth = HumanWeights {
         h_u: omega2_true[0],
@@ -92,8 +96,18 @@ pub fn simulate<P: Planner + ?Sized>(
     let mut est = Estimator::for_strategy(sc, strategy, settings);
     let mut trajectory = settings.record_trajectory.then(Trajectory::default);
 
-    let mut d_min = pair.separation(sc);
-    let mut energy = 0.0;
+    // The authors' accounting: D_min over the post-step states only; fuel starts with one
+    // step at u = 0 from the initial speed.
+    let mut d_min = if authors {
+        f64::INFINITY
+    } else {
+        pair.separation(sc)
+    };
+    let mut energy = if authors {
+        fuel::right_riemann(pair.cav.v, 0.0, dt)
+    } else {
+        0.0
+    };
     let mut t_f = None;
     let mut steps = 0;
     let (mut elastic, mut failed, mut solver_iters, mut est_iters) = (0u32, 0u32, 0u64, 0u64);
@@ -112,7 +126,15 @@ pub fn simulate<P: Planner + ?Sized>(
         let x = pair.relative(sc);
         let sol = planner.plan(&x, &w);
         let a1 = pair.cav.clamp_accel(sc, sol.u[0]);
-        let a2 = hdv::respond(sc, &x, &truth);
+        let seen = match model.hdv_perception {
+            Perception::OwnConflict => x,
+            // The CAV's distance from the HDV's conflict point (the authors' code).
+            Perception::HdvConflict => crate::mpc::MpcState {
+                d1: pair.cav.p - sc.conflict2,
+                ..x
+            },
+        };
+        let a2 = hdv::respond_with(sc, &seen, &truth, model.hdv_root);
         let next = crate::model::Pair {
             cav: pair.cav.advance(sc, a1),
             hdv: pair.hdv.advance(sc, a2),
@@ -133,7 +155,9 @@ pub fn simulate<P: Planner + ?Sized>(
                 u2: a2,
                 next: xn,
             });
-            d_min = d_min.min(xn.d1.hypot(xn.d2));
+            if !authors {
+                d_min = d_min.min(xn.d1.hypot(xn.d2));
+            }
             if reach1.is_none() && xn.d1 >= 0.0 {
                 reach1 = Some(t0 + crossing_time(dt, x.d1, x.v1, a1, xn.d1, xn.v1, 0.0));
             }
@@ -143,12 +167,22 @@ pub fn simulate<P: Planner + ?Sized>(
             steps = k + 1;
             if next.cav_exited(sc) {
                 let c = pair.cav;
-                let tau = crossing_time(dt, c.p, c.v, a1, next.cav.p, next.cav.v, sc.length1);
-                energy += fuel::integral(c.v, a1, tau);
-                t_f = Some(t0 + tau);
-            } else {
+                if authors {
+                    t_f = Some(t0 + dt - (next.cav.p - sc.length1) / next.cav.v);
+                } else {
+                    let tau = crossing_time(dt, c.p, c.v, a1, next.cav.p, next.cav.v, sc.length1);
+                    energy += fuel::integral(c.v, a1, tau);
+                    t_f = Some(t0 + tau);
+                }
+            } else if !authors {
                 energy += fuel::integral(pair.cav.v, a1, dt);
             }
+        }
+        if authors {
+            // Fuel from the post-step speed forward, D_min and the run go on until both left.
+            energy += fuel::right_riemann(next.cav.v, a1, dt);
+            d_min = d_min.min(xn.d1.hypot(xn.d2));
+            steps = k + 1;
         }
         if let Some(tr) = trajectory.as_mut() {
             tr.rows.push(row(
@@ -165,9 +199,15 @@ pub fn simulate<P: Planner + ?Sized>(
             ));
         }
         pair = next;
-        if t_f.is_some()
-            && (trajectory.is_none() || !settings.trajectory_until_hdv_exits || pair.hdv_exited(sc))
-        {
+        let done = if authors {
+            pair.cav_exited(sc) && pair.hdv_exited(sc)
+        } else {
+            t_f.is_some()
+                && (trajectory.is_none()
+                    || !settings.trajectory_until_hdv_exits
+                    || pair.hdv_exited(sc))
+        };
+        if done {
             break;
         }
     }

@@ -11,6 +11,9 @@ pub trait Planner {
     fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution;
     /// Forgets any warm start, so that the next run does not depend on the previous one.
     fn reset(&mut self);
+    /// Takes the model's options that concern the planner (the MPC's constraints); called
+    /// at the start of every run. Planners without such options ignore them.
+    fn configure(&mut self, _model: &crate::model::ModelOptions) {}
 }
 
 impl<P: Planner + ?Sized> Planner for &mut P {
@@ -19,6 +22,9 @@ impl<P: Planner + ?Sized> Planner for &mut P {
     }
     fn reset(&mut self) {
         (**self).reset()
+    }
+    fn configure(&mut self, model: &crate::model::ModelOptions) {
+        (**self).configure(model)
     }
 }
 
@@ -82,5 +88,8 @@ impl Planner for crate::mpc::Mpc {
     }
     fn reset(&mut self) {
         crate::mpc::Mpc::reset(self)
+    }
+    fn configure(&mut self, model: &crate::model::ModelOptions) {
+        self.set_constraints(crate::mpc::Constraints::of(model));
     }
 }

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 use crate::estimate::window::MAX_WINDOW;
 use crate::estimate::{IrlSettings, SvoSettings};
 use crate::model::cost::RangeError;
-use crate::model::{CostWeights, Pair, Vehicle};
+use crate::model::{CostWeights, ModelOptions, Pair, Vehicle};
 
 /// Settings of the closed loop (SPEC sec. 4-6). Defaults: the BO stage's `L_max = 300`, no
 /// trajectory, `G = 20`, estimators from the third step, map inputs clamped to `[-2, 2]`.
@@ -28,6 +28,10 @@ pub struct SimSettings {
     pub cost: CostWeights,
     pub irl: IrlSettings,
     pub svo: SvoSettings,
+    /// Where the model departs from SPEC (the authors' code, SPEC sec. 9): a preset name or
+    /// options over one (`crate::model::options`). Not serialised at SPEC's defaults.
+    #[serde(skip_serializing_if = "ModelOptions::is_spec")]
+    pub model: ModelOptions,
 }
 
 impl Default for SimSettings {
@@ -42,11 +46,24 @@ impl Default for SimSettings {
             cost: CostWeights::default(),
             irl: IrlSettings::default(),
             svo: SvoSettings::default(),
+            model: ModelOptions::default(),
         }
     }
 }
 
 impl SimSettings {
+    /// These settings with everything that a `known` run does not read (estimators, map
+    /// input, trajectory) at its default: what the BO stage's key depends on.
+    pub fn for_known_weights(self) -> Self {
+        let d = SimSettings::default();
+        SimSettings {
+            steps_max: self.steps_max,
+            cost: self.cost,
+            model: self.model.for_known_weights(),
+            ..d
+        }
+    }
+
     pub fn validate(&self) -> Result<(), RangeError> {
         if !(1..=100_000).contains(&self.steps_max) {
             return Err(RangeError {
@@ -79,7 +96,8 @@ impl SimSettings {
         }
         self.cost.validate()?;
         self.irl.validate()?;
-        self.svo.validate()
+        self.svo.validate()?;
+        self.model.validate()
     }
 }
 

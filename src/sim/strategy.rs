@@ -95,8 +95,8 @@ impl Estimator {
             | Strategy::Fixed {
                 hdv: HdvBelief::Irl,
                 ..
-            } => Estimator::Irl(Irl::new(sc, settings.irl)),
-            Strategy::Svo => Estimator::Svo(Svo::new(settings.svo)),
+            } => Estimator::Irl(Irl::with_model(sc, settings.irl, &settings.model)),
+            Strategy::Svo => Estimator::Svo(Svo::with_model(settings.svo, &settings.model)),
         }
     }
 

@@ -88,6 +88,14 @@ impl Stage for BoGrid {
     const VERSION: u32 = crate::sim::CLOSED_LOOP_VERSION;
     const USES_SEED: bool = true;
     const INPUTS: &'static [&'static str] = &[INITIAL_CONDITIONS];
+    const SHARED: &'static [&'static str] = super::common::CLOSED_LOOP_SETTINGS;
+
+    /// Its `known` loops run no estimator, read no map and record no trajectory: those
+    /// settings (e.g. from `shared.sim`) are reset so that they cannot change the BO's key.
+    fn normalized(mut self) -> Self {
+        self.sim = self.sim.for_known_weights();
+        self
+    }
 
     fn validate(&self) -> Result<(), ParamError> {
         check_axis("grid", &self.grid)?;

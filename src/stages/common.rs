@@ -51,6 +51,10 @@ pub fn check_axis(path: &str, a: &Axis) -> Result<(), ParamError> {
     Ok(())
 }
 
+/// The params that every closed-loop kind (`bo_grid`, `evaluate`, `trajectories`) also reads
+/// from a pipeline's `shared:` block: one source for the science settings of its stages.
+pub const CLOSED_LOOP_SETTINGS: &[&str] = &["scenario", "mpc", "sim"];
+
 /// Validates the embedded scenario, MPC and closed-loop settings, naming the offending field.
 pub fn validate_science(
     sc: &Scenario,

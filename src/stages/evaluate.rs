@@ -216,6 +216,7 @@ impl Stage for Evaluate {
     const VERSION: u32 = crate::sim::CLOSED_LOOP_VERSION;
     const USES_SEED: bool = false;
     const INPUTS: &'static [&'static str] = &[SCENARIOS, MAP];
+    const SHARED: &'static [&'static str] = super::common::CLOSED_LOOP_SETTINGS;
 
     fn validate(&self) -> Result<(), ParamError> {
         validate_strategies(&self.strategies)?;
