@@ -399,6 +399,84 @@ mod tests {
         (x, w)
     }
 
+    /// Stationary points of J2 by brute force: sign changes of a central-difference dJ2/du on
+    /// a fine grid, each refined by bisection.
+    fn stationary_points(sc: &Scenario, x: &MpcState, w: &HumanWeights, half: f64) -> Vec<f64> {
+        let f = |u: f64| cost(sc, x, w, u);
+        let e = 1e-6;
+        let g = |u: f64| (f(u + e) - f(u - e)) / (2.0 * e);
+        let n = 200_000;
+        let h = 2.0 * half / n as f64;
+        let mut out = Vec::new();
+        let mut prev = (-half, g(-half));
+        for i in 1..=n {
+            let u = -half + i as f64 * h;
+            let gu = g(u);
+            if gu.is_finite() && prev.1.is_finite() && (gu > 0.0) != (prev.1 > 0.0) {
+                let (mut lo, mut hi) = (prev.0, u);
+                for _ in 0..60 {
+                    let m = 0.5 * (lo + hi);
+                    if (g(m) > 0.0) == (g(lo) > 0.0) {
+                        lo = m;
+                    } else {
+                        hi = m;
+                    }
+                }
+                out.push(0.5 * (lo + hi));
+            }
+            prev = (u, gu);
+        }
+        out
+    }
+
+    /// The authors' root (SPEC sec. 9): with three stationary points, the smallest one, which
+    /// is a local minimum and need not be the global one.
+    #[test]
+    fn smallest_root_is_the_smallest_stationary_point() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (mut three, mut differs) = (0, 0);
+        for _ in 0..4000 {
+            let (mut x, w) = random_case(&mut rng);
+            // near the conflict, where J2 has two local minima
+            x.d1 = rng.random_range(-8.0..8.0);
+            x.d2 = rng.random_range(-8.0..8.0);
+            // a window that holds every root (the scan itself finds them independently)
+            let prob = OneStep::new(&sc, &x, &w);
+            let [c3, c2, c1, c0] = prob.cubic();
+            let half = cubic_real_roots(c3, c2, c1, c0)
+                .as_slice()
+                .iter()
+                .map(|y| ((y - prob.b) / prob.c).abs())
+                .fold(0.0, f64::max)
+                * 1.5
+                + 50.0;
+            let stat = stationary_points(&sc, &x, &w, half);
+            if stat.len() != 3 {
+                continue;
+            }
+            three += 1;
+            let u = best_response_with(&sc, &x, &w, Root::Smallest).expect("coercive");
+            assert!(
+                (u - stat[0]).abs() < 1e-4 * (1.0 + u.abs()),
+                "{x:?} {w:?}: smallest root {u}, stationary points {stat:?}"
+            );
+            let global = best_response(&sc, &x, &w).unwrap();
+            if (global - u).abs() > 1e-3 {
+                differs += 1;
+                assert!((global - stat[2]).abs() < 1e-4 * (1.0 + global.abs()));
+            }
+            if three >= 60 {
+                break;
+            }
+        }
+        assert!(three >= 60, "only {three} cubics with three real roots");
+        assert!(
+            differs > 0,
+            "no case where the smallest root is not the global minimiser"
+        );
+    }
+
     #[test]
     fn best_response_is_the_global_minimum_of_j2() {
         let sc = Scenario::default();

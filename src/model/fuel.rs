@@ -92,4 +92,33 @@ mod tests {
         assert!(braking < integral(8.0, 0.0, 0.2));
         assert!(integral(8.0, 1.0, 0.0) == 0.0);
     }
+
+    /// The authors' 1000-point right Riemann sum against the exact integral, within the
+    /// first-order bound `dt h max|f'| / 2` (h = dt / 1000) of a right Riemann sum.
+    #[test]
+    fn right_riemann_sum_is_within_its_error_bound() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..500 {
+            let v0 = rng.random_range(0.0..14.0);
+            let a = rng.random_range(-5.0..3.0);
+            let dt = 0.2;
+            let exact = integral(v0, a, dt);
+            let sum = right_riemann(v0, a, dt);
+            let df = (0..=1000)
+                .map(|i| {
+                    let t = dt * i as f64 / 1000.0;
+                    let e = 1e-6;
+                    ((rate(v0 + a * (t + e), a) - rate(v0 + a * (t - e), a)) / (2.0 * e)).abs()
+                })
+                .fold(0.0, f64::max);
+            let h = dt / RIEMANN_POINTS as f64;
+            let bound = dt * h * df / 2.0 * 1.01 + 1e-13;
+            assert!(
+                (sum - exact).abs() <= bound,
+                "{v0} {a}: {sum} vs {exact}, bound {bound}"
+            );
+        }
+        // constant speed: the sum is dt f(v0) up to rounding
+        assert!((right_riemann(8.0, 0.0, 0.2) - 0.2 * rate(8.0, 0.0)).abs() < 1e-14);
+    }
 }

@@ -105,6 +105,9 @@ pub enum HdvSpeedBound {
     /// `v2 >= 0` (SPEC).
     #[default]
     Lower,
+    /// `0 <= v2 <= v_max` (the authors' `BayOpt/` code: infeasible whenever the human drives
+    /// faster than `v_max + 5 T`).
+    Both,
     /// None (the authors' `Sim/` code bounds only the CAV's speed).
     None,
 }
@@ -166,10 +169,10 @@ impl Preset {
         };
         match self {
             Preset::Spec => ModelOptions::default(),
-            // BayOpt/controller.jl: `r^2 + 1e-3 <= D^2`; both vehicles' speeds in [0, 12] (only
-            // the lower HDV bound is modelled here, see docs/authors-model.md).
+            // BayOpt/controller.jl: `r^2 + 1e-3 <= D^2`; both vehicles' speeds in [0, 12].
             Preset::AuthorsBo => ModelOptions {
                 safety_margin: 1e-3,
+                hdv_speed_bound: HdvSpeedBound::Both,
                 ..authors
             },
             // Sim/controller.jl at 782506f: `r^2 + 1e-4 <= D^2`; only the CAV's speed bounded.

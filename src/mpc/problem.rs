@@ -154,6 +154,10 @@ pub struct Problem {
     pub obj_scale: f64,
     /// Lower bound of the HDV's predicted speed (0; see [`Constraints`]).
     pub v2_floor: f64,
+    /// Also bound the HDV's predicted speed by `v_max` (the authors' BO code). The HDV rows
+    /// then read `(v2 - floor)(v_max - v2) / v_max^2 >= 0`: one concave row per step for the
+    /// two-sided bound, so the row count stays `NC`.
+    pub v2_two_sided: bool,
     /// Right-hand side of the safety rows, `r^2 + margin` (0 when they are dropped); the rows
     /// stay scaled by `1 / r^2`.
     pub safety_r2: f64,
@@ -185,6 +189,7 @@ impl Problem {
             gamma: scenario.gamma,
             obj_scale,
             v2_floor: 0.0,
+            v2_two_sided: false,
             safety_r2: scenario.r * scenario.r,
             safety_radius: scenario.r,
         }
@@ -193,6 +198,7 @@ impl Problem {
     /// This problem under other constraint rows (the model options of SPEC sec. 9).
     pub fn with_constraints(mut self, c: &Constraints) -> Self {
         self.v2_floor = c.hdv_speed_floor;
+        self.v2_two_sided = c.hdv_speed_ceiling;
         (self.safety_r2, self.safety_radius) = match c.safety_margin {
             Some(m) if m == 0.0 => (self.r * self.r, self.r),
             Some(m) => {
@@ -340,10 +346,25 @@ impl Problem {
         for k in 0..H {
             c[V1MIN + k] = tr.v1[k] / self.v_max;
             c[V1MAX + k] = (self.v_max - tr.v1[k]) / self.v_max;
-            c[V2MIN + k] = (tr.v2[k] - self.v2_floor) / self.v_max;
+            c[V2MIN + k] = if self.v2_two_sided {
+                (tr.v2[k] - self.v2_floor) * (self.v_max - tr.v2[k]) / (self.v_max * self.v_max)
+            } else {
+                (tr.v2[k] - self.v2_floor) / self.v_max
+            };
             c[SAFE + k] = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k] - self.safety_r2) / r2;
         }
         c
+    }
+
+    /// `v_max dc/dv2` of HDV speed row `k` at the HDV's predicted speed `v2`: 1 for the
+    /// one-sided row, `(floor + v_max - 2 v2) / v_max` for the two-sided one.
+    #[inline]
+    fn v2_slope(&self, v2: f64) -> f64 {
+        if self.v2_two_sided {
+            (self.v2_floor + self.v_max - 2.0 * v2) / self.v_max
+        } else {
+            1.0
+        }
     }
 
     /// Jacobian of the scaled rows, dense.
@@ -356,7 +377,7 @@ impl Problem {
             for j in 0..=k {
                 jm[(V1MIN + k, j)] = tv;
                 jm[(V1MAX + k, j)] = -tv;
-                jm[(V2MIN + k, H + j)] = tv;
+                jm[(V2MIN + k, H + j)] = tv * self.v2_slope(tr.v2[k]);
                 jm[(SAFE + k, j)] = 2.0 * tr.d1[k] * self.bd(k, j) / r2;
                 jm[(SAFE + k, H + j)] = 2.0 * tr.d2[k] * self.bd(k, j) / r2;
             }
@@ -385,6 +406,15 @@ impl Problem {
             if y[SAFE + k] != 0.0 {
                 hm -= self.safety_hessian(k) * y[SAFE + k];
             }
+            if self.v2_two_sided && y[V2MIN + k] != 0.0 {
+                // d^2 c / dv2^2 = -2 / v_max^2, dv2/du2_j = T for j <= k
+                let h = -2.0 * self.dt * self.dt / (self.v_max * self.v_max);
+                for i in 0..=k {
+                    for j in 0..=k {
+                        hm[(H + i, H + j)] -= y[V2MIN + k] * h;
+                    }
+                }
+            }
         }
         hm
     }
@@ -402,6 +432,9 @@ impl Problem {
                 .max(-tr.v1[k])
                 .max(tr.v1[k] - self.v_max)
                 .max(self.v2_floor - tr.v2[k]);
+            if self.v2_two_sided {
+                v = v.max(tr.v2[k] - self.v_max);
+            }
             let dist = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k]).sqrt();
             v = v.max(self.safety_radius - dist);
         }
@@ -551,7 +584,11 @@ impl Problem {
         let (mut s01, mut s11, mut s02, mut s12) = (0.0, 0.0, 0.0, 0.0);
         for j in (0..H).rev() {
             a1 += v[V1MIN + j] - v[V1MAX + j];
-            a2 += v[V2MIN + j];
+            a2 += if self.v2_two_sided {
+                v[V2MIN + j] * self.v2_slope(tr.v2[j])
+            } else {
+                v[V2MIN + j]
+            };
             let g1 = v[SAFE + j] * tr.d1[j];
             let g2 = v[SAFE + j] * tr.d2[j];
             let kj = j as f64;
@@ -578,7 +615,11 @@ impl Problem {
             dv2 += t * dx[H + k];
             out[V1MIN + k] = dv1 / self.v_max;
             out[V1MAX + k] = -dv1 / self.v_max;
-            out[V2MIN + k] = dv2 / self.v_max;
+            out[V2MIN + k] = if self.v2_two_sided {
+                dv2 / self.v_max * self.v2_slope(tr.v2[k])
+            } else {
+                dv2 / self.v_max
+            };
             out[SAFE + k] = 2.0 * (tr.d1[k] * dd1 + tr.d2[k] * dd2) / r2;
         }
     }
@@ -630,7 +671,12 @@ impl Problem {
             a22[k] = sc * w.s * (-2.0 * iq + 4.0 * d2 * d2 * iq2) - ys + sg * d2 * d2;
             a12[k] = sc * w.s * 4.0 * d1 * d2 * iq2 + sg * d1 * d2;
             b1[k] = 2.0 * sc * w.a_v + (sigma[V1MIN + k] + sigma[V1MAX + k]) / vm2;
-            b2[k] = 2.0 * sc * w.h_v + sigma[V2MIN + k] / vm2;
+            b2[k] = if self.v2_two_sided {
+                let g = self.v2_slope(ev.traj.v2[k]);
+                2.0 * sc * w.h_v + sigma[V2MIN + k] * g * g / vm2 + 2.0 * y[V2MIN + k] / vm2
+            } else {
+                2.0 * sc * w.h_v + sigma[V2MIN + k] / vm2
+            };
         }
         // suffix sums S_p[m] = sum_{k>=m} alpha_k k^p
         let suffix = |a: &[f64; H]| {
@@ -781,11 +827,44 @@ pub(crate) mod tests {
         assert!(checked > 100, "only {checked} instances checked");
     }
 
+    /// SPEC's rows and the model options' variants of them (SPEC sec. 9).
+    fn constraint_variants() -> [Constraints; 4] {
+        let spec = Constraints::default();
+        [
+            spec,
+            Constraints {
+                hdv_speed_ceiling: true,
+                safety_margin: Some(1e-3),
+                ..spec
+            },
+            Constraints {
+                hdv_speed_floor: -24.0,
+                safety_margin: None,
+                ..spec
+            },
+            Constraints {
+                hdv_speed_ceiling: true,
+                safety_margin: None,
+                ..spec
+            },
+        ]
+    }
+
     #[test]
     fn constraint_jacobian_and_hessian_match_finite_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for _ in 0..100 {
+        for n in 0..100 {
             let (p, u) = random_instance(&mut rng);
+            let p = p.with_constraints(&constraint_variants()[n % 4]);
+            // the two-sided HDV speed row's Hessian: -2 T^2 / v_max^2 on u2_i, u2_j <= k
+            let v2_hessian = |k: usize, i: usize, j: usize| {
+                let on = p.v2_two_sided && i >= H && j >= H && i - H <= k && j - H <= k;
+                if on {
+                    -2.0 * p.dt * p.dt / (p.v_max * p.v_max)
+                } else {
+                    0.0
+                }
+            };
             let jm = p.constraint_jacobian(&u);
             for i in 0..NU {
                 let h = 1e-5;
@@ -809,6 +888,8 @@ pub(crate) mod tests {
                     for j in 0..NU {
                         let fd = (jp[(SAFE + k, j)] - jmm[(SAFE + k, j)]) / (2.0 * h);
                         assert!((fd - hk[(j, i)]).abs() < 1e-7, "safety hessian");
+                        let fd = (jp[(V2MIN + k, j)] - jmm[(V2MIN + k, j)]) / (2.0 * h);
+                        assert!((fd - v2_hessian(k, j, i)).abs() < 1e-7, "speed row hessian");
                     }
                 }
             }
@@ -818,8 +899,9 @@ pub(crate) mod tests {
     #[test]
     fn structured_kernels_match_dense_evaluations() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        for _ in 0..200 {
+        for n in 0..200 {
             let (p, u) = random_instance(&mut rng);
+            let p = p.with_constraints(&constraint_variants()[n % 4]);
             let uv = Vec20::from_column_slice(&u);
             let ev = p.eval(&uv);
             assert!(rel_err(ev.f, p.obj_scale * p.objective(&u)) < 1e-12);

@@ -411,3 +411,129 @@ fn mpc_is_send_and_clone() {
     let s2 = b.solve_from(&x, &w, &[0.0; NU]);
     assert_eq!(s1.u, s2.u);
 }
+
+/// The model options' constraint rows (SPEC sec. 9): both solvers reach KKT points of the
+/// changed problem (checked by the closed-form residual), which honour the changed rows, and
+/// mostly the same point.
+#[test]
+fn constraint_variants_solve_to_kkt_points_of_their_own_problem() {
+    use crate::model::options::{HdvSpeedBound, Safety};
+    use crate::model::ModelOptions;
+    let sc = Scenario::default();
+    let variants = [
+        ModelOptions {
+            hdv_speed_bound: HdvSpeedBound::Both,
+            safety_margin: 1e-3,
+            ..Default::default()
+        },
+        ModelOptions {
+            hdv_speed_bound: HdvSpeedBound::None,
+            safety: Safety::None,
+            ..Default::default()
+        },
+    ];
+    for model in variants {
+        let c = Constraints::of(&model);
+        let mut dense = Mpc::new(sc, MpcSettings::default());
+        let mut sqp = Mpc::new(
+            sc,
+            MpcSettings {
+                solver: SolverKind::ClarabelSqp,
+                ..Default::default()
+            },
+        );
+        dense.set_constraints(c);
+        sqp.set_constraints(c);
+        let rho = dense.settings().elastic_penalty;
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let (mut solved, mut agree) = (0, 0);
+        for _ in 0..200 {
+            let (x, w) = random_case(&mut rng);
+            let a = dense.solve_from(&x, &w, &[0.0; NU]);
+            let p = dense.problem(&x, &w);
+            if a.status != MpcStatus::Solved {
+                continue;
+            }
+            solved += 1;
+            assert!(p.kkt_residual(&a.u, dense.last_multipliers(), rho).max() <= 1e-6);
+            let tr = p.trajectory(&a.u);
+            for k in 0..H {
+                let d2 = tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k];
+                if model.safety == Safety::Hard {
+                    assert!(
+                        d2 >= 100.0 + model.safety_margin - 1e-5,
+                        "{x:?}: D^2 = {d2}"
+                    );
+                }
+                if model.hdv_speed_bound == HdvSpeedBound::Both {
+                    assert!(tr.v2[k] <= 12.0 + 1e-6 && tr.v2[k] >= -1e-6, "{x:?}");
+                }
+            }
+            let b = sqp.solve_from(&x, &w, &[0.0; NU]);
+            if b.status == MpcStatus::Solved && rel_diff(a.objective, b.objective) <= 1e-6 {
+                agree += 1;
+            }
+        }
+        assert!(solved > 100, "{model:?}: {solved} solved");
+        assert!(
+            agree * 10 >= solved * 9,
+            "{model:?}: {agree} of {solved} agree"
+        );
+    }
+}
+
+/// Dropping the safety rows makes the states where SPEC's MPC must go elastic solvable, and
+/// the two-sided HDV speed bound makes a speeding human infeasible.
+#[test]
+fn dropped_safety_and_the_hdv_speed_ceiling_change_feasibility() {
+    use crate::model::options::{HdvSpeedBound, Safety};
+    use crate::model::ModelOptions;
+    let sc = Scenario::default();
+    let w = MpcWeights {
+        a_u: 1.0,
+        a_v: 1.0,
+        h_u: 1.0,
+        h_v: 1.0,
+        s: 1000.0,
+    };
+    // both 3 m before the conflict at 10 m/s: no braking keeps D >= 10
+    let close = MpcState {
+        d1: -3.0,
+        v1: 10.0,
+        d2: -3.0,
+        v2: 10.0,
+    };
+    let mut mpc = Mpc::new(sc, MpcSettings::default());
+    assert_eq!(
+        mpc.solve_from(&close, &w, &[0.0; NU]).status,
+        MpcStatus::Elastic
+    );
+    mpc.set_constraints(Constraints::of(&ModelOptions {
+        safety: Safety::None,
+        ..Default::default()
+    }));
+    assert_eq!(
+        mpc.solve_from(&close, &w, &[0.0; NU]).status,
+        MpcStatus::Solved
+    );
+    // a human at 14 m/s far from the CAV: 14 - 5 * 0.2 = 13 > 12 after one step
+    let fast = MpcState {
+        d1: -50.0,
+        v1: 10.0,
+        d2: 40.0,
+        v2: 14.0,
+    };
+    let mut mpc = Mpc::new(sc, MpcSettings::default());
+    assert_eq!(
+        mpc.solve_from(&fast, &w, &[0.0; NU]).status,
+        MpcStatus::Solved
+    );
+    mpc.set_constraints(Constraints::of(&ModelOptions {
+        hdv_speed_bound: HdvSpeedBound::Both,
+        ..Default::default()
+    }));
+    assert_eq!(
+        mpc.solve_from(&fast, &w, &[0.0; NU]).status,
+        MpcStatus::Elastic
+    );
+}

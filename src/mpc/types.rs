@@ -20,6 +20,8 @@ pub struct Constraints {
     /// Lower bound on the HDV's predicted speed (m/s): 0 (SPEC), or out of reach (no bound:
     /// below the speed that full braking can reach within the horizon).
     pub hdv_speed_floor: f64,
+    /// Bound the HDV's predicted speed by `v_max` too.
+    pub hdv_speed_ceiling: bool,
     /// The safety rows `d1^2 + d2^2 >= r^2 + margin` with this margin (m^2); `None` drops them
     /// (the rows then read `d1^2 + d2^2 >= 0`, which every state meets).
     pub safety_margin: Option<f64>,
@@ -29,6 +31,7 @@ impl Default for Constraints {
     fn default() -> Self {
         Constraints {
             hdv_speed_floor: 0.0,
+            hdv_speed_ceiling: false,
             safety_margin: Some(0.0),
         }
     }
@@ -41,9 +44,10 @@ impl Constraints {
         use crate::model::options::{HdvSpeedBound, Safety};
         Constraints {
             hdv_speed_floor: match model.hdv_speed_bound {
-                HdvSpeedBound::Lower => 0.0,
+                HdvSpeedBound::Lower | HdvSpeedBound::Both => 0.0,
                 HdvSpeedBound::None => -24.0,
             },
+            hdv_speed_ceiling: model.hdv_speed_bound == HdvSpeedBound::Both,
             safety_margin: match model.safety {
                 Safety::Hard => Some(model.safety_margin),
                 Safety::None => None,

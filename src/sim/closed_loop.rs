@@ -785,6 +785,118 @@ mod tests {
         assert!(o.d_min < d0 && o.d_min > 500.0);
     }
 
+    /// The authors' HDV perception by hand: with the CAV at its entry (d1 = -50 m) the human
+    /// answers as if the CAV were at -54.8 m, and the MPC and the transitions keep -50 m.
+    #[test]
+    fn the_human_measures_the_cav_from_its_own_conflict_point_under_the_authors_model() {
+        use crate::model::options::Perception;
+        let sc = Scenario::default();
+        let x0 = InitialState {
+            p1: 0.0,
+            v1: 10.0,
+            p2: 5.0,
+            v2: 9.0,
+        };
+        let truth = HumanWeights {
+            h_u: 0.3,
+            h_v: 0.05,
+            s: sc.s,
+        };
+        let mut settings = SimSettings {
+            record_trajectory: true,
+            ..SimSettings::default()
+        };
+        settings.model.hdv_perception = Perception::HdvConflict;
+        let mut planner = CruisePlanner::new(sc);
+        let strategy = Strategy::Known { omega1: [1.0, 1.0] };
+        let run = simulate(
+            &sc,
+            &mut planner,
+            &strategy,
+            None,
+            &x0,
+            [0.3, 0.05],
+            &settings,
+        )
+        .unwrap();
+        let row = run.trajectory.unwrap().rows[0];
+        let true_x = MpcState {
+            d1: -50.0,
+            v1: 10.0,
+            d2: 5.0 - 54.8,
+            v2: 9.0,
+        };
+        let seen = MpcState {
+            d1: -54.8,
+            ..true_x
+        };
+        assert_eq!(row.a2, hdv::respond(&sc, &seen, &truth));
+        assert_ne!(row.a2, hdv::respond(&sc, &true_x, &truth));
+    }
+
+    /// The authors' accounting, recomputed from the trajectory: fuel = one step at u = 0 from
+    /// v0, then a right Riemann sum from each post-step speed; the run goes on until both
+    /// vehicles left; D_min over the post-step states; t_f interpolated as in SPEC.
+    #[test]
+    fn authors_accounting_recomputed_from_the_trajectory() {
+        use crate::model::fuel;
+        use crate::model::options::Accounting;
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut planner = CruisePlanner::new(sc);
+        let mut longer = 0;
+        for i in 0..40 {
+            let job = random_job(&mut rng, i);
+            let mut settings = SimSettings {
+                record_trajectory: true,
+                ..job.settings
+            };
+            settings.model.accounting = Accounting::Authors;
+            let run = simulate(
+                &sc,
+                &mut planner,
+                &job.strategy,
+                Some(&linear_map),
+                &job.x0,
+                job.omega2_true,
+                &settings,
+            )
+            .unwrap();
+            let rows = run.trajectory.unwrap().rows;
+            let o = run.outcome;
+            let n = rows.len() - 1; // steps taken
+            assert_eq!(o.steps, n);
+            let last = rows[n];
+            let both_left = last.p1 > sc.length1 && last.p2 > sc.length2;
+            assert!(
+                both_left || n == settings.steps_max,
+                "run {i} stopped early"
+            );
+            let before = rows[n.saturating_sub(1)];
+            assert!(n == 0 || !(before.p1 > sc.length1 && before.p2 > sc.length2));
+            let mut energy = fuel::right_riemann(rows[0].v1, 0.0, sc.dt);
+            let mut d_min = f64::INFINITY;
+            for k in 0..n {
+                energy += fuel::right_riemann(rows[k + 1].v1, rows[k].a1, sc.dt);
+                d_min = d_min.min(rows[k + 1].separation);
+            }
+            assert!((o.energy - energy).abs() <= 1e-12 * energy, "run {i}");
+            assert_eq!(o.d_min, d_min, "run {i}");
+            if let Some(k) = rows.iter().position(|r| r.p1 > sc.length1) {
+                let r = rows[k];
+                let t_f = k as f64 * sc.dt - (r.p1 - sc.length1) / r.v1;
+                assert!((o.t_f - t_f).abs() < 1e-12, "run {i}: {} vs {t_f}", o.t_f);
+                if k < n {
+                    longer += 1;
+                }
+            }
+        }
+        assert!(
+            longer > 10,
+            "only {longer} runs went on after the CAV's exit"
+        );
+    }
+
     #[test]
     fn bad_input_is_an_error() {
         let sc = Scenario::default();
