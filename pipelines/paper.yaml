@@ -29,3 +29,6 @@ stages:
   statistics:
     kind: statistics
     inputs: {evaluation: evaluation}
+  fig3:
+    kind: fig3_comparison
+    inputs: {evaluation: evaluation}

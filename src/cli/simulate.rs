@@ -14,7 +14,7 @@ use anyhow::Context;
 use serde::Deserialize;
 
 use super::UserError;
-use crate::model::Scenario;
+use crate::model::{ModelOptions, Scenario};
 use crate::mpc::{Mpc, MpcSettings, SolverKind};
 use crate::sim::{
     simulate, simulate_many, BilinearTable, HdvBelief, InitialState, Job, SimSettings, Strategy,
@@ -63,7 +63,7 @@ pub enum SolverArg {
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Batch mode: JSONL file, one run per line with strategy, p1, v1, p2, v2, omega2, optional
-    /// omega1 (known and fixed), hdv ("irl" or "true", fixed only) and steps_max.
+    /// omega1 (known and fixed), hdv ("irl" or "true", fixed only), steps_max and model.
     #[arg(long, conflicts_with_all = ["strategy", "p1", "v1", "p2", "v2", "omega1", "omega2", "trajectory", "plot", "hdv_belief"])]
     pub input: Option<PathBuf>,
     /// Batch mode: output JSONL file (stdout if absent).
@@ -113,6 +113,41 @@ pub struct Args {
     /// Worker threads of a batch (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// The closed loop's model: `spec` (default), `authors-bo` or `authors-sim` (the
+    /// authors' code; see `sim.model` in docs/parameters.md). Lines of a batch may set their own
+    /// with `"model"`.
+    #[arg(long, value_name = "PRESET")]
+    pub model: Option<String>,
+    /// One model option over the preset, e.g. `--model-option safety=none` (repeatable).
+    #[arg(long, value_name = "OPTION=VALUE")]
+    pub model_option: Vec<String>,
+}
+
+/// The model of `--model` and `--model-option`.
+fn model_of(args: &Args) -> anyhow::Result<ModelOptions> {
+    let mut spec = serde_json::Map::new();
+    spec.insert(
+        "preset".into(),
+        serde_json::Value::String(args.model.clone().unwrap_or_else(|| "spec".into())),
+    );
+    for o in &args.model_option {
+        let (k, v) = o
+            .split_once('=')
+            .ok_or_else(|| user(format!("--model-option {o:?}: expected OPTION=VALUE")))?;
+        let v = v.trim();
+        let value = v
+            .parse::<f64>()
+            .ok()
+            .and_then(|x| serde_json::Number::from_f64(x).map(serde_json::Value::Number))
+            .unwrap_or_else(|| serde_json::Value::String(v.to_string()));
+        spec.insert(k.trim().to_string(), value);
+    }
+    let model: ModelOptions = serde_json::from_value(serde_json::Value::Object(spec))
+        .map_err(|e| user(format!("--model/--model-option: {e}")))?;
+    model
+        .validate()
+        .map_err(|e| user(format!("--model-option: {e}")))?;
+    Ok(model)
 }
 
 fn user(msg: impl Into<String>) -> anyhow::Error {
@@ -262,6 +297,7 @@ fn run_single(args: &Args) -> anyhow::Result<ExitCode> {
     }
     let mut settings = SimSettings {
         record_trajectory: args.trajectory.is_some() || args.plot.is_some(),
+        model: model_of(args)?,
         ..SimSettings::default()
     };
     if let Some(n) = args.steps_max {
@@ -324,12 +360,16 @@ struct BatchLine {
     hdv: Option<HdvBelief>,
     #[serde(default)]
     steps_max: Option<usize>,
+    /// A preset name or options over one (as `sim.model` in params); default `--model`.
+    #[serde(default)]
+    model: Option<ModelOptions>,
 }
 
 fn parse_batch(
     path: &Path,
     text: &str,
     steps_default: Option<usize>,
+    model_default: ModelOptions,
 ) -> anyhow::Result<Vec<(usize, Job)>> {
     let mut jobs = Vec::new();
     for (i, l) in text.lines().enumerate() {
@@ -339,7 +379,10 @@ fn parse_batch(
         let at = |msg: String| user(format!("{}, line {}: {msg}", path.display(), i + 1));
         let line: BatchLine = serde_json::from_str(l).map_err(|e| at(format!("{e}")))?;
         let strategy = strategy_of(line.strategy, line.omega1, line.hdv).map_err(&at)?;
-        let mut settings = SimSettings::default();
+        let mut settings = SimSettings {
+            model: line.model.unwrap_or(model_default),
+            ..SimSettings::default()
+        };
         if let Some(n) = line.steps_max.or(steps_default) {
             settings.steps_max = n;
         }
@@ -364,7 +407,7 @@ fn run_batch(args: &Args, input: &Path) -> anyhow::Result<ExitCode> {
     let sc = Scenario::default();
     let text =
         std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
-    let jobs = parse_batch(input, &text, args.steps_max)?;
+    let jobs = parse_batch(input, &text, args.steps_max, model_of(args)?)?;
     let map = load_map(args)?;
     if let Some((line, _)) = jobs.iter().find(|(_, j)| j.strategy.needs_map()) {
         if map.is_none() {

@@ -420,6 +420,10 @@ impl InputArtifact {
     pub fn key(&self) -> &Key {
         &self.key
     }
+    /// Its stage kind.
+    pub fn kind(&self) -> &str {
+        &self.manifest.kind
+    }
     /// Its resolved params.
     pub fn params(&self) -> &Value {
         &self.manifest.params

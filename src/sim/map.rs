@@ -131,6 +131,19 @@ impl BilinearTable {
     fn at(&self, i: usize, j: usize) -> [f64; 2] {
         self.values[i * self.hv.len() + j]
     }
+
+    /// Its nodes as rows `[log10 h_u, log10 h_v, log10 a_u, log10 a_v]` ([`TABLE_COLUMNS`]),
+    /// h_u slowest: what [`BilinearTable::from_rows`] reads back into the same table.
+    pub fn rows(&self) -> Vec<[f64; 4]> {
+        let mut out = Vec::with_capacity(self.values.len());
+        for (i, &hu) in self.hu.iter().enumerate() {
+            for (j, &hv) in self.hv.iter().enumerate() {
+                let [au, av] = self.at(i, j);
+                out.push([hu, hv, au, av]);
+            }
+        }
+        out
+    }
 }
 
 /// Index of the cell `[nodes[i], nodes[i+1]]` holding `x` (already clamped) and the local

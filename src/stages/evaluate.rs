@@ -9,6 +9,7 @@ use super::gp_map::load_map;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::pipeline::table::{col_f64, col_u32, TableBuilder, TableSpec, Tables};
+use crate::pipeline::InputArtifact;
 use crate::pipeline::{
     check_finite_range, check_range, Metrics, ParamError, Stage, StageCtx, StageError,
 };
@@ -185,7 +186,8 @@ impl Shards<'_> {
     /// Simulates shard `unit`.
     pub(crate) fn run(&self, ctx: &StageCtx, unit: usize) -> Result<ShardRuns, StageError> {
         let mut all = scenarios(ctx)?;
-        let map = load_map(ctx.input(MAP)?)?;
+        let map = read_map(ctx.input(MAP)?)?;
+        let map = map.as_ref();
         let lo = unit * self.shard_size;
         all.truncate((lo + self.shard_size).min(self.limit));
         let shard = all.split_off(lo.min(all.len()));
@@ -194,7 +196,7 @@ impl Shards<'_> {
             .iter()
             .flat_map(|s| {
                 self.strategies.iter().map(|st| Job {
-                    strategy: st.to_sim(&map, s.log10_h, sim.map_input_range),
+                    strategy: st.to_sim(map, s.log10_h, sim.map_input_range),
                     x0: s.x0,
                     omega2_true: [10f64.powf(s.log10_h[0]), 10f64.powf(s.log10_h[1])],
                     settings: sim,
@@ -202,12 +204,23 @@ impl Shards<'_> {
             })
             .collect();
         let planner = Mpc::new(*self.scenario, self.mpc.clone());
-        let runs = simulate_many(self.scenario, &planner, Some(&map), &jobs);
+        let runs = simulate_many(self.scenario, &planner, Some(map), &jobs);
         ctx.tick(shard.len() as u64);
         Ok(ShardRuns {
             scenarios: shard,
             runs,
         })
+    }
+}
+
+/// The weight map of a `map` input: a `gp_map` artifact (the GP posterior mean), or a
+/// `weight_table` artifact read by bilinear interpolation.
+pub fn read_map(art: &InputArtifact) -> Result<Box<dyn WeightMap>, StageError> {
+    if art.kind() == super::weight_table::WeightTable::KIND {
+        let cells = art.table("cells")?;
+        Ok(Box::new(super::weight_table::bilinear_from_cells(&cells)?))
+    } else {
+        Ok(Box::new(load_map(art)?))
     }
 }
 

@@ -3,10 +3,12 @@
 pub mod bo_grid;
 pub mod common;
 pub mod evaluate;
+pub mod fig3;
 pub mod gp_map;
 pub mod sample;
 pub mod statistics;
 pub mod trajectories;
+pub mod weight_table;
 
 use crate::pipeline::Registry;
 
@@ -21,6 +23,9 @@ pub fn registry() -> Registry {
         .register::<evaluate::Evaluate>()
         .register::<trajectories::Trajectories>()
         .register::<statistics::Statistics>()
-        .register::<statistics::SeedSummary>();
+        .register::<statistics::SeedSummary>()
+        .register::<statistics::AblationSummary>()
+        .register::<fig3::Fig3Comparison>()
+        .register::<weight_table::WeightTable>();
     r
 }

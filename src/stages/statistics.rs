@@ -51,9 +51,9 @@ impl Default for Statistics {
 pub const EVALUATION: &str = "evaluation";
 
 /// Per scenario: (safe, cost) of one strategy; `None` where the run errored.
-type Column = BTreeMap<u32, Option<(bool, f64)>>;
+pub(crate) type Column = BTreeMap<u32, Option<(bool, f64)>>;
 
-fn read_runs(ctx: &StageCtx) -> Result<BTreeMap<String, Column>, StageError> {
+pub(crate) fn read_runs(ctx: &StageCtx) -> Result<BTreeMap<String, Column>, StageError> {
     let t = ctx.input(EVALUATION)?.table("runs")?;
     let (sc, st, safe, cost) = (
         col_u32(&t, "scenario")?,
@@ -72,14 +72,14 @@ fn read_runs(ctx: &StageCtx) -> Result<BTreeMap<String, Column>, StageError> {
 }
 
 /// Paired comparison of `s` against the baseline `b` on the scenarios safe under both.
-struct Paired {
-    both_safe: usize,
-    s_lower: usize,
-    b_lower: usize,
-    improvement: Vec<f64>,
+pub(crate) struct Paired {
+    pub both_safe: usize,
+    pub s_lower: usize,
+    pub b_lower: usize,
+    pub improvement: Vec<f64>,
 }
 
-fn paired(s: &Column, b: &Column) -> Paired {
+pub(crate) fn paired(s: &Column, b: &Column) -> Paired {
     let mut p = Paired {
         both_safe: 0,
         s_lower: 0,
@@ -381,28 +381,96 @@ impl Stage for SeedSummary {
             .column("metric", metric)
             .column("value", value)
             .build()?;
-        let stat = |f: &dyn Fn(&[f64]) -> f64| by.values().map(|v| f(v)).collect::<Vec<f64>>();
-        let sd = |v: &[f64]| {
-            let m = crate::stats::mean(v);
-            (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() as f64 - 1.0).max(1.0))
-                .sqrt()
-        };
-        let summary = TableBuilder::new()
-            .column("metric", by.keys().cloned().collect::<Vec<_>>())
-            .column("n", by.values().map(|v| v.len() as u32).collect::<Vec<_>>())
-            .column("mean", stat(&|v| crate::stats::mean(v)))
-            .column("sd", stat(&sd))
-            .column(
-                "min",
-                stat(&|v| v.iter().copied().fold(f64::INFINITY, f64::min)),
-            )
-            .column(
-                "max",
-                stat(&|v| v.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
-            )
-            .build()?;
+        let summary = summarize(TableBuilder::new(), &by)?;
         Ok(Tables::new()
             .with("per_run", per_run)
             .with("summary", summary))
     }
+}
+
+/// Columns `metric, n, mean, sd, min, max` of each metric's values (sd with n - 1).
+fn summarize(
+    t: TableBuilder,
+    by: &BTreeMap<String, Vec<f64>>,
+) -> Result<arrow_array::RecordBatch, crate::pipeline::table::TableError> {
+    let stat = |f: &dyn Fn(&[f64]) -> f64| by.values().map(|v| f(v)).collect::<Vec<f64>>();
+    let sd = |v: &[f64]| {
+        let m = crate::stats::mean(v);
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() as f64 - 1.0).max(1.0)).sqrt()
+    };
+    t.column("metric", by.keys().cloned().collect::<Vec<_>>())
+        .column("n", by.values().map(|v| v.len() as u32).collect::<Vec<_>>())
+        .column("mean", stat(&|v| crate::stats::mean(v)))
+        .column("sd", stat(&sd))
+        .column(
+            "min",
+            stat(&|v| v.iter().copied().fold(f64::INFINITY, f64::min)),
+        )
+        .column(
+            "max",
+            stat(&|v| v.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
+        )
+        .build()
+}
+
+/// `ablation_summary`: the headline metrics of a sweep whose points differ in a seed and in
+/// one or more other settings (the ablation's variants): per variant (the sweep point without
+/// `seed`), each metric's mean, sd, min and max across the seeds (table `summary`, one row per
+/// variant and metric, variants in sweep order).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AblationSummary {}
+
+impl Stage for AblationSummary {
+    const KIND: &'static str = "ablation_summary";
+    const VERSION: u32 = 1;
+    const USES_SEED: bool = false;
+    const INPUTS: &'static [&'static str] = &[EACH];
+
+    fn tables(&self) -> Vec<TableSpec> {
+        vec![TableSpec::new("summary", &["variant_index", "metric"])]
+    }
+
+    fn run_unit(&self, ctx: &StageCtx, _: usize, _: &mut ChaCha8Rng) -> Result<Tables, StageError> {
+        let mut order: Vec<String> = Vec::new();
+        let mut by: BTreeMap<String, BTreeMap<String, Vec<f64>>> = BTreeMap::new();
+        for a in ctx.inputs(EACH)? {
+            let mut point = a.sweep_point().clone();
+            point.remove("seed");
+            let variant = match point.len() {
+                0 => "(none)".to_string(),
+                1 => point.values().next().map(variant_label).unwrap_or_default(),
+                _ => serde_json::to_string(&point).unwrap_or_default(),
+            };
+            if !order.contains(&variant) {
+                order.push(variant.clone());
+            }
+            let m = by.entry(variant).or_default();
+            for (k, v) in a.metrics() {
+                m.entry(k.clone()).or_default().push(*v);
+            }
+        }
+        let mut parts = Vec::new();
+        for (i, variant) in order.iter().enumerate() {
+            let metrics = &by[variant];
+            let t = TableBuilder::new()
+                .column("variant_index", vec![i as u32; metrics.len()])
+                .column("variant", vec![variant.clone(); metrics.len()]);
+            parts.push(summarize(t, metrics)?);
+        }
+        let summary = match parts.first() {
+            Some(first) => arrow_select::concat::concat_batches(&first.schema(), &parts)
+                .map_err(StageError::other)?,
+            None => return Err(StageError::msg("ablation_summary has no inputs")),
+        };
+        Ok(Tables::new().with("summary", summary))
+    }
+}
+
+/// A variant's value as a short label: a string as it is, anything else as compact JSON.
+fn variant_label(v: &serde_json::Value) -> String {
+    v.as_str().map_or_else(
+        || serde_json::to_string(v).unwrap_or_default(),
+        str::to_string,
+    )
 }

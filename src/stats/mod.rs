@@ -4,6 +4,7 @@
 pub mod bootstrap;
 pub mod histogram;
 pub mod normal;
+pub mod paper_fig3;
 pub mod wilcoxon;
 
 pub use bootstrap::{bootstrap_mean_ci, MeanCi};
