@@ -1,20 +1,16 @@
 //! File IO for the simulator, kept out of the pure `sim` layer: loading a bilinear weight
-//! table (CSV with a header, the authors' headerless CSV, or Parquet) and writing a
-//! trajectory as Parquet.
+//! table (CSV with a header, the authors' headerless CSV, or Parquet).
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow_array::{
-    Array, ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
-};
+use arrow_array::{Array, ArrayRef, Float64Array, RecordBatch};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
 use serde::{Deserialize, Serialize};
 
 use crate::sim::map::{BilinearTable, MapError, TABLE_COLUMNS};
-use crate::sim::Trajectory;
 
 /// How a weight table file is laid out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -254,56 +250,6 @@ pub fn write_weight_table_parquet(path: &Path, rows: &[[f64; 4]]) -> Result<(), 
     write_batch(path, Schema::new(fields), cols)
 }
 
-/// Writes a trajectory as Parquet, one row per step (columns as [`crate::sim::TrajectoryRow`]).
-pub fn write_trajectory_parquet(path: &Path, tr: &Trajectory) -> Result<(), LoadError> {
-    let f64_col = |f: fn(&crate::sim::TrajectoryRow) -> f64| {
-        Arc::new(Float64Array::from_iter_values(tr.rows.iter().map(f))) as ArrayRef
-    };
-    let columns: Vec<(&str, ArrayRef)> = vec![
-        (
-            "step",
-            Arc::new(UInt64Array::from_iter_values(
-                tr.rows.iter().map(|r| r.step as u64),
-            )),
-        ),
-        ("t", f64_col(|r| r.t)),
-        ("p1", f64_col(|r| r.p1)),
-        ("v1", f64_col(|r| r.v1)),
-        ("a1", f64_col(|r| r.a1)),
-        ("p2", f64_col(|r| r.p2)),
-        ("v2", f64_col(|r| r.v2)),
-        ("a2", f64_col(|r| r.a2)),
-        ("separation", f64_col(|r| r.separation)),
-        ("a_u", f64_col(|r| r.a_u)),
-        ("a_v", f64_col(|r| r.a_v)),
-        ("h_u", f64_col(|r| r.h_u)),
-        ("h_v", f64_col(|r| r.h_v)),
-        ("phi", f64_col(|r| r.phi)),
-        (
-            "status",
-            Arc::new(
-                tr.rows
-                    .iter()
-                    .map(|r| r.status.map(|s| s.as_str()))
-                    .collect::<StringArray>(),
-            ),
-        ),
-        (
-            "solver_iterations",
-            Arc::new(UInt32Array::from_iter_values(
-                tr.rows.iter().map(|r| r.solver_iterations),
-            )),
-        ),
-    ];
-    let schema = Schema::new(
-        columns
-            .iter()
-            .map(|(n, c)| Field::new(*n, c.data_type().clone(), *n == "status"))
-            .collect::<Vec<_>>(),
-    );
-    write_batch(path, schema, columns.into_iter().map(|(_, c)| c).collect())
-}
-
 fn write_batch(path: &Path, schema: Schema, cols: Vec<ArrayRef>) -> Result<(), LoadError> {
     let schema = Arc::new(schema);
     let batch = RecordBatch::try_new(schema.clone(), cols)
@@ -398,55 +344,5 @@ mod tests {
             e.contains("not a full grid") && e.contains("missing"),
             "{e}"
         );
-    }
-
-    #[test]
-    fn trajectory_round_trips_through_parquet() {
-        let dir = tempfile::tempdir().unwrap();
-        let row = crate::sim::TrajectoryRow {
-            step: 0,
-            t: 0.0,
-            p1: 1.0,
-            v1: 2.0,
-            a1: 0.5,
-            p2: 3.0,
-            v2: 4.0,
-            a2: -1.0,
-            separation: 50.0,
-            a_u: 1.0,
-            a_v: 1.0,
-            h_u: 1.0,
-            h_v: 1.0,
-            phi: f64::NAN,
-            status: Some(crate::mpc::MpcStatus::Solved),
-            solver_iterations: 3,
-        };
-        let tr = Trajectory {
-            rows: vec![
-                row,
-                crate::sim::TrajectoryRow {
-                    step: 1,
-                    status: None,
-                    ..row
-                },
-            ],
-        };
-        let p = dir.path().join("tr.parquet");
-        write_trajectory_parquet(&p, &tr).unwrap();
-        let reader = ParquetRecordBatchReaderBuilder::try_new(File::open(&p).unwrap())
-            .unwrap()
-            .build()
-            .unwrap();
-        let batches: Vec<RecordBatch> = reader.map(Result::unwrap).collect();
-        assert_eq!(batches[0].num_rows(), 2);
-        let st = batches[0]
-            .column_by_name("status")
-            .unwrap()
-            .as_any()
-            .downcast_ref::<StringArray>()
-            .unwrap()
-            .clone();
-        assert_eq!(st.value(0), "solved");
-        assert!(st.is_null(1));
     }
 }

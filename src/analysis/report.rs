@@ -13,7 +13,7 @@ use crate::pipeline::runs::{RunRecord, StageRun};
 use crate::pipeline::store::{read_parquet, Manifest, Store};
 use crate::pipeline::table::{col_f64, col_str, col_u32, col_u64};
 use crate::plot::{self, GridField, TrajectoryLines};
-use crate::sim::{simulate, GpMap, InitialState, SimSettings, Strategy};
+use crate::sim::{simulate, GpMap, InitialState, SimSettings, Strategy, WeightMap};
 use crate::stats::Histogram;
 
 /// Why a report could not be made.
@@ -129,19 +129,84 @@ pub fn write_figures(
             plot::heat_map(&path, title, ("log10 h_u", "log10 h_v"), &field, &points)?;
             files.push(path);
         }
-        // The closed loops of the figure use the evaluation's recorded settings, so that a
-        // run under another model is drawn with that model.
-        if let Ok(e) = stage_of_kind(run, "evaluate") {
-            let eval = Art::open(store, e)?;
-            let settings: crate::stages::evaluate::Evaluate =
-                serde_json::from_value(eval.manifest.params.clone()).map_err(|err| {
-                    ReportError::Read(format!("artifact {}: params: {err}", eval.dir.display()))
-                })?;
-            let map = map_from(&art)?;
+    }
+    // The closed loops of the figure use the evaluation's recorded settings and map, so that a
+    // run under another model is drawn with that model.
+    if let Ok(e) = stage_of_kind(run, "evaluate") {
+        let eval = Art::open(store, e)?;
+        let settings: crate::stages::evaluate::Evaluate =
+            serde_json::from_value(eval.manifest.params.clone()).map_err(|err| {
+                ReportError::Read(format!("artifact {}: params: {err}", eval.dir.display()))
+            })?;
+        let map_key = eval.manifest.inputs.get("map").and_then(|k| k.first());
+        if let Some(m) = map_key.and_then(|k| run.stages.iter().find(|s| &s.key == k)) {
+            let art = Art::open(store, m)?;
+            let map: Box<dyn WeightMap> = if art.manifest.kind == "weight_table" {
+                Box::new(
+                    crate::stages::weight_table::bilinear_from_cells(&art.table("cells")?)
+                        .map_err(read_err)?,
+                )
+            } else {
+                Box::new(map_from(&art)?)
+            };
+            let runs = figure_trajectories(map.as_ref(), &settings)?;
             let path = out.join("trajectories.png");
-            trajectory_figure(&path, &map, &settings)?;
+            let lines: Vec<TrajectoryLines> = runs
+                .iter()
+                .map(|(label, rows)| trajectory_lines(label, rows))
+                .collect();
+            plot::trajectories(&path, &lines, settings.scenario.r)?;
+            files.push(path);
+            // the figure's rows, in the schema of the `trajectories` stage
+            let table = crate::stages::trajectories::steps_table(
+                runs.iter()
+                    .enumerate()
+                    .map(|(i, (_, rows))| (i as u32, "bayopt", &rows[..])),
+            )
+            .map_err(read_err)?;
+            let path = out.join("trajectories.parquet");
+            crate::pipeline::store::write_parquet(
+                &path,
+                &table,
+                &BTreeMap::new(),
+                &["scenario", "step"],
+            )
+            .map_err(read_err)?;
             files.push(path);
         }
+    }
+    if let Ok(s) = stage_of_kind(run, "fig3_comparison") {
+        let art = Art::open(store, s)?;
+        let h = art.table("histogram")?;
+        let lo = col_f64(&h, "lo").map_err(read_err)?;
+        let hi = col_f64(&h, "hi").map_err(read_err)?;
+        let mut edges = lo.values().to_vec();
+        edges.extend(hi.values().last());
+        let ours = col_u32(&h, "ours").map_err(read_err)?.values().to_vec();
+        let paper = col_u32(&h, "paper").map_err(read_err)?.values().to_vec();
+        let outside = [
+            col_u32(&h, "ours_below_range").map_err(read_err)?,
+            col_u32(&h, "ours_above_range").map_err(read_err)?,
+        ]
+        .iter()
+        .map(|c| {
+            if c.is_empty() {
+                0
+            } else {
+                u64::from(c.value(0))
+            }
+        })
+        .sum();
+        let path = out.join("fig3_vs_paper.png");
+        plot::histogram_overlay(
+            &path,
+            "Improvement of BayOpt over SVO per run, on the paper's Fig. 3 bins",
+            &format!("100 (J_svo - J_bayopt) / J_svo (%); {outside} of our runs outside"),
+            &edges,
+            (&ours, outside),
+            &paper,
+        )?;
+        files.push(path);
     }
     if let Ok(s) = stage_of_kind(run, "statistics") {
         let art = Art::open(store, s)?;
@@ -192,10 +257,11 @@ const HUMANS: [(&str, [f64; 2]); 2] = [
     ("egoistic human (log10 h_u = log10 h_v = 1.5)", [1.5, 1.5]),
 ];
 
-/// Closed loops of `bayopt` on `map` for the two humans of [`HUMANS`], from the evaluation's
-/// standard start with the HDV level with the CAV, under the evaluation's settings.
+/// Closed loops of `bayopt` on `map` for the two humans of [`HUMANS`] (scenarios 0 and 1 of
+/// `trajectories.parquet`), from the evaluation's standard start with the HDV level with the
+/// CAV, under the evaluation's settings.
 pub fn figure_trajectories(
-    map: &GpMap,
+    map: &dyn WeightMap,
     eval: &crate::stages::evaluate::Evaluate,
 ) -> Result<Vec<(&'static str, Vec<crate::sim::TrajectoryRow>)>, ReportError> {
     let sc = eval.scenario;
@@ -225,19 +291,6 @@ pub fn figure_trajectories(
         out.push((label, run.trajectory.map(|t| t.rows).unwrap_or_default()));
     }
     Ok(out)
-}
-
-fn trajectory_figure(
-    path: &Path,
-    map: &GpMap,
-    eval: &crate::stages::evaluate::Evaluate,
-) -> Result<(), ReportError> {
-    let lines: Vec<TrajectoryLines> = figure_trajectories(map, eval)?
-        .iter()
-        .map(|(label, rows)| trajectory_lines(label, rows))
-        .collect();
-    plot::trajectories(path, &lines, eval.scenario.r)?;
-    Ok(())
 }
 
 /// Plot data of a recorded trajectory.
@@ -316,6 +369,9 @@ pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportE
     if let Some(i) = (0..imp.num_rows()).find(|&i| inames.value(i) == cand) {
         let _ = writeln!(md, "| mean improvement of {cand} over {base} | {:.1} % (95 % CI {:.1} to {:.1}) | | {:.1} % | |\n", mean.value(i), lo.value(i), hi.value(i), PAPER_MEAN_IMPROVEMENT);
     }
+    if let Ok(f) = stage_of_kind(run, "fig3_comparison") {
+        fig3_section(&mut md, &Art::open(store, f)?)?;
+    }
     let _ = writeln!(md, "## Every strategy against {base}\n");
     let _ = writeln!(md, "Improvement = 100 (J_{base} - J) / J_{base} per scenario safe under both; Wilcoxon signed-rank p-value of the paired improvements.\n");
     let _ = writeln!(md, "| strategy | safe | lower cost than {base} | {base} lower | both safe | mean improvement (95 % CI) | median | Wilcoxon p |\n|---|---|---|---|---|---|---|---|");
@@ -381,7 +437,104 @@ pub fn report_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportE
             s.name, s.kind, s.units_computed, s.units_total, s.duration_s
         );
     }
-    let _ = writeln!(md, "\nFigures: `fig2_log10_a_u.png`, `fig2_log10_a_v.png` (Fig. 2), `fig3_improvement.png` (Fig. 3), `trajectories.png`.");
+    let _ = writeln!(md, "\nFigures: `fig2_log10_a_u.png`, `fig2_log10_a_v.png` (Fig. 2), `fig3_improvement.png` (Fig. 3), `fig3_vs_paper.png` (with a `fig3_comparison` stage), `trajectories.png`.");
+    Ok(md)
+}
+
+/// Labels of the `fig3_comparison` metrics in the report.
+const FIG3_ROWS: [(&str, &str); 7] = [
+    ("mean_improvement_pct", "mean improvement (%)"),
+    ("median_improvement_pct", "median improvement (%)"),
+    ("share_at_or_above_24_pct", "runs at or above +24 % (%)"),
+    ("p95_improvement_pct", "95th percentile (%)"),
+    (
+        "wasserstein1_to_paper",
+        "1-Wasserstein distance to the paper's histogram (points)",
+    ),
+    (
+        "ks_to_paper",
+        "Kolmogorov-Smirnov statistic to the paper's histogram",
+    ),
+    ("runs_both_safe", "runs safe under both"),
+];
+
+/// "## Fig. 3 against the paper's": our per-run improvements next to the paper's histogram.
+fn fig3_section(md: &mut String, art: &Art) -> Result<(), ReportError> {
+    let t = art.table("comparison")?;
+    let (names, ours, paper) = (
+        col_str(&t, "metric").map_err(read_err)?,
+        col_f64(&t, "ours").map_err(read_err)?,
+        col_f64(&t, "paper").map_err(read_err)?,
+    );
+    let _ = writeln!(md, "## Fig. 3 against the paper's\n");
+    let _ = writeln!(md, "The paper's values come from its histogram (`data/paper-fig3-histogram.csv`, uniform inside each bin); `fig3_vs_paper.png` draws ours on its bins.\n");
+    let _ = writeln!(md, "| | ours | paper |\n|---|---|---|");
+    for (m, label) in FIG3_ROWS {
+        if let Some(i) = (0..t.num_rows()).find(|&i| names.value(i) == m) {
+            let p = if paper.is_null(i) {
+                "-".to_string()
+            } else {
+                format!("{:.2}", paper.value(i))
+            };
+            let _ = writeln!(md, "| {label} | {:.2} | {p} |", ours.value(i));
+        }
+    }
+    let _ = writeln!(md);
+    Ok(())
+}
+
+/// The report of an ablation sweep's `ablation_summary` stage: per variant, the headline
+/// metrics' mean and sd across the seeds, next to the paper's.
+pub fn ablation_markdown(store: &Store, run: &RunRecord) -> Result<String, ReportError> {
+    let art = Art::open(store, stage_of_kind(run, "ablation_summary")?)?;
+    let t = art.table("summary")?;
+    let (vi, variant, metric, n, mean, sd) = (
+        col_u32(&t, "variant_index").map_err(read_err)?,
+        col_str(&t, "variant").map_err(read_err)?,
+        col_str(&t, "metric").map_err(read_err)?,
+        col_u32(&t, "n").map_err(read_err)?,
+        col_f64(&t, "mean").map_err(read_err)?,
+        col_f64(&t, "sd").map_err(read_err)?,
+    );
+    let mut rows: BTreeMap<u32, (String, u32, BTreeMap<String, (f64, f64)>)> = BTreeMap::new();
+    for i in 0..t.num_rows() {
+        let r = rows
+            .entry(vi.value(i))
+            .or_insert_with(|| (variant.value(i).to_string(), n.value(i), BTreeMap::new()));
+        r.2.insert(metric.value(i).to_string(), (mean.value(i), sd.value(i)));
+    }
+    let mut md = String::new();
+    let _ = writeln!(md, "# Ablation report: run {}\n", run.run_id);
+    let _ = writeln!(md, "{}, {}.\n", source_of(run), run.tool_version);
+    let _ = writeln!(md, "Per variant: mean +- sd over its sweep points (seeds). Improvement of bayopt over svo per run safe under both; W1 and KS against the paper's Fig. 3.\n");
+    let _ = writeln!(md, "| variant | seeds | mean improvement (%) | lower cost (% of both-safe) | safe bayopt | safe svo | W1 to Fig. 3 | KS to Fig. 3 | runs >= +24 % (%) | p95 (%) |\n|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "| paper | | 20.7 | 79.0 | 4983 | 4981 | 0 | 0 | 59.4 | 46.1 |"
+    );
+    for (label, seeds, m) in rows.values() {
+        let cell = |k: &str, digits: usize| {
+            m.get(k).map_or(String::new(), |(a, b)| {
+                if *seeds > 1 {
+                    format!("{a:.digits$} +- {b:.digits$}")
+                } else {
+                    format!("{a:.digits$}")
+                }
+            })
+        };
+        let _ = writeln!(
+            md,
+            "| `{label}` | {seeds} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            cell("mean_improvement_pct", 1),
+            cell("lower_cost_pct", 1),
+            cell("safe_candidate", 0),
+            cell("safe_baseline", 0),
+            cell("wasserstein1_to_paper", 1),
+            cell("ks_to_paper", 2),
+            cell("share_at_or_above_24_pct", 1),
+            cell("p95_improvement_pct", 1),
+        );
+    }
     Ok(md)
 }
 
@@ -495,12 +648,13 @@ pub fn write_report(
     run: &RunRecord,
     out: &Path,
 ) -> Result<Vec<PathBuf>, ReportError> {
-    let sweep =
-        stage_of_kind(run, "statistics").is_err() && stage_of_kind(run, "seed_summary").is_ok();
-    let md = if sweep {
-        seed_summary_markdown(store, run)?
-    } else {
+    let has = |k| stage_of_kind(run, k).is_ok();
+    let md = if has("statistics") {
         report_markdown(store, run)?
+    } else if has("ablation_summary") {
+        ablation_markdown(store, run)?
+    } else {
+        seed_summary_markdown(store, run)?
     };
     let mut files = write_figures(store, run, out)?;
     let path = out.join("report.md");

@@ -61,7 +61,11 @@ fn out_dir(store: &Store, run: &RunRecord, out: Option<PathBuf>) -> PathBuf {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let store = Store::new(&args.store);
-    let run = find_run(&store, args.run.as_deref(), &["statistics", "seed_summary"])?;
+    let run = find_run(
+        &store,
+        args.run.as_deref(),
+        &["statistics", "seed_summary", "ablation_summary"],
+    )?;
     let out = out_dir(&store, &run, args.out);
     for f in
         write_report(&store, &run, &out).with_context(|| format!("report of run {}", run.run_id))?
@@ -87,7 +91,7 @@ pub fn plot(args: Args) -> anyhow::Result<ExitCode> {
 /// sweep's aggregate, a `seed_summary` stage), in `<store>/reports/<that stage's key>/`
 /// (skipped if already there, so a cached rerun does no work). Returns the report file.
 pub fn after_run(store: &Store, run: &RunRecord) -> Option<Result<PathBuf, anyhow::Error>> {
-    let stats = ["statistics", "seed_summary"]
+    let stats = ["statistics", "seed_summary", "ablation_summary"]
         .iter()
         .find_map(|k| run.stages.iter().find(|s| s.kind == *k))?;
     let dir = store.root().join("reports").join(stats.key.short());

@@ -326,8 +326,19 @@ fn run_single(args: &Args) -> anyhow::Result<ExitCode> {
     )
     .map_err(|e| user(e.to_string()))?;
     if let (Some(path), Some(tr)) = (&args.trajectory, &run.trajectory) {
-        sim_io::write_trajectory_parquet(path, tr)
-            .with_context(|| format!("writing the trajectory to {}", path.display()))?;
+        // the `trajectories` stage's schema (scenario 0), written atomically
+        let table = crate::stages::trajectories::steps_table([(0, strategy.name(), &tr.rows[..])])
+            .map_err(anyhow::Error::new)
+            .and_then(|t| {
+                crate::pipeline::store::write_parquet(
+                    path,
+                    &t,
+                    &Default::default(),
+                    &["scenario", "strategy", "step"],
+                )
+                .map_err(anyhow::Error::new)
+            });
+        table.with_context(|| format!("writing the trajectory to {}", path.display()))?;
     }
     if let (Some(path), Some(tr)) = (&args.plot, &run.trajectory) {
         let label = format!(

@@ -201,6 +201,85 @@ pub fn histogram(path: &Path, title: &str, x_label: &str, h: &Histogram) -> Resu
     Ok(())
 }
 
+/// Two histograms on the same bins (`edges`, one more than the counts): `ours` as filled
+/// bars, `reference` as an outline, each as the share of its runs per bin; `ours_outside`
+/// runs fell outside the bins and count in our total only.
+pub fn histogram_overlay(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    edges: &[f64],
+    (ours, ours_outside): (&[u32], u64),
+    reference: &[u32],
+) -> Result<(), PlotError> {
+    register_font();
+    let share = |c: &[u32], outside: u64| {
+        let n = (c.iter().map(|&v| f64::from(v)).sum::<f64>() + outside as f64).max(1.0);
+        c.iter()
+            .map(|&v| 100.0 * f64::from(v) / n)
+            .collect::<Vec<f64>>()
+    };
+    let (a, b) = (share(ours, ours_outside), share(reference, 0));
+    let top = a.iter().chain(&b).copied().fold(0.0, f64::max).max(1e-9) * 1.08;
+    let (lo, hi) = (edges[0], edges[edges.len() - 1]);
+    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
+    tryd!(root.fill(&WHITE), path);
+    let mut chart = tryd!(
+        ChartBuilder::on(&root)
+            .caption(title, (FONT, 20))
+            .margin(14)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(lo..hi, 0.0..top),
+        path
+    );
+    tryd!(
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_desc(x_label)
+            .y_desc("share of runs (%)")
+            .label_style((FONT, 15))
+            .draw(),
+        path
+    );
+    tryd!(
+        chart
+            .draw_series(a.iter().enumerate().map(|(i, &c)| {
+                Rectangle::new([(edges[i], 0.0), (edges[i + 1], c)], BLUE.mix(0.5).filled())
+            }))
+            .map(|s| s.label("ours").legend(|(x, y)| Rectangle::new(
+                [(x, y - 5), (x + 14, y + 5)],
+                BLUE.mix(0.5).filled()
+            ))),
+        path
+    );
+    let outline: Vec<(f64, f64)> = b
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &c)| [(edges[i], c), (edges[i + 1], c)])
+        .collect();
+    tryd!(
+        chart
+            .draw_series(LineSeries::new(outline, RED.stroke_width(2)))
+            .map(|s| s
+                .label("paper (Fig. 3)")
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 14, y)], RED.stroke_width(2)))),
+        path
+    );
+    tryd!(
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font((FONT, 15))
+            .draw(),
+        path
+    );
+    tryd!(root.present(), path);
+    Ok(())
+}
+
 /// A named line of a panel: label, values, colour.
 type Line<'a> = (&'a str, &'a [f64], RGBColor);
 

@@ -110,12 +110,27 @@ impl Stage for Trajectories {
     }
 }
 
+/// The `steps` table of trajectories given as (scenario, strategy, rows): the one schema of
+/// trajectories, also written by `mpcbo simulate --trajectory` and next to the report's
+/// trajectory figure.
+pub fn steps_table<'a>(
+    runs: impl IntoIterator<Item = (u32, &'a str, &'a [TrajectoryRow])>,
+) -> Result<arrow_array::RecordBatch, crate::pipeline::table::TableError> {
+    let mut b = Steps::default();
+    for (id, strategy, rows) in runs {
+        for r in rows {
+            b.push(id, strategy, r);
+        }
+    }
+    b.build()
+}
+
 /// Column buffers of the `steps` table: one row per simulated step ([`TrajectoryRow`]; the
 /// inputs a1, a2 are NaN on a run's last row, phi is null unless `svo`).
 #[derive(Default)]
-struct Steps {
+struct Steps<'a> {
     scenario: Vec<u32>,
-    strategy: Vec<&'static str>,
+    strategy: Vec<&'a str>,
     step: Vec<u32>,
     f: [Vec<f64>; 12],
     phi: Vec<Option<f64>>,
@@ -139,8 +154,8 @@ const FLOAT_COLUMNS: [&str; 12] = [
     "h_v",
 ];
 
-impl Steps {
-    fn push(&mut self, scenario: u32, strategy: &'static str, r: &TrajectoryRow) {
+impl<'a> Steps<'a> {
+    fn push(&mut self, scenario: u32, strategy: &'a str, r: &TrajectoryRow) {
         self.scenario.push(scenario);
         self.strategy.push(strategy);
         self.step.push(r.step as u32);

@@ -1,0 +1,178 @@
+//! The model options through the binary (SPEC sec. 9): the report's trajectory figure is
+//! simulated under the evaluation's recorded model, and `simulate` takes presets and options.
+use std::fs;
+use std::path::Path;
+
+use arrow_array::{Array, Float64Array, RecordBatch};
+use mpcbo::pipeline::store::read_parquet;
+
+use crate::common::{text, Proj};
+
+/// A 3x3 table in log10 weights (CSV with a header).
+const TABLE: &str = "log10_h_u,log10_h_v,log10_a_u,log10_a_v
+-2,-2,-1,0.5
+-2,0,-0.5,1
+-2,2,0,1.5
+0,-2,-0.5,0.3
+0,0,0,0.8
+0,2,0.5,1.2
+2,-2,0,0.2
+2,0,0.5,0.6
+2,2,1,1
+";
+
+fn pipeline(model: &str) -> String {
+    format!(
+        "seed: 3
+stages:
+  map:
+    kind: weight_table
+    params: {{path: table.csv, format: csv}}
+  scenarios:
+    kind: sample_scenarios
+    params: {{n: 16}}
+  evaluation:
+    kind: evaluate
+    inputs: {{scenarios: scenarios, map: map}}
+    params:
+      strategies: [bayopt, svo]
+      shard_size: 8
+      sim: {{steps_max: 200, model: {model}}}
+  statistics:
+    kind: statistics
+    inputs: {{evaluation: evaluation}}
+    params: {{bootstrap_resamples: 200}}
+"
+    )
+}
+
+fn col(b: &RecordBatch, name: &str) -> Vec<f64> {
+    let c = b.column_by_name(name).expect(name);
+    let f = c.as_any().downcast_ref::<Float64Array>().unwrap();
+    (0..f.len()).map(|i| f.value(i)).collect()
+}
+
+fn report_trajectories(store: &Path) -> RecordBatch {
+    let reports = store.join("reports");
+    let dir = fs::read_dir(&reports)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    read_parquet(&dir.join("trajectories.parquet")).unwrap().0
+}
+
+/// The figure's altruistic human (scenario 0 of trajectories.parquet) by `mpcbo simulate`.
+fn simulated(p: &Proj, options: &[&str]) -> RecordBatch {
+    let h = format!("{0},{0}", 10f64.powf(-1.5));
+    let mut args = vec![
+        "simulate",
+        "--strategy",
+        "bayopt",
+        "--p1",
+        "0",
+        "--v1",
+        "10",
+        "--p2",
+        "0",
+        "--v2",
+        "10",
+        "--omega2",
+        &h,
+        "--map",
+        "table.csv",
+        "--steps-max",
+        "200",
+        "--trajectory",
+        "t.parquet",
+    ];
+    args.extend_from_slice(options);
+    p.ok(&args);
+    read_parquet(&p.path().join("t.parquet")).unwrap().0
+}
+
+#[test]
+fn report_trajectories_follow_the_evaluations_model() {
+    let p = Proj::new();
+    p.write("table.csv", TABLE);
+    p.write(
+        "p.yaml",
+        &pipeline("{irl_features: weighted, hdv_root: smallest}"),
+    );
+    p.ok(&["run", "p.yaml", "--store", "s", "--quiet"]);
+    let fig = report_trajectories(&p.path().join("s"));
+    let n0 = (0..fig.num_rows())
+        .filter(|&i| {
+            let s = fig.column_by_name("scenario").unwrap();
+            s.as_any()
+                .downcast_ref::<arrow_array::UInt32Array>()
+                .unwrap()
+                .value(i)
+                == 0
+        })
+        .count();
+    let same = simulated(
+        &p,
+        &[
+            "--model-option",
+            "irl_features=weighted",
+            "--model-option",
+            "hdv_root=smallest",
+        ],
+    );
+    assert_eq!(same.num_rows(), n0, "one row per step of scenario 0");
+    for c in ["p1", "v1", "p2", "v2", "a_u", "a_v", "h_u", "h_v"] {
+        assert_eq!(col(&fig, c)[..n0], col(&same, c)[..], "column {c}");
+    }
+    // SPEC's model draws another figure: the test would see a default-model figure
+    let spec = simulated(&p, &[]);
+    assert_ne!(
+        col(&spec, "h_v")[..spec.num_rows().min(n0)],
+        col(&fig, "h_v")[..spec.num_rows().min(n0)]
+    );
+}
+
+#[test]
+fn simulate_takes_presets_on_the_command_line_and_on_batch_lines() {
+    let p = Proj::new();
+    let line = |model: &str| {
+        format!(
+            "{{\"strategy\":\"svo\",\"p1\":0,\"v1\":10,\"p2\":-3,\"v2\":9,\"omega2\":[0.5,2],\"steps_max\":200{model}}}\n"
+        )
+    };
+    let spelled = r#","model":{"hdv_perception":"hdv_conflict","hdv_root":"smallest","irl_rescale":"log_power","irl_features":"weighted","irl_prediction":"unclamped","irl_stop":"euclidean","svo_features":"weighted","svo_prediction":"unclamped","accounting":"authors","hdv_speed_bound":"none","safety_margin":0.0001}"#;
+    p.write(
+        "b.jsonl",
+        &[line(""), line(r#","model":"authors-sim""#), line(spelled)].concat(),
+    );
+    let out = p.ok(&["simulate", "--input", "b.jsonl", "--threads", "1"]);
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 3);
+    assert_ne!(lines[0], lines[1], "the preset changes the run");
+    assert_eq!(
+        lines[1], lines[2],
+        "a preset equals its options spelled out"
+    );
+    let flag = p.ok(&[
+        "simulate",
+        "--input",
+        "b.jsonl",
+        "--threads",
+        "1",
+        "--model",
+        "authors-sim",
+    ]);
+    assert_eq!(
+        flag.lines().next(),
+        Some(lines[1]),
+        "--model is the default of a line"
+    );
+    let bad = p.run(&["simulate", "--input", "b.jsonl", "--model", "authors"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        text(&bad.stderr).contains("authors-bo"),
+        "{}",
+        text(&bad.stderr)
+    );
+}
