@@ -8,8 +8,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::model::options::Root;
+use crate::model::MpcState;
 use crate::model::{Scenario, Vehicle};
-use crate::mpc::MpcState;
 
 /// The human's cost weights `(h_u, h_v, s)`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod diff;
 mod gc;
+mod kinds;
 mod report;
 mod run;
 mod runs;
@@ -53,6 +54,8 @@ enum Command {
     Bench(bench::Args),
     /// Compute units of a planned stage into a shared store (what a Slurm array task runs).
     Work(work::Args),
+    /// List the stage kinds with their params and defaults, and the model options.
+    Kinds(kinds::Args),
 }
 
 /// Parses the command line, runs the subcommand and maps errors to exit codes: errors print
@@ -82,6 +85,7 @@ pub fn main() -> ExitCode {
         Command::Plot(a) => report::plot(a),
         Command::Bench(a) => bench::run(a),
         Command::Work(a) => work::run(a),
+        Command::Kinds(a) => kinds::run(a),
     };
     match result {
         Ok(code) => code,

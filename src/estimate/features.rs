@@ -4,8 +4,8 @@
 //! keeps the observed `d1'`.
 use crate::hdv::{self, HumanWeights};
 use crate::model::options::{Prediction, Root};
+use crate::model::MpcState;
 use crate::model::Scenario;
-use crate::mpc::MpcState;
 
 /// One observed step of the human: state `x`, its applied acceleration `u2`, next state.
 #[derive(Debug, Clone, Copy, PartialEq)]

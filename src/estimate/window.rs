@@ -63,7 +63,7 @@ impl Window {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mpc::MpcState;
+    use crate::model::MpcState;
 
     fn tr(i: usize) -> Transition {
         let x = MpcState {

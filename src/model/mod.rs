@@ -9,4 +9,4 @@ pub mod vehicle;
 pub use cost::CostWeights;
 pub use options::{ModelOptions, Preset};
 pub use scenario::Scenario;
-pub use vehicle::{Pair, Vehicle};
+pub use vehicle::{MpcState, Pair, Vehicle};

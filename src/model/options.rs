@@ -124,6 +124,71 @@ pub enum Safety {
     None,
 }
 
+/// Every option of `sim.model`: name, allowed values (SPEC's first), what it switches (for
+/// `mpcbo kinds` and the parameter reference).
+pub const OPTIONS: [(&str, &str, &str); 12] = [
+    (
+        "hdv_perception",
+        "own_conflict | hdv_conflict",
+        "(a) the conflict point the human measures the CAV from (the authors': its own, 4.8 m off)",
+    ),
+    (
+        "hdv_root",
+        "global | smallest",
+        "(b) the real root of the human's cubic it takes (the authors': the smallest)",
+    ),
+    (
+        "irl_rescale",
+        "scale | log_power",
+        "(c) IRL's rescaling to s = 1e3 (the authors': log-weights times 3 / log10 s)",
+    ),
+    (
+        "irl_features",
+        "unweighted | weighted",
+        "(d) IRL features multiplied by the current weights",
+    ),
+    (
+        "irl_prediction",
+        "clamped | unclamped",
+        "(d) IRL's predicted human action clamped as the vehicle clamps it",
+    ),
+    (
+        "irl_stop",
+        "max | euclidean",
+        "IRL's stopping rule on the change of log10 theta",
+    ),
+    (
+        "svo_features",
+        "unweighted | weighted",
+        "SVO features multiplied by [cot phi, s] (the authors' code; not in SPEC sec. 9)",
+    ),
+    (
+        "svo_prediction",
+        "clamped | unclamped",
+        "SVO's predicted human action clamped",
+    ),
+    (
+        "accounting",
+        "spec | authors",
+        "(f) fuel, end of run and D_min as SPEC or as the authors' code count them",
+    ),
+    (
+        "hdv_speed_bound",
+        "lower | both | none",
+        "(g) the MPC's bound on the human's predicted speed: >= 0, [0, v_max], none",
+    ),
+    (
+        "safety",
+        "hard | none",
+        "(h) the MPC's hard safety constraint kept or dropped",
+    ),
+    (
+        "safety_margin",
+        "number in [0, 10], default 0",
+        "(h) added to r^2 in the hard safety constraint (m^2)",
+    ),
+];
+
 /// A named set of options.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

@@ -3,7 +3,16 @@
 use serde::{Deserialize, Serialize};
 
 use super::Scenario;
-use crate::mpc::MpcState;
+
+/// The state of the pair relative to the conflict point, as the MPC, the human and the
+/// estimators see it: distances to the conflict (d = p - c, negative before it) and speeds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MpcState {
+    pub d1: f64,
+    pub v1: f64,
+    pub d2: f64,
+    pub v2: f64,
+}
 
 /// One vehicle: position from its entry `p` (m) and speed `v` (m/s).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

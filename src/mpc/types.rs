@@ -4,15 +4,8 @@ use serde::{Deserialize, Serialize};
 /// Number of decision variables: H accelerations per vehicle, u1_0..u1_{H-1} then u2_0..u2_{H-1}.
 pub const NU: usize = 20;
 
-/// Measured state the MPC plans from: distances to the conflict point (d = p - c, negative
-/// before it) and speeds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct MpcState {
-    pub d1: f64,
-    pub v1: f64,
-    pub d2: f64,
-    pub v2: f64,
-}
+/// The measured state the MPC plans from (model vocabulary, defined in [`crate::model`]).
+pub use crate::model::MpcState;
 
 /// The constraint rows that the model's options change (SPEC sec. 2 and 9).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -326,6 +326,7 @@ pub struct KindInfo {
     pub inputs: &'static [&'static str],
     /// [`Stage::SHARED`].
     pub shared: &'static [&'static str],
+    defaults: fn() -> Result<Value, ParamError>,
     build: fn(&Value) -> Result<Arc<dyn DynStage>, ParamError>,
 }
 
@@ -340,7 +341,19 @@ impl std::fmt::Debug for KindInfo {
     }
 }
 
+/// The params a kind resolves `{}` to (not validated: some kinds need a value).
+fn defaults_of<S: Stage>() -> Result<Value, ParamError> {
+    let s: S = serde_json::from_value(Value::Object(Default::default()))
+        .map_err(|e| ParamError::new("", e.to_string()))?;
+    serde_json::to_value(s.normalized()).map_err(|e| ParamError::new("", e.to_string()))
+}
+
 impl KindInfo {
+    /// Its resolved default params (what `params: {}` becomes before validation).
+    pub fn defaults(&self) -> Result<Value, ParamError> {
+        (self.defaults)()
+    }
+
     /// Parses and validates `params` (a JSON object or null) into a stage.
     pub fn build(&self, params: &Value) -> Result<Arc<dyn DynStage>, ParamError> {
         (self.build)(params)
@@ -366,6 +379,7 @@ impl Registry {
             uses_seed: S::USES_SEED,
             inputs: S::INPUTS,
             shared: S::SHARED,
+            defaults: defaults_of::<S>,
             build: build_erased::<S>,
         };
         assert!(

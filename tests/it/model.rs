@@ -176,3 +176,17 @@ fn simulate_takes_presets_on_the_command_line_and_on_batch_lines() {
         text(&bad.stderr)
     );
 }
+
+/// docs/parameters.md is what `mpcbo kinds --markdown` prints (regenerate it with that).
+#[test]
+fn the_parameter_reference_is_current() {
+    let p = Proj::new();
+    let now = p.ok(&["kinds", "--markdown"]);
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/parameters.md");
+    let doc = fs::read_to_string(&file).unwrap();
+    assert!(
+        now == doc,
+        "docs/parameters.md is stale: run `mpcbo kinds --markdown > docs/parameters.md`"
+    );
+    assert!(now.contains("## `bo_grid`") && now.contains("`hdv_root`"));
+}

@@ -1,9 +1,8 @@
 //! `mpcbo work` and `mpcbo run --executor slurm` through the real binary.
 //!
 //! The `work` tests and the error paths of the Slurm executor need no Slurm (fake `sbatch` and
-//! `squeue` scripts on PATH) and always run. The tests against a real Slurm run only with
-//! `MPCBO_SLURM_TESTS=1` and `sbatch` on PATH (see `.ci/slurm-tests`, which starts a
-//! single-node Slurm on localhost); otherwise they print a line and return.
+//! `squeue` scripts on PATH) and always run. The tests against a real Slurm are `#[ignore]`d:
+//! `.ci/slurm-tests` starts a single-node Slurm on localhost and runs them with `--ignored`.
 use std::fs;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -54,17 +53,12 @@ fn on_path(program: &str) -> bool {
         .is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(program).is_file()))
 }
 
-/// True if the real-Slurm tests should run; otherwise prints why not.
-fn slurm_enabled(test: &str) -> bool {
-    if std::env::var("MPCBO_SLURM_TESTS").as_deref() != Ok("1") {
-        eprintln!("skipped {test}: set MPCBO_SLURM_TESTS=1 (see .ci/slurm-tests) to run it");
-        return false;
-    }
-    if !on_path("sbatch") {
-        eprintln!("skipped {test}: sbatch is not on PATH");
-        return false;
-    }
-    true
+/// The real-Slurm tests are `#[ignore]`d; run with `--ignored` they need `sbatch` on PATH.
+fn require_slurm() {
+    assert!(
+        on_path("sbatch"),
+        "sbatch is not on PATH: .ci/slurm-tests starts a local Slurm first"
+    );
 }
 
 const SAMPLE6: &str = "seed: 3\nstages:\n  sample:\n    kind: toy_sample\n    params: {units: 6, rows: 20}\n  square:\n    kind: toy_map\n    inputs: {source: sample}\n    params: {scale: 2.0, units: 3}\n";
@@ -362,10 +356,9 @@ fn submissions(entry: &Path) -> usize {
 }
 
 #[test]
+#[ignore = "needs a real Slurm: .ci/slurm-tests runs it"]
 fn slurm_run_matches_a_local_run_byte_for_byte_and_a_rerun_submits_nothing() {
-    if !slurm_enabled("slurm_run_matches_a_local_run") {
-        return;
-    }
+    require_slurm();
     let _g = SLURM.lock().unwrap_or_else(|e| e.into_inner());
     let p = Proj::new();
     p.write("pipelines/chain.yaml", CHAIN);
@@ -404,10 +397,9 @@ fn slurm_run_matches_a_local_run_byte_for_byte_and_a_rerun_submits_nothing() {
 }
 
 #[test]
+#[ignore = "needs a real Slurm: .ci/slurm-tests runs it"]
 fn a_cancelled_array_task_is_resubmitted_and_the_artifacts_still_match() {
-    if !slurm_enabled("a_cancelled_array_task_is_resubmitted") {
-        return;
-    }
+    require_slurm();
     let _g = SLURM.lock().unwrap_or_else(|e| e.into_inner());
     let p = Proj::new();
     p.write("pipelines/p.yaml", SAMPLE6);
@@ -502,10 +494,9 @@ const TINY_QUICK: [&str; 12] = [
 ];
 
 #[test]
+#[ignore = "needs a real Slurm: .ci/slurm-tests runs it"]
 fn a_tiny_quick_pipeline_on_slurm_matches_the_local_run() {
-    if !slurm_enabled("a_tiny_quick_pipeline_on_slurm") {
-        return;
-    }
+    require_slurm();
     let _g = SLURM.lock().unwrap_or_else(|e| e.into_inner());
     let quick = include_str!("../../pipelines/quick.yaml");
     let p = Proj::new();
@@ -540,10 +531,9 @@ fn stored(store: &Path, stage: &str) -> usize {
 }
 
 #[test]
+#[ignore = "needs a real Slurm: .ci/slurm-tests runs it"]
 fn after_the_run_and_its_job_are_killed_the_same_command_resumes_with_only_the_missing_units() {
-    if !slurm_enabled("after_the_run_and_its_job_are_killed") {
-        return;
-    }
+    require_slurm();
     let _g = SLURM.lock().unwrap_or_else(|e| e.into_inner());
     let p = Proj::new();
     p.write("pipelines/p.yaml", SAMPLE6);
@@ -625,10 +615,9 @@ fn after_the_run_and_its_job_are_killed_the_same_command_resumes_with_only_the_m
 }
 
 #[test]
+#[ignore = "needs a real Slurm: .ci/slurm-tests runs it"]
 fn a_unit_that_always_fails_fails_the_stage_after_the_retries_and_names_the_task_and_error() {
-    if !slurm_enabled("a_unit_that_always_fails") {
-        return;
-    }
+    require_slurm();
     let _g = SLURM.lock().unwrap_or_else(|e| e.into_inner());
     let p = Proj::new();
     p.write(
