@@ -126,7 +126,7 @@ pub enum Safety {
 
 /// Every option of `sim.model`: name, allowed values (SPEC's first), what it switches (for
 /// `mpcbo kinds` and the parameter reference).
-pub const OPTIONS: [(&str, &str, &str); 12] = [
+pub const OPTIONS: [(&str, &str, &str); 13] = [
     (
         "hdv_perception",
         "own_conflict | hdv_conflict",
@@ -187,7 +187,25 @@ pub const OPTIONS: [(&str, &str, &str); 12] = [
         "number in [0, 10], default 0",
         "(h) added to r^2 in the hard safety constraint (m^2)",
     ),
+    (
+        "warm_up",
+        "none | true_weights",
+        "a warm-up solve before the run, with the true human weights (the authors' code; not in the presets, see docs/authors-model.md)",
+    ),
 ];
+
+/// Whether each run starts with a warm-up solve (SPEC sec. 2: a cold first solve).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WarmUp {
+    /// The first solve starts cold (SPEC).
+    #[default]
+    None,
+    /// The authors' code: one solve from the initial state before the loop, with the
+    /// strategy's CAV weights read at the human's true weights and the true human weights in
+    /// the MPC; the first step warm-starts from its shifted solution.
+    TrueWeights,
+}
 
 /// A named set of options.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -231,6 +249,7 @@ impl Preset {
             hdv_speed_bound: HdvSpeedBound::Lower,
             safety: Safety::Hard,
             safety_margin: 0.0,
+            warm_up: WarmUp::None,
         };
         match self {
             Preset::Spec => ModelOptions::default(),
@@ -290,6 +309,9 @@ pub struct ModelOptions {
     /// `BayOpt/`, 1e-4 in `Sim/`).
     #[serde(skip_serializing_if = "is_zero")]
     pub safety_margin: f64,
+    /// The MPC's warm-up solve before a run.
+    #[serde(skip_serializing_if = "is_default")]
+    pub warm_up: WarmUp,
 }
 
 fn is_default<T: Default + PartialEq>(v: &T) -> bool {
@@ -317,6 +339,7 @@ struct OptionsSpec {
     hdv_speed_bound: Option<HdvSpeedBound>,
     safety: Option<Safety>,
     safety_margin: Option<f64>,
+    warm_up: Option<WarmUp>,
 }
 
 fn preset_named(name: &str) -> Result<Preset, String> {
@@ -419,6 +442,7 @@ impl<'de> Deserialize<'de> for ModelOptions {
             hdv_speed_bound: s.hdv_speed_bound.unwrap_or(base.hdv_speed_bound),
             safety: s.safety.unwrap_or(base.safety),
             safety_margin: s.safety_margin.unwrap_or(base.safety_margin),
+            warm_up: s.warm_up.unwrap_or(base.warm_up),
         })
     }
 }

@@ -16,7 +16,7 @@ use super::strategy::{self, Estimator, Strategy};
 use crate::estimate::{Transition, Window};
 use crate::hdv::{self, HumanWeights};
 use crate::model::cost::RangeError;
-use crate::model::options::{Accounting, Perception};
+use crate::model::options::{Accounting, Perception, WarmUp};
 use crate::model::{fuel, Scenario, Vehicle};
 use crate::mpc::MpcStatus;
 
@@ -116,6 +116,10 @@ pub fn simulate<P: Planner + ?Sized>(
     let mut reach1 = (x.d1 >= 0.0).then_some(0.0);
     let mut reach2 = (x.d2 >= 0.0).then_some(0.0);
     let mut last_w = strategy::weights(sc, strategy, &est, map, omega2_true, settings);
+    if model.warm_up == WarmUp::TrueWeights {
+        let w = strategy::warm_up_weights(sc, strategy, &est, map, omega2_true, settings);
+        let _ = planner.plan(&pair.relative(sc), &w);
+    }
 
     for k in 0..settings.steps_max {
         let settled = t_f.is_some();

@@ -167,6 +167,30 @@ pub(crate) fn weights(
     }
 }
 
+/// The authors' warm-up weights: the strategy's CAV weights read at the human's true weights
+/// (the SVO angle at its start), with the true human weights in the MPC.
+pub(crate) fn warm_up_weights(
+    sc: &Scenario,
+    strategy: &Strategy,
+    est: &Estimator,
+    map: Option<&dyn WeightMap>,
+    truth: [f64; 2],
+    settings: &SimSettings,
+) -> MpcWeights {
+    let w = weights(sc, strategy, est, map, truth, settings);
+    let [a_u, a_v] = match strategy {
+        Strategy::Bayopt | Strategy::MapAt { .. } => read_map(map, truth, settings),
+        _ => [w.a_u, w.a_v],
+    };
+    MpcWeights {
+        a_u,
+        a_v,
+        h_u: truth[0],
+        h_v: truth[1],
+        s: sc.s,
+    }
+}
+
 /// `10^map(clamp(log10 omega_2))`: the CAV weights the map gives for human weights `omega2`.
 fn read_map(map: Option<&dyn WeightMap>, omega2: [f64; 2], settings: &SimSettings) -> [f64; 2] {
     let [lo, hi] = settings.map_input_range;
