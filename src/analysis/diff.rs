@@ -15,7 +15,7 @@ use serde::Serialize;
 use super::format::cell;
 use crate::pipeline::plan::json_diff;
 use crate::pipeline::runs::RunRecord;
-use crate::pipeline::store::{self, inspect_entry, EntryState, Manifest, StoreError};
+use crate::pipeline::store::{self, Artifact, Manifest, StoreError};
 
 /// Tolerances and output size.
 #[derive(Clone, Debug)]
@@ -351,17 +351,7 @@ impl ArtifactDiff {
 
 /// Reads a complete, verified entry's manifest.
 pub fn read_entry(dir: &Path) -> Result<Manifest, StoreError> {
-    match inspect_entry(dir, true) {
-        EntryState::Complete(m) => Ok(*m),
-        EntryState::Corrupt(r) => Err(StoreError::Corrupt {
-            path: dir.into(),
-            reason: r,
-        }),
-        _ => Err(StoreError::Corrupt {
-            path: dir.into(),
-            reason: "not a complete artifact (no manifest.json)".into(),
-        }),
-    }
+    Ok(Artifact::open(dir, true)?.manifest)
 }
 
 fn material_json(m: &Manifest) -> serde_json::Value {
@@ -374,18 +364,18 @@ pub fn diff_artifacts(
     dir_b: &Path,
     opts: &DiffOptions,
 ) -> Result<ArtifactDiff, StoreError> {
-    let (ma, mb) = (read_entry(dir_a)?, read_entry(dir_b)?);
+    let (aa, ab) = (Artifact::open(dir_a, true)?, Artifact::open(dir_b, true)?);
+    let (ma, mb) = (&aa.manifest, &ab.manifest);
     let mut config = Vec::new();
-    json_diff("", &material_json(&ma), &material_json(&mb), &mut config);
+    json_diff("", &material_json(ma), &material_json(mb), &mut config);
     let config = config
         .into_iter()
         .map(|s| s.trim_start_matches('.').to_string())
         .collect();
     let mut tables = Vec::new();
     for (name, ia) in &ma.tables {
-        if let Some(ib) = mb.tables.get(name) {
-            let (ta, _) = store::read_parquet(&dir_a.join(&ia.file))?;
-            let (tb, _) = store::read_parquet(&dir_b.join(&ib.file))?;
+        if mb.tables.contains_key(name) {
+            let (ta, tb) = (aa.table(name)?, ab.table(name)?);
             tables.push(diff_tables(name, &ta, &tb, &ia.key_columns, opts));
         }
     }

@@ -10,7 +10,7 @@ use arrow_array::{Array, RecordBatch};
 
 use crate::mpc::{Mpc, MpcSettings};
 use crate::pipeline::runs::{RunRecord, StageRun};
-use crate::pipeline::store::{read_parquet, Manifest, Store};
+use crate::pipeline::store::{Manifest, Store};
 use crate::pipeline::table::{col_f64, col_str, col_u32, col_u64};
 use crate::plot::{self, GridField, TrajectoryLines};
 use crate::sim::{simulate, GpMap, InitialState, SimSettings, Strategy};
@@ -46,8 +46,9 @@ struct Art {
 impl Art {
     fn open(store: &Store, s: &StageRun) -> Result<Art, ReportError> {
         let dir = store.entry_dir(&s.name, &s.key);
-        let manifest: Manifest = crate::pipeline::store::read_json(&dir.join("manifest.json"))
-            .map_err(|e| ReportError::Read(format!("artifact {}: {e}", dir.display())))?;
+        let manifest: Manifest =
+            crate::pipeline::store::read_json_checked(&dir.join("manifest.json"), false)
+                .map_err(|e| ReportError::Read(format!("artifact {}: {e}", dir.display())))?;
         Ok(Art { dir, manifest })
     }
     fn table(&self, name: &str) -> Result<RecordBatch, ReportError> {
@@ -57,7 +58,7 @@ impl Art {
                 self.dir.display()
             ))
         })?;
-        read_parquet(&self.dir.join(&info.file))
+        crate::pipeline::store::read_table(&self.dir, info)
             .map(|(b, _)| b)
             .map_err(|e| ReportError::Read(e.to_string()))
     }

@@ -123,13 +123,20 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
         .collect::<anyhow::Result<_>>()?;
     let mut json = serde_json::Map::new();
     if !a.json {
-        println!(
+        outln!(
             "BO benchmark: {} + {} evaluations, seeds {}..{} per function; regret = min over evaluated points of true f - optimum",
             settings.j_init, settings.j_max, a.first_seed, a.first_seed.saturating_add(a.seeds)
         );
-        println!(
+        outln!(
             "{:<20} {:>10} {:>10} {:>10} {:>10} {:>8} {:>14} {:>10}",
-            "function", "median", "q25", "q75", "target", "status", "returned_med", "wall_ms"
+            "function",
+            "median",
+            "q25",
+            "q75",
+            "target",
+            "status",
+            "returned_med",
+            "wall_ms"
         );
     }
     for (k, f) in chosen.iter().enumerate() {
@@ -162,7 +169,7 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
                 }),
             );
         } else {
-            println!(
+            outln!(
                 "{:<20} {:>10.3e} {:>10.3e} {:>10.3e} {:>10.3e} {:>8} {:>14.3e} {:>10.2}",
                 f.name(),
                 med,
@@ -176,7 +183,7 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
         }
     }
     if a.json {
-        println!("{}", serde_json::Value::Object(json));
+        outln!("{}", serde_json::Value::Object(json));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -84,9 +84,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&json)?);
+        outln!("{}", serde_json::to_string_pretty(&json)?);
     } else {
-        print!("{text}");
+        out!("{text}");
     }
     Ok(if args.exit_code && !same {
         ExitCode::from(1)

@@ -4,6 +4,26 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+/// `println!` to stdout through [`out`]: never panics (a closed pipe is noted and further
+/// output dropped; any other write error is reported when the command ends).
+macro_rules! outln {
+    () => { $crate::cli::out::write(format_args!("\n")) };
+    ($($t:tt)*) => { $crate::cli::out::write(format_args!("{}\n", format_args!($($t)*))) };
+}
+/// `print!` to stdout through [`out`].
+macro_rules! out {
+    ($($t:tt)*) => { $crate::cli::out::write(format_args!($($t)*)) };
+}
+/// `eprintln!` that never panics (a closed or full stderr loses the message).
+macro_rules! errln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($t)*);
+    }};
+}
+
+pub mod out;
+
 mod bench;
 mod diff;
 mod gc;
@@ -58,7 +78,7 @@ enum Command {
 /// Parses the command line, runs the subcommand and maps errors to exit codes: errors print
 /// their whole chain; user-input errors exit with [`EXIT_USAGE`].
 pub fn main() -> ExitCode {
-    quiet_broken_pipe();
+    quiet_panics();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
@@ -66,7 +86,7 @@ pub fn main() -> ExitCode {
             return if e.use_stderr() {
                 ExitCode::from(EXIT_USAGE)
             } else {
-                ExitCode::SUCCESS
+                finish_stdout(0)
             };
         }
     };
@@ -84,12 +104,33 @@ pub fn main() -> ExitCode {
         Command::Work(a) => work::run(a),
     };
     match result {
-        Ok(code) => code,
+        Ok(code) => code_after_output(code),
         Err(e) => {
-            eprintln!("error: {e:#}");
+            errln!("error: {e:#}");
+            let _ = out::finish();
             ExitCode::from(exit_code_of(&e))
         }
     }
+}
+
+/// `code` unless writing stdout failed for another reason than a closed pipe (e.g. a full
+/// disk): then the error is printed and the exit code is 1.
+fn code_after_output(code: ExitCode) -> ExitCode {
+    match out::finish() {
+        out::Status::Ok | out::Status::Closed => code,
+        out::Status::Failed(e) => {
+            errln!("error: writing to stdout: {e}");
+            if code == ExitCode::SUCCESS {
+                ExitCode::from(1)
+            } else {
+                code
+            }
+        }
+    }
+}
+
+fn finish_stdout(code: u8) -> ExitCode {
+    code_after_output(ExitCode::from(code))
 }
 
 /// A [`UserError`] anywhere in the chain means bad input (exit 2); anything else is 1.
@@ -106,19 +147,26 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
 #[error("{0}")]
 pub struct UserError(pub String);
 
-/// `mpcbo ... | head` closes stdout early; Rust's `println!` then panics. Treat that as the
-/// reader having had enough: exit quietly instead of printing a panic.
-fn quiet_broken_pipe() {
+/// The panic hook: quiet while the Parquet decoder runs (its panics are caught and reported
+/// as a corrupt file), and a last line of defence for output written past [`out`]: a failed
+/// `println!` ends the process with exit code 1 (quietly for a closed pipe) instead of a panic.
+fn quiet_panics() {
     let default = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
+        if crate::pipeline::store::decoding_parquet() {
+            return;
+        }
         let msg = info
             .payload()
             .downcast_ref::<String>()
             .map(String::as_str)
             .or_else(|| info.payload().downcast_ref::<&str>().copied())
             .unwrap_or("");
-        if msg.contains("Broken pipe") {
-            std::process::exit(0);
+        if msg.starts_with("failed printing to std") {
+            if !msg.contains("Broken pipe") {
+                errln!("error: {msg}");
+            }
+            std::process::exit(1);
         }
         default(info);
     }));

@@ -66,7 +66,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for f in
         write_report(&store, &run, &out).with_context(|| format!("report of run {}", run.run_id))?
     {
-        println!("{}", f.display());
+        outln!("{}", f.display());
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -78,7 +78,7 @@ pub fn plot(args: Args) -> anyhow::Result<ExitCode> {
     for f in write_figures(&store, &run, &out)
         .with_context(|| format!("figures of run {}", run.run_id))?
     {
-        println!("{}", f.display());
+        outln!("{}", f.display());
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -159,7 +159,7 @@ struct SlurmLog {
 impl SlurmObserver for SlurmLog {
     fn submitted(&self, stage: &str, s: &Submission) {
         if !self.quiet {
-            println!(
+            outln!(
                 "{}{stage}: submitted Slurm job {} ({} tasks, {} units{}); script {}",
                 self.label,
                 s.job_id,
@@ -172,7 +172,7 @@ impl SlurmObserver for SlurmLog {
     }
     fn adopted(&self, stage: &str, s: &Submission) {
         if !self.quiet {
-            println!(
+            outln!(
                 "{}{stage}: Slurm job {} of an earlier run is still queued or running: waiting for it",
                 self.label, s.job_id
             );
@@ -187,7 +187,7 @@ impl SlurmObserver for SlurmLog {
             return;
         }
         *last = Some(Instant::now());
-        eprintln!(
+        errln!(
             "{}{stage}: {done}/{total} units stored, {running} tasks of job {job} running",
             self.label
         );
@@ -197,7 +197,7 @@ impl SlurmObserver for SlurmLog {
             .iter()
             .map(|t| format!("{job}_{} {}", t.task, t.state))
             .collect();
-        eprintln!(
+        errln!(
             "warning: {}{stage}: Slurm job {job} ended with {missing} units not stored{}",
             self.label,
             if tasks.is_empty() {
@@ -420,12 +420,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             sr.units_computed = out.units_computed as u64;
             sr.metrics = out.metrics.clone();
             if !args.quiet {
-                println!("{}", stage_line(&part.label, ps, &out));
+                outln!("{}", stage_line(&part.label, ps, &out));
             }
             if out.status == StageStatus::Failed {
                 failed = true;
                 rec.error = out.error.clone();
-                eprintln!(
+                errln!(
                     "error: {}{}: {}",
                     part.label,
                     ps.name,
@@ -443,7 +443,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let file = runs::write_run(&store, &rec).context("recording the run")?;
         if !args.quiet {
             let count = |s: &str| rec.stages.iter().filter(|x| x.status == s).count();
-            println!(
+            outln!(
                 "{}run {run_id} {}: {} computed, {} cached, {} failed, {} skipped in {:.2} s; record {}",
                 part.label,
                 rec.status.as_str(),
@@ -457,8 +457,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         if !failed && !args.no_report {
             match super::report::after_run(&store, &rec) {
-                Some(Ok(md)) if !args.quiet => println!("{}report {}", part.label, md.display()),
-                Some(Err(e)) => eprintln!("warning: {e:#}"),
+                Some(Ok(md)) if !args.quiet => outln!("{}report {}", part.label, md.display()),
+                Some(Err(e)) => errln!("warning: {e:#}"),
                 _ => {}
             }
         }
@@ -506,7 +506,7 @@ fn print_plan(
     prev: &[RunRecord],
     force: &[String],
 ) {
-    println!("plan (store {}):", store.root().display());
+    outln!("plan (store {}):", store.root().display());
     for part in parts.iter().chain(agg) {
         for ps in &part.plan.stages {
             let st = executor::plan_status(store, ps);
@@ -534,7 +534,7 @@ fn print_plan(
                     PlanStatus::Corrupt(r) => format!("corrupt, will recompute: {r}"),
                 }
             };
-            println!(
+            outln!(
                 "  {}{} ({} {}): {status}",
                 part.label,
                 ps.name,
@@ -543,6 +543,30 @@ fn print_plan(
             );
         }
     }
+}
+
+/// `waiting: STAGE: unit 3 is held by pid 12 on host h, held for 4.0 s, last heartbeat 0.5 s
+/// ago (and 2 more); ...`: who holds the units a stage waits for.
+pub(crate) fn waiting_line(stage: &str, holders: &[crate::pipeline::claim::ClaimHolder]) -> String {
+    let unit = |h: &crate::pipeline::claim::ClaimHolder| {
+        h.path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .and_then(|s| s.parse::<usize>().ok())
+            .map_or("a unit".to_string(), |u| format!("unit {u}"))
+    };
+    let first = &holders[0];
+    format!(
+        "waiting: {stage}: {} is being computed by {}{}; a claim without a heartbeat for {:.0} s is taken over",
+        unit(first),
+        first,
+        if holders.len() > 1 {
+            format!(" (and {} more unit(s) held by other processes)", holders.len() - 1)
+        } else {
+            String::new()
+        },
+        crate::pipeline::claim::stale_after().as_secs_f64()
+    )
 }
 
 /// Progress bars on stderr (hidden when stderr is not a terminal or with --quiet).
@@ -607,11 +631,21 @@ impl Observer for Bars {
             ));
         }
     }
+    fn waiting_for(&self, stage: &str, holders: &[crate::pipeline::claim::ClaimHolder]) {
+        if self.quiet {
+            return;
+        }
+        let line = waiting_line(stage, holders);
+        match self.bar() {
+            Some(b) => b.println(line),
+            None => errln!("{line}"),
+        }
+    }
     fn warn(&self, stage: &str, message: &str) {
         let line = format!("warning: {stage}: {message}");
         match self.bar() {
             Some(b) => b.println(line),
-            None => eprintln!("{line}"),
+            None => errln!("{line}"),
         }
     }
     fn stage_end(&self, _stage: &str, _outcome: &StageOutcome) {

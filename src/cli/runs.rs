@@ -34,22 +34,26 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let store = Store::new(&args.store);
     let (mut runs, errs) = read_runs(&store);
     for e in errs {
-        eprintln!("warning: unreadable run record: {e}");
+        errln!("warning: unreadable run record: {e}");
     }
     if let Some(n) = args.last {
         runs.drain(..runs.len().saturating_sub(n));
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&runs)?);
+        outln!("{}", serde_json::to_string_pretty(&runs)?);
         return Ok(ExitCode::SUCCESS);
     }
     if runs.is_empty() {
-        println!("no runs recorded in {}", store.root().display());
+        outln!("no runs recorded in {}", store.root().display());
         return Ok(ExitCode::SUCCESS);
     }
-    println!(
+    outln!(
         "{:<29} {:<11} {:<24} {:>8}  {:<9}  target",
-        "run", "status", "started", "seconds", "stages"
+        "run",
+        "status",
+        "started",
+        "seconds",
+        "stages"
     );
     for r in &runs {
         let computed = r.stages.iter().filter(|s| s.status == "computed").count();
@@ -60,7 +64,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .iter()
             .map(|(k, v)| format!("{k}={v}"))
             .collect();
-        println!(
+        outln!(
             "{:<29} {:<11} {:<24} {:>8.2}  {:<9}  {target}{}{}",
             r.run_id,
             status(r),
@@ -80,10 +84,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
         for s in &r.stages {
             for (k, v) in &s.metrics {
-                println!("    {}.{k} = {v}", s.name);
+                outln!("    {}.{k} = {v}", s.name);
             }
         }
     }
-    println!("(stages: c = computed, k = cached, of total)");
+    outln!("(stages: c = computed, k = cached, of total)");
     Ok(ExitCode::SUCCESS)
 }

@@ -3,10 +3,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use super::UserError;
-use crate::analysis::diff::read_entry;
 use crate::analysis::format::{head_text, schema_text};
 use crate::analysis::locate::{locate, Located};
-use crate::pipeline::store::{read_parquet, Store};
+use crate::pipeline::store::{read_parquet, Artifact, Store};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -27,14 +26,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let store = Store::new(&args.store);
     match locate(&store, &args.what).map_err(UserError)? {
         Located::Run(r) => {
-            println!(
+            if let Some(t) = &args.table {
+                return Err(UserError(format!(
+                    "--table {t}: `{}` is a run; --table selects a table of an artifact",
+                    args.what
+                ))
+                .into());
+            }
+            outln!(
                 "run {} ({}), started {}, {:.2} s",
                 r.run_id,
                 r.status.as_str(),
                 r.started,
                 r.duration_s
             );
-            println!(
+            outln!(
                 "pipeline {}{}",
                 r.pipeline,
                 r.experiment
@@ -42,11 +48,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     .map_or(String::new(), |e| format!(", experiment {e}"))
             );
             if !r.overrides.is_empty() {
-                println!("overrides: {}", r.overrides.join(" "));
+                outln!("overrides: {}", r.overrides.join(" "));
             }
-            println!("seed {}", r.seed);
+            outln!("seed {}", r.seed);
             for s in &r.stages {
-                println!(
+                outln!(
                     "  {} ({} {}): {}, {} of {} units computed, {:.2} s",
                     s.name,
                     s.kind,
@@ -57,64 +63,92 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     s.duration_s
                 );
                 for (k, v) in &s.metrics {
-                    println!("      {k} = {v}");
+                    outln!("      {k} = {v}");
                 }
             }
             if let Some(e) = &r.error {
-                println!("error: {e}");
+                outln!("error: {e}");
             }
         }
         Located::Entry(dir) => {
-            let m = read_entry(&dir).map_err(|e| UserError(e.to_string()))?;
-            println!("artifact {}", dir.display());
-            println!(
+            let art = Artifact::open(&dir, true).map_err(|e| UserError(e.to_string()))?;
+            let m = &art.manifest;
+            if let Some(t) = args.table.as_ref().filter(|t| !m.tables.contains_key(*t)) {
+                return Err(UserError(format!(
+                    "--table {t}: artifact {}/{} has no such table (tables: {})",
+                    m.stage,
+                    m.key.short(),
+                    m.tables.keys().cloned().collect::<Vec<_>>().join(", ")
+                ))
+                .into());
+            }
+            outln!("artifact {}", dir.display());
+            outln!(
                 "  stage {}  kind {} v{}  key {}",
-                m.stage, m.kind, m.version, m.key
+                m.stage,
+                m.kind,
+                m.version,
+                m.key
             );
-            println!("  params {}", serde_json::to_string(&m.params)?);
+            outln!("  params {}", serde_json::to_string(&m.params)?);
             for (role, keys) in &m.inputs {
                 let ks: Vec<&str> = keys.iter().map(|k| k.short()).collect();
-                println!("  input {role}: {}", ks.join(", "));
+                outln!("  input {role}: {}", ks.join(", "));
             }
-            println!(
+            outln!(
                 "  seed {}",
                 m.seed.map_or("(not used)".to_string(), |s| s.to_string())
             );
-            println!(
+            outln!(
                 "  created {} by {}, {} units",
-                m.created, m.tool_version, m.num_units
+                m.created,
+                m.tool_version,
+                m.num_units
             );
-            println!(
+            outln!(
                 "  durations: wall {:.3} s, units {:.3} s, finalize {:.3} s",
-                m.durations.wall_s, m.durations.units_s, m.durations.finalize_s
+                m.durations.wall_s,
+                m.durations.units_s,
+                m.durations.finalize_s
             );
             for (k, v) in &m.metrics {
-                println!("  metric {k} = {v}");
+                outln!("  metric {k} = {v}");
             }
             for (name, info) in &m.tables {
                 if args.table.as_ref().is_some_and(|t| t != name) {
                     continue;
                 }
-                let (batch, _) = read_parquet(&dir.join(&info.file))?;
-                println!(
+                let batch = art.table(name)?;
+                outln!(
                     "table {name} ({}, {} rows, {} bytes, key columns [{}])",
                     info.file,
                     info.rows,
                     info.bytes,
                     info.key_columns.join(", ")
                 );
-                print!("{}", schema_text(&batch, "  "));
-                print!("{}", head_text(&batch, args.rows, "  "));
+                out!("{}", schema_text(&batch, "  "));
+                out!("{}", head_text(&batch, args.rows, "  "));
             }
         }
         Located::Table(path) => {
             let (batch, kv) = read_parquet(&path).map_err(|e| UserError(e.to_string()))?;
-            println!("table file {} ({} rows)", path.display(), batch.num_rows());
-            for (k, v) in &kv {
-                println!("  {k} = {v}");
+            if let Some(t) = &args.table {
+                let name = kv.get("mpcbo.table");
+                if name != Some(t) {
+                    return Err(UserError(format!(
+                        "--table {t}: {} is table {}",
+                        path.display(),
+                        name.map_or("(unnamed)".to_string(), |n| format!("`{n}`"))
+                    ))
+                    .into());
+                }
             }
-            print!("{}", schema_text(&batch, "  "));
-            print!("{}", head_text(&batch, args.rows, "  "));
+            outln!("table file {} ({} rows)", path.display(), batch.num_rows());
+            for (k, v) in &kv {
+                outln!("  {k} = {v}");
+            }
+            out!("{}", schema_text(&batch, "  "));
+            out!("{}", head_text(&batch, args.rows, "  "));
         }
     }
     Ok(ExitCode::SUCCESS)

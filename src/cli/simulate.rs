@@ -304,7 +304,7 @@ fn run_single(args: &Args) -> anyhow::Result<ExitCode> {
         crate::plot::trajectories(path, &[lines], sc.r)
             .with_context(|| format!("drawing {}", path.display()))?;
     }
-    println!("{}", serde_json::to_string_pretty(&run.outcome)?);
+    outln!("{}", serde_json::to_string_pretty(&run.outcome)?);
     Ok(ExitCode::SUCCESS)
 }
 

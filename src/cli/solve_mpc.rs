@@ -150,7 +150,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     out.flush().context("writing output")?;
     if n_bad > 0 {
-        eprintln!(
+        errln!(
             "error: {n_bad} malformed line(s) in {} (see the error lines in the output)",
             args.input.display()
         );

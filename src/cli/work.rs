@@ -47,11 +47,16 @@ struct Log {
 impl Observer for Log {
     fn unit_done(&self, _stage: &str, unit: usize) {
         if !self.quiet {
-            eprintln!("unit {unit} done");
+            errln!("unit {unit} done");
         }
     }
     fn warn(&self, stage: &str, message: &str) {
-        eprintln!("warning: {stage}: {message}");
+        errln!("warning: {stage}: {message}");
+    }
+    fn waiting_for(&self, stage: &str, holders: &[crate::pipeline::claim::ClaimHolder]) {
+        if !self.quiet {
+            errln!("{}", super::run::waiting_line(stage, holders));
+        }
     }
 }
 
@@ -85,7 +90,7 @@ fn find_planned(store: &Store, prefix: &str) -> anyhow::Result<(Key, StageRecord
             store.root().display()
         ))),
         [one] => {
-            let rec: StageRecord = store::read_json(&one.dir.join("stage.json"))?;
+            let rec: StageRecord = store::read_json_checked(&one.dir.join("stage.json"), false)?;
             Ok((one.key.clone(), rec))
         }
         many => Err(user(format!(
@@ -145,7 +150,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
     }
     if !args.quiet {
-        println!(
+        outln!(
             "work {} ({} {}) units {}: {} computed, {} already stored, {} failed",
             rec.stage,
             rec.material.kind,
@@ -160,9 +165,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     for (u, e) in &total.failed {
-        eprintln!("error: {} unit {u}: {e}", rec.stage);
+        errln!("error: {} unit {u}: {e}", rec.stage);
     }
-    eprintln!(
+    errln!(
         "error: {} of the units failed; the {} stored units are kept",
         total.failed.len(),
         total.computed + total.reused

@@ -2,8 +2,9 @@
 //!
 //! A claim is a file created with `O_EXCL` (`create_new`) holding the owner's pid and host; its
 //! mtime is the heartbeat, refreshed every [`HEARTBEAT`] while the unit runs. A claim whose
-//! owner is a dead process on this host, or whose heartbeat is older than [`stale_after`], is
-//! stale and may be taken over. Claims only save duplicated work: correctness never depends on
+//! owner is a dead process on this host, whose heartbeat is older than [`stale_after`], or
+//! whose heartbeat lies more than [`stale_after`] in the future (clock skew between the hosts
+//! of a shared file system, or a bad clock), is stale and may be taken over. Claims only save duplicated work: correctness never depends on
 //! them, because a unit's result is deterministic and is renamed into place atomically.
 use std::collections::BTreeSet;
 use std::fs::{self, File, OpenOptions};
@@ -36,6 +37,66 @@ pub struct ClaimInfo {
     pub pid: u32,
     /// Owner host name.
     pub host: String,
+    /// When the claim was taken, milliseconds since the Unix epoch (owner's clock).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub since_ms: Option<u64>,
+}
+
+/// Who holds a claim, for messages.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClaimHolder {
+    /// The claim file.
+    pub path: PathBuf,
+    /// Its contents, if readable.
+    pub info: Option<ClaimInfo>,
+    /// Time since the claim was taken (from `since_ms`), if known.
+    pub held_for: Option<Duration>,
+    /// Time since the last heartbeat (negative ages, i.e. a heartbeat in the future, are 0).
+    pub heartbeat_age: Option<Duration>,
+}
+
+impl std::fmt::Display for ClaimHolder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.info {
+            Some(i) => write!(f, "pid {} on host {}", i.pid, i.host)?,
+            None => write!(f, "an unknown process")?,
+        }
+        if let Some(d) = self.held_for {
+            write!(f, ", held for {:.1} s", d.as_secs_f64())?;
+        }
+        if let Some(d) = self.heartbeat_age {
+            write!(f, ", last heartbeat {:.1} s ago", d.as_secs_f64())?;
+        }
+        Ok(())
+    }
+}
+
+fn now_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+/// Reads who holds the claim at `path` (`None` if there is no claim there).
+pub fn holder(path: &Path) -> Option<ClaimHolder> {
+    let meta = fs::metadata(path).ok()?;
+    let info: Option<ClaimInfo> = fs::read(path)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    let held_for = info
+        .as_ref()
+        .and_then(|i| i.since_ms)
+        .map(|s| Duration::from_millis(now_ms().saturating_sub(s)));
+    let heartbeat_age = meta
+        .modified()
+        .ok()
+        .map(|m| m.elapsed().unwrap_or_default());
+    Some(ClaimHolder {
+        path: path.to_path_buf(),
+        info,
+        held_for,
+        heartbeat_age,
+    })
 }
 
 /// This machine's host name (best effort).
@@ -104,6 +165,7 @@ impl Claims {
             me: ClaimInfo {
                 pid: std::process::id(),
                 host: host_name(),
+                since_ms: None,
             },
         }
     }
@@ -113,7 +175,11 @@ impl Claims {
         for _ in 0..3 {
             match OpenOptions::new().write(true).create_new(true).open(path) {
                 Ok(mut f) => {
-                    let body = serde_json::to_vec(&self.me).expect("json");
+                    let me = ClaimInfo {
+                        since_ms: Some(now_ms()),
+                        ..self.me.clone()
+                    };
+                    let body = serde_json::to_vec(&me).expect("json");
                     f.write_all(&body)?;
                     f.sync_all()?;
                     self.held
@@ -143,18 +209,20 @@ impl Claims {
         }
     }
 
-    /// Whether the claim at `path` is stale (owner dead or heartbeat too old).
+    /// Whether the claim at `path` is stale (owner dead, heartbeat too old, or heartbeat too
+    /// far in the future).
     pub fn is_stale(&self, path: &Path) -> bool {
         let Ok(meta) = fs::metadata(path) else {
             return false;
         };
-        let age = meta
-            .modified()
-            .ok()
-            .and_then(|m| m.elapsed().ok())
-            .unwrap_or_default();
-        if age > stale_after() {
-            return true;
+        if let Ok(m) = meta.modified() {
+            let off = match m.elapsed() {
+                Ok(age) => age,
+                Err(e) => e.duration(), // in the future by this much
+            };
+            if off > stale_after() {
+                return true;
+            }
         }
         let Ok(body) = fs::read(path) else {
             return false;
@@ -252,6 +320,7 @@ mod tests {
         let info = ClaimInfo {
             pid,
             host: host_name(),
+            since_ms: None,
         };
         fs::write(&p, serde_json::to_vec(&info).unwrap()).unwrap();
         let c = Claims::new();
@@ -272,6 +341,7 @@ mod tests {
         let info = ClaimInfo {
             pid: child.id(),
             host: host_name(),
+            since_ms: None,
         };
         fs::write(&p, serde_json::to_vec(&info).unwrap()).unwrap();
         let c = Claims::new();
@@ -279,5 +349,32 @@ mod tests {
         child.kill().unwrap();
         child.wait().unwrap();
         assert_eq!(c.try_claim(&p).unwrap(), Claim::Acquired);
+    }
+
+    #[test]
+    fn foreign_claims_from_the_future_or_without_heartbeat_are_stale() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("000004.claim");
+        let info = ClaimInfo {
+            pid: 1,
+            host: "another-host".into(),
+            since_ms: Some(now_ms()),
+        };
+        fs::write(&p, serde_json::to_vec(&info).unwrap()).unwrap();
+        let c = Claims::new();
+        assert!(!c.is_stale(&p), "a fresh foreign claim is live");
+        let h = holder(&p).unwrap();
+        assert!(
+            h.to_string()
+                .starts_with("pid 1 on host another-host, held for"),
+            "{h}"
+        );
+        let f = File::options().write(true).open(&p).unwrap();
+        f.set_modified(SystemTime::now() + Duration::from_secs(3600))
+            .unwrap();
+        assert!(c.is_stale(&p), "a heartbeat an hour in the future");
+        f.set_modified(SystemTime::now() - Duration::from_secs(3600))
+            .unwrap();
+        assert!(c.is_stale(&p), "no heartbeat for an hour");
     }
 }

@@ -14,13 +14,13 @@ use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 
-use super::claim::{Claim, Claims};
+use super::claim::{self as claim_mod, Claim, ClaimHolder, Claims};
 use super::hash::{canonical_json, unit_rng, Key, KEY_SCHEMA};
 use super::plan::PlannedStage;
 use super::stage::{InputArtifact, Metrics, Registry, StageCtx};
 use super::store::{
     self, claim_path, inspect_entry, unit_dir, unit_state, EntryState, Manifest, StageRecord,
-    Store, StoreError, UnitState, STORE_SCHEMA, TOOL_VERSION,
+    Store, StoreError, UnitIdentity, UnitState, STORE_SCHEMA, TOOL_VERSION,
 };
 use super::time::now_rfc3339;
 
@@ -52,6 +52,8 @@ pub trait Observer: Send + Sync {
     fn tick(&self, _stage: &str, _n: u64) {}
     /// Waiting for `n` units that another process is computing.
     fn waiting(&self, _stage: &str, _n: usize) {}
+    /// Who holds the units waited for (called when the wait starts, then every 10 s).
+    fn waiting_for(&self, _stage: &str, _holders: &[ClaimHolder]) {}
     /// Something was found wrong and repaired (corrupt entry or unit).
     fn warn(&self, _stage: &str, _message: &str) {}
     /// The stage ended.
@@ -234,13 +236,23 @@ pub fn build_ctx(
         let mut arts = Vec::new();
         for l in locs {
             let dir = store.entry_dir(&l.stage, &l.key);
-            match inspect_entry(&dir, false) {
-                EntryState::Complete(m) => arts.push(InputArtifact::new(
+            match inspect_entry(&dir, true) {
+                EntryState::Complete(m) if m.key == l.key => arts.push(InputArtifact::new(
                     l.stage.clone(),
                     dir,
                     *m,
                     l.sweep_point.clone(),
                 )),
+                EntryState::Corrupt(r) => {
+                    return Err(stage_err(
+                        ps,
+                        format!(
+                            "input `{role}` (stage `{}`, key {}) is corrupt: {r}; not computing from it (`mpcbo run` recomputes it)",
+                            l.stage,
+                            l.key.short()
+                        ),
+                    ))
+                }
                 _ => {
                     return Err(stage_err(
                         ps,
@@ -263,6 +275,22 @@ pub fn build_ctx(
         inputs,
         ticker: Arc::new(move |n| o.tick(&name, n)),
     })
+}
+
+/// What every stored unit of `ps` must be (slot aside): its key, its inputs, its tables.
+pub fn unit_identity(ps: &PlannedStage, ctx: &StageCtx) -> UnitIdentity {
+    UnitIdentity {
+        stage: ps.name.clone(),
+        key: ps.key.clone(),
+        inputs: ps.material.inputs.clone(),
+        input_digest: ctx.input_digest(),
+        tables: ps
+            .stage
+            .tables()
+            .iter()
+            .map(|t| t.name.to_string())
+            .collect(),
+    }
 }
 
 fn panic_message(p: Box<dyn std::any::Any + Send>) -> String {
@@ -300,6 +328,7 @@ fn compute_pass(
     let abort = AtomicBool::new(false);
     let specs = ps.stage.tables();
     let kv = provenance(ps);
+    let id = unit_identity(ps, ctx);
     pool.install(|| {
         units.par_iter().with_max_len(1).for_each(|&u| {
             if abort.load(Ordering::Relaxed) {
@@ -307,7 +336,7 @@ fn compute_pass(
                 return;
             }
             let cp = claim_path(dir, u);
-            match unit_state(dir, u) {
+            match unit_state(dir, u, &id) {
                 UnitState::Done(_) => {
                     let _ = claims.reap_if_stale(&cp);
                     report.lock().expect("report").reused += 1;
@@ -336,18 +365,26 @@ fn compute_pass(
                 }
             }
             // Someone may have finished it between our check and our claim.
-            if let UnitState::Done(_) = unit_state(dir, u) {
-                claims.release(&cp);
-                report.lock().expect("report").reused += 1;
-                return;
+            match unit_state(dir, u, &id) {
+                UnitState::Done(_) => {
+                    claims.release(&cp);
+                    report.lock().expect("report").reused += 1;
+                    return;
+                }
+                UnitState::Corrupt(_) => {
+                    let _ = store::remove_tree(&unit_dir(dir, u));
+                }
+                UnitState::Missing => {}
             }
             let t0 = Instant::now();
             let mut rng = unit_rng(ps.run_seed, &ps.key, u);
             let res = catch_unwind(AssertUnwindSafe(|| ps.stage.run_unit(ctx, u, &mut rng)));
             let res = match res {
-                Ok(Ok(t)) => store::write_unit(dir, u, &t, &specs, &kv, t0.elapsed().as_secs_f64())
-                    .map(|_| ())
-                    .map_err(|e| e.to_string()),
+                Ok(Ok(t)) => {
+                    store::write_unit(dir, u, &id, &t, &specs, &kv, t0.elapsed().as_secs_f64())
+                        .map(|_| ())
+                        .map_err(|e| e.to_string())
+                }
                 Ok(Err(e)) => Err(e.to_string()),
                 Err(p) => Err(format!("panicked: {}", panic_message(p))),
             };
@@ -390,13 +427,14 @@ pub fn compute_units(
         .num_threads(opts.jobs.max(1))
         .build()
         .map_err(|e| stage_err(ps, format!("thread pool: {e}")))?;
-    remove_stale_temporaries(&dir.join("units"));
+    clean_leftovers(&dir);
     let w = Workers {
         pool,
         claims: Claims::new(),
         report: Mutex::new(UnitsReport::default()),
     };
     let mut pending: Vec<usize> = units.collect();
+    let mut told: Option<Instant> = None;
     loop {
         pending = compute_pass(&dir, ps, ctx, &pending, &w, opts, obs);
         let failed = !w.report.lock().expect("report").failed.is_empty();
@@ -404,32 +442,30 @@ pub fn compute_units(
             break;
         }
         obs.waiting(&ps.name, pending.len());
+        if told.is_none_or(|t| t.elapsed() >= Duration::from_secs(10)) {
+            told = Some(Instant::now());
+            let holders: Vec<ClaimHolder> = pending
+                .iter()
+                .filter_map(|&u| claim_mod::holder(&claim_path(&dir, u)))
+                .collect();
+            if !holders.is_empty() {
+                obs.waiting_for(&ps.name, &holders);
+            }
+        }
         std::thread::sleep(Duration::from_millis(150));
     }
     Ok(w.report.into_inner().expect("report"))
 }
 
-/// Temporary files and directories (hidden names) left by killed processes are removed once
-/// they are an hour old: no live writer keeps one that long.
-fn remove_stale_temporaries(units: &Path) {
-    let Ok(rd) = std::fs::read_dir(units) else {
-        return;
-    };
-    for e in rd.filter_map(Result::ok) {
-        let old = e
-            .metadata()
-            .and_then(|m| m.modified())
-            .ok()
-            .and_then(|m| m.elapsed().ok())
-            .is_some_and(|age| age > Duration::from_secs(3600));
-        if old && e.file_name().to_string_lossy().starts_with('.') {
-            let p = e.path();
-            let _ = if p.is_dir() {
-                std::fs::remove_dir_all(&p)
-            } else {
-                std::fs::remove_file(&p)
-            };
-        }
+/// Removes what killed processes left in an entry's directory, its `units/` and its stage's
+/// directory: half-written files and unit directories, trees being deleted
+/// ([`store::is_stale_temporary`]).
+fn clean_leftovers(dir: &Path) {
+    for d in [dir.join("units"), dir.to_path_buf()] {
+        store::remove_stale_temporaries(&d);
+    }
+    if let Some(stage_dir) = dir.parent() {
+        store::remove_stale_temporaries(stage_dir);
     }
 }
 
@@ -444,17 +480,17 @@ pub fn prepare(
     let ctx = build_ctx(store, ps, obs)?;
     let n = ps.stage.num_units(&ctx).map_err(|e| stage_err(ps, e))?;
     let rec_path = store.entry_dir(&ps.name, &ps.key).join("stage.json");
-    if store::read_json::<StageRecord>(&rec_path).map_or(true, |r| r.num_units != n) {
-        let rec = StageRecord {
-            schema: STORE_SCHEMA,
-            stage: ps.name.clone(),
-            key: ps.key.clone(),
-            material: ps.material.clone(),
-            run_seed: ps.run_seed,
-            num_units: n,
-            inputs: ps.inputs.clone(),
-        };
-        store::write_json(&rec_path, &rec)?;
+    let rec = StageRecord {
+        schema: STORE_SCHEMA,
+        stage: ps.name.clone(),
+        key: ps.key.clone(),
+        material: ps.material.clone(),
+        run_seed: ps.run_seed,
+        num_units: n,
+        inputs: ps.inputs.clone(),
+    };
+    if store::read_json_checked::<StageRecord>(&rec_path, true).map_or(true, |r| r != rec) {
+        store::write_json_checked(&rec_path, &rec)?;
     }
     Ok((ctx, n))
 }
@@ -470,6 +506,7 @@ pub fn reuse_complete(
     out: &mut StageOutcome,
 ) -> Result<bool, StoreError> {
     let dir = store.entry_dir(&ps.name, &ps.key);
+    clean_leftovers(&dir);
     if force {
         store::remove_tree(&dir)?;
     }
@@ -581,19 +618,27 @@ fn finalize(
     let mut tables = Vec::with_capacity(n);
     let mut units_s = 0.0;
     let mut bad = false;
+    let id = unit_identity(ps, ctx);
     for u in 0..n {
-        match unit_state(dir, u) {
-            UnitState::Done(rec) => {
-                units_s += rec.compute_s;
-                tables.push(store::read_unit(dir, &rec)?);
-            }
+        let state = match unit_state(dir, u, &id) {
+            UnitState::Done(rec) => match store::read_unit(dir, &rec) {
+                Ok(t) => {
+                    units_s += rec.compute_s;
+                    tables.push(t);
+                    continue;
+                }
+                Err(e) => UnitState::Corrupt(format!("unit {u}: {e}")),
+            },
+            other => other,
+        };
+        match state {
             UnitState::Corrupt(r) => {
                 obs.warn(&ps.name, &format!("{r}; recomputing it"));
                 out.repaired.push(r);
                 store::remove_tree(&unit_dir(dir, u))?;
                 bad = true;
             }
-            UnitState::Missing => bad = true,
+            _ => bad = true,
         }
     }
     if bad {
@@ -636,6 +681,21 @@ fn finalize(
                 ));
             }
         }
+        if let Some(d) = super::table::first_duplicate_key(batch, spec.key_columns)
+            .map_err(|e| stage_err(ps, format!("table `{}`: {e}", spec.name)))?
+        {
+            return Err(stage_err(
+                ps,
+                format!(
+                    "merged table `{}` has rows {} and {} with the same key ({}); its key columns [{}] must identify a row",
+                    spec.name,
+                    d.first,
+                    d.second,
+                    d.key,
+                    spec.key_columns.join(", ")
+                ),
+            ));
+        }
         let info = store::write_parquet(
             &dir.join(format!("{}.parquet", spec.name)),
             batch,
@@ -664,7 +724,7 @@ fn finalize(
         tables: infos,
         metrics,
     };
-    store::write_json(&dir.join("manifest.json"), &m)?;
+    store::write_json_checked(&dir.join("manifest.json"), &m)?;
     Ok(Some(m))
 }
 
@@ -684,7 +744,7 @@ pub fn work(
         .into_iter()
         .find(|e| e.dir.join("stage.json").exists())
         .ok_or_else(|| ExecError::NotPlanned(key.to_string()))?;
-    let rec: StageRecord = store::read_json(&entry.dir.join("stage.json"))?;
+    let rec: StageRecord = store::read_json_checked(&entry.dir.join("stage.json"), false)?;
     let info = registry
         .get(&rec.material.kind)
         .ok_or_else(|| ExecError::Stage {
@@ -841,6 +901,7 @@ mod tests {
         let dead = ClaimInfo {
             pid: child.id(),
             host: host_name(),
+            since_ms: None,
         };
         child.wait().unwrap();
         let dir = st.entry_dir("m", &m.key);

@@ -266,24 +266,35 @@ pub fn write_run(store: &Store, r: &RunRecord) -> Result<PathBuf, StoreError> {
         path: path.clone(),
         reason: e.to_string(),
     })?;
+    let j = serde_json::to_string(r).expect("json");
     let kv = BTreeMap::from([
         (
-            "mpcbo.run".to_string(),
-            serde_json::to_string(r).expect("json"),
+            "mpcbo.run.blake3".to_string(),
+            blake3::hash(j.as_bytes()).to_hex().to_string(),
         ),
+        ("mpcbo.run".to_string(), j),
         ("mpcbo.tool_version".to_string(), TOOL_VERSION.to_string()),
     ]);
     store::write_parquet(&path, &batch, &kv, &["run_id"])?;
     Ok(path)
 }
 
-/// Reads one run file.
+/// Reads one run file; the record's checksum (`mpcbo.run.blake3`, absent in records of
+/// older versions) must match.
 pub fn read_run(path: &std::path::Path) -> Result<RunRecord, StoreError> {
     let (_, kv) = store::read_parquet(path)?;
     let j = kv.get("mpcbo.run").ok_or_else(|| StoreError::Corrupt {
         path: path.into(),
         reason: "no `mpcbo.run` metadata (not a run record)".into(),
     })?;
+    if let Some(c) = kv.get("mpcbo.run.blake3") {
+        if blake3::hash(j.as_bytes()).to_hex().as_str() != c {
+            return Err(StoreError::Corrupt {
+                path: path.into(),
+                reason: "the run record fails its checksum (`mpcbo.run.blake3`)".into(),
+            });
+        }
+    }
     serde_json::from_str(j).map_err(|source| StoreError::Json {
         path: path.into(),
         source,

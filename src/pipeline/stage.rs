@@ -418,11 +418,16 @@ impl InputArtifact {
     pub fn sweep_point(&self) -> &BTreeMap<String, Value> {
         &self.sweep_point
     }
+    /// Its manifest.
+    pub(crate) fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
     /// Names of its tables.
     pub fn table_names(&self) -> Vec<String> {
         self.manifest.tables.keys().cloned().collect()
     }
-    /// The table `name`, as one batch (read once, then cached).
+    /// The table `name`, as one batch (read once, verified against the manifest's size and
+    /// checksum, then cached): a corrupt input is an error, never computed from.
     pub fn table(&self, name: &str) -> Result<RecordBatch, StageError> {
         if let Some(b) = self.cache.lock().expect("cache lock").get(name) {
             return Ok(b.clone());
@@ -436,7 +441,7 @@ impl InputArtifact {
                 ),
             )
         })?;
-        let (batch, _) = store::read_parquet(&self.dir.join(&info.file))?;
+        let (batch, _) = store::read_table(&self.dir, info)?;
         self.cache
             .lock()
             .expect("cache lock")
@@ -513,6 +518,16 @@ impl StageCtx {
                 ),
             )
         })
+    }
+    /// Digest of the exact input artifacts: their keys and table checksums, role by role
+    /// ([`store::input_digest`]). Every stored unit records it.
+    pub fn input_digest(&self) -> String {
+        let v: Vec<(&str, Vec<&Manifest>)> = self
+            .inputs
+            .iter()
+            .map(|(r, a)| (r.as_str(), a.iter().map(InputArtifact::manifest).collect()))
+            .collect();
+        store::input_digest(v.iter().map(|(r, m)| (*r, m.as_slice())))
     }
     /// Reports `n` steps of sub-unit progress (e.g. one BO evaluation); shown by the progress bar.
     pub fn tick(&self, n: u64) {

@@ -11,12 +11,25 @@
 //! Every file is written under a temporary name, fsynced and renamed; directories of units are
 //! renamed into place whole. Checksums (BLAKE3) and sizes of every Parquet file are recorded;
 //! an entry that fails them is reported and recomputed, never trusted.
+//!
+//! There is one way to read a table of the store, [`read_table`]: the file is read once into
+//! memory, its size and checksum are checked against the record that lists it (manifest or unit
+//! record), and only then is it decoded, from those very bytes. Decoding never panics through
+//! to the caller: a panic inside the Parquet decoder is caught and reported as a corrupt file
+//! ([`read_parquet`], also used for files named by path). `manifest.json`, `stage.json` and
+//! `unit.json` carry a checksum of their own content (`checksum`); a unit record also names
+//! its slot, its stage key and its inputs ([`UnitIdentity`]), and is checked against them
+//! before its tables are merged.
+use std::cell::Cell;
 use std::collections::BTreeMap;
+use std::collections::BTreeSet;
 use std::fs::{self, File};
 use std::io::{self, Write};
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
 
 use arrow_array::RecordBatch;
 use arrow_schema::Schema;
@@ -28,7 +41,7 @@ use parquet::file::properties::{WriterProperties, WriterVersion};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use super::hash::{Key, KeyMaterial};
+use super::hash::{canonical_json, Key, KeyMaterial};
 use super::stage::Metrics;
 use super::table::{self, TableSpec, Tables};
 
@@ -36,6 +49,9 @@ use super::table::{self, TableSpec, Tables};
 pub const STORE_SCHEMA: u32 = 1;
 /// Tool version recorded in manifests and Parquet metadata.
 pub const TOOL_VERSION: &str = concat!("mpcbo ", env!("CARGO_PKG_VERSION"));
+/// Layout version of `unit.json` (2: the unit's slot, stage key, inputs and a checksum).
+/// Unit records of an older layout are not trusted: their units are recomputed.
+pub const UNIT_SCHEMA: u32 = 2;
 
 /// Errors of the store.
 #[derive(Debug, thiserror::Error)]
@@ -206,15 +222,62 @@ pub struct StageRecord {
     pub inputs: BTreeMap<String, Vec<InputLoc>>,
 }
 
-/// `units/NNNNNN/unit.json`: a finished unit.
+/// `units/NNNNNN/unit.json`: a finished unit (written with a `checksum` of its own content).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct UnitRecord {
-    /// Unit id.
+    /// [`UNIT_SCHEMA`].
+    pub schema: u32,
+    /// Unit id: the slot it belongs in.
     pub unit: usize,
+    /// Name of the stage that computed it.
+    pub stage: String,
+    /// The stage key it belongs to.
+    pub key: Key,
+    /// Input role -> input keys it was computed from.
+    pub inputs: BTreeMap<String, Vec<Key>>,
+    /// BLAKE3 over the input artifacts' keys and table checksums ([`input_digest`]).
+    pub input_digest: String,
     /// Table name -> file info (relative to the unit directory).
     pub tables: BTreeMap<String, TableInfo>,
     /// Seconds spent computing it.
     pub compute_s: f64,
+}
+
+/// What a unit of a stage must be to belong to it: checked on every stored unit before it is
+/// reused or merged.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UnitIdentity {
+    /// Stage name (recorded, not checked: the key says what was computed).
+    pub stage: String,
+    /// The stage key.
+    pub key: Key,
+    /// Input role -> input keys.
+    pub inputs: BTreeMap<String, Vec<Key>>,
+    /// [`input_digest`] of the inputs.
+    pub input_digest: String,
+    /// The tables a unit produces.
+    pub tables: BTreeSet<String>,
+}
+
+/// Digest of the exact input artifacts a stage reads: each role's artifacts in order, each
+/// with its key and the name and BLAKE3 of every table.
+pub fn input_digest<'a>(inputs: impl IntoIterator<Item = (&'a str, &'a [&'a Manifest])>) -> String {
+    let mut h = blake3::Hasher::new_derive_key("mpcbo 2026 unit inputs v1");
+    for (role, arts) in inputs {
+        h.update(role.as_bytes());
+        h.update(&[0]);
+        for m in arts {
+            h.update(m.key.as_str().as_bytes());
+            for (name, t) in &m.tables {
+                h.update(name.as_bytes());
+                h.update(&[0]);
+                h.update(t.blake3.as_bytes());
+            }
+            h.update(&[1]);
+        }
+        h.update(&[2]);
+    }
+    h.finalize().to_hex().to_string()
 }
 
 /// The store rooted at a directory.
@@ -296,14 +359,83 @@ impl Store {
 
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
-/// A fresh temporary name next to `path` (hidden, unique in this process and across processes).
+/// Eight hex digits of a hash of this host's name (in temporary names, so that a leftover can
+/// be told to be this host's).
+fn host_tag() -> &'static str {
+    static TAG: OnceLock<String> = OnceLock::new();
+    TAG.get_or_init(|| blake3::hash(super::claim::host_name().as_bytes()).to_hex()[..8].to_string())
+}
+
+/// A fresh temporary name next to `path` (hidden, unique in this process and across processes):
+/// `.<name>.tmp-<pid>-<host tag>-<n>`.
 pub fn tmp_name(path: &Path) -> PathBuf {
     let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
     let name = path
         .file_name()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp-{}-{n}", std::process::id()))
+    path.with_file_name(format!(
+        ".{name}.tmp-{}-{}-{n}",
+        std::process::id(),
+        host_tag()
+    ))
+}
+
+/// Whether a hidden temporary file or directory (a [`tmp_name`], e.g. a half-written table or
+/// unit, or a `.trash-*` tree being deleted) was left by a process that is gone: its writer was
+/// a dead process of this host, or it is older than an hour (no live writer keeps one that
+/// long; this is what decides for other hosts' leftovers on a shared file system).
+pub fn is_stale_temporary(path: &Path) -> bool {
+    let Some(name) = path.file_name().map(|s| s.to_string_lossy().to_string()) else {
+        return false;
+    };
+    let Some(at) = name.rfind(".tmp-").filter(|_| name.starts_with('.')) else {
+        return false;
+    };
+    let age = fs::symlink_metadata(path)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|m| m.elapsed().ok());
+    if age.is_some_and(|a| a > Duration::from_secs(3600)) {
+        return true;
+    }
+    let parts: Vec<&str> = name[at + 5..].split('-').collect();
+    let pid: Option<u32> = parts.first().and_then(|p| p.parse().ok());
+    let dead_here =
+        |pid: u32| Path::new("/proc/self").exists() && !Path::new(&format!("/proc/{pid}")).exists();
+    match (pid, parts.as_slice()) {
+        // This host's: stale as soon as its writer is dead.
+        (Some(pid), [_, host, _]) if *host == host_tag() => dead_here(pid),
+        // Another host's: only age tells (above).
+        (Some(_), [_, _, _]) => false,
+        // The older layout without a host tag: a dead pid and a minute of quiet.
+        (Some(pid), [_, _]) => dead_here(pid) && age.is_some_and(|a| a > Duration::from_secs(60)),
+        _ => false,
+    }
+}
+
+/// Removes the stale temporaries ([`is_stale_temporary`]) directly inside `dir`; returns what
+/// it removed.
+pub fn remove_stale_temporaries(dir: &Path) -> Vec<PathBuf> {
+    let mut removed = Vec::new();
+    let Ok(rd) = fs::read_dir(dir) else {
+        return removed;
+    };
+    for e in rd.filter_map(Result::ok) {
+        let p = e.path();
+        if !is_stale_temporary(&p) {
+            continue;
+        }
+        let ok = if e.file_type().is_ok_and(|t| t.is_dir()) {
+            fs::remove_dir_all(&p)
+        } else {
+            fs::remove_file(&p)
+        };
+        if ok.is_ok() {
+            removed.push(p);
+        }
+    }
+    removed
 }
 
 /// Fsyncs a directory (so a rename inside it is durable).
@@ -349,6 +481,72 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), StoreError>
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, StoreError> {
     let bytes = fs::read(path).map_err(io_err(path))?;
     serde_json::from_slice(&bytes).map_err(|source| StoreError::Json {
+        path: path.into(),
+        source,
+    })
+}
+
+/// Name of the field that holds a store JSON file's own checksum.
+const CHECKSUM_FIELD: &str = "checksum";
+
+/// BLAKE3 of the canonical JSON of `v` (an object without its checksum field).
+fn json_checksum(v: &Value) -> String {
+    blake3::hash(canonical_json(v).as_bytes())
+        .to_hex()
+        .to_string()
+}
+
+/// Writes `value` (a struct, serialised as a JSON object) with a `checksum` of its content:
+/// BLAKE3 of the canonical JSON of every other field.
+pub fn write_json_checked(path: &Path, value: &impl Serialize) -> Result<(), StoreError> {
+    let mut v = serde_json::to_value(value).map_err(|source| StoreError::Json {
+        path: path.into(),
+        source,
+    })?;
+    if let Value::Object(m) = &mut v {
+        m.remove(CHECKSUM_FIELD);
+        let c = json_checksum(&Value::Object(m.clone()));
+        m.insert(CHECKSUM_FIELD.into(), Value::String(c));
+    }
+    write_json(path, &v)
+}
+
+/// Reads a JSON file written by [`write_json_checked`] and verifies its checksum. A file
+/// without one (written by an older mpcbo) is accepted unless `require`.
+pub fn read_json_checked<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    require: bool,
+) -> Result<T, StoreError> {
+    let bytes = fs::read(path).map_err(io_err(path))?;
+    let corrupt = |reason: String| StoreError::Corrupt {
+        path: path.into(),
+        reason,
+    };
+    let mut v: Value = serde_json::from_slice(&bytes).map_err(|source| StoreError::Json {
+        path: path.into(),
+        source,
+    })?;
+    match v.as_object_mut().map(|m| m.remove(CHECKSUM_FIELD)) {
+        None => return Err(corrupt("not a JSON object".into())),
+        Some(Some(Value::String(c))) => {
+            let h = json_checksum(&v);
+            if h != c {
+                return Err(corrupt(format!(
+                    "checksum {} of the content differs from the recorded {} (edited or corrupt)",
+                    &h[..12],
+                    c.get(..12).unwrap_or(&c)
+                )));
+            }
+        }
+        Some(Some(_)) => return Err(corrupt("`checksum` is not a string".into())),
+        Some(None) if require => {
+            return Err(corrupt(
+                "no `checksum` (written by an older mpcbo; not trusted)".into(),
+            ))
+        }
+        Some(None) => {}
+    }
+    serde_json::from_value(v).map_err(|source| StoreError::Json {
         path: path.into(),
         source,
     })
@@ -415,31 +613,180 @@ pub fn write_parquet(
     })
 }
 
-/// Reads a Parquet file into one batch (schema metadata stripped) and its key-value metadata.
-pub fn read_parquet(path: &Path) -> Result<(RecordBatch, BTreeMap<String, String>), StoreError> {
-    let perr = |source| StoreError::Parquet {
+thread_local! {
+    static DECODING: Cell<bool> = const { Cell::new(false) };
+}
+
+/// True while this thread is inside the Parquet decoder. A panic there is caught and turned
+/// into [`StoreError::Corrupt`]; the CLI's panic hook uses this to stay quiet about it.
+pub fn decoding_parquet() -> bool {
+    DECODING.with(Cell::get)
+}
+
+fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "panic".into())
+}
+
+/// Decodes Parquet bytes into one batch and the `mpcbo.*` key-value metadata. Every failure,
+/// a panic of the decoder included, is [`StoreError::Corrupt`] naming `path`.
+pub fn decode_parquet(
+    path: &Path,
+    bytes: bytes::Bytes,
+) -> Result<(RecordBatch, BTreeMap<String, String>), StoreError> {
+    let corrupt = |reason: String| StoreError::Corrupt {
         path: path.into(),
-        source,
+        reason: format!("corrupt Parquet: {reason}"),
     };
-    let f = File::open(path).map_err(io_err(path))?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(f).map_err(perr)?;
-    let kv = parquet_kv(builder.metadata().file_metadata().key_value_metadata());
-    let schema = Arc::new(Schema::new(builder.schema().fields().clone()));
-    let reader = builder.build().map_err(perr)?;
-    let mut batches = Vec::new();
-    for b in reader {
-        let b = b.map_err(|e| StoreError::Corrupt {
-            path: path.into(),
-            reason: e.to_string(),
-        })?;
-        batches.push(strip_schema_metadata(&b));
+    let was = DECODING.with(|d| d.replace(true));
+    let res = catch_unwind(AssertUnwindSafe(|| {
+        let builder = ParquetRecordBatchReaderBuilder::try_new(bytes).map_err(|e| e.to_string())?;
+        let kv = parquet_kv(builder.metadata().file_metadata().key_value_metadata());
+        let schema = Arc::new(Schema::new(builder.schema().fields().clone()));
+        let reader = builder.build().map_err(|e| e.to_string())?;
+        let mut batches = Vec::new();
+        for b in reader {
+            batches.push(strip_schema_metadata(&b.map_err(|e| e.to_string())?));
+        }
+        let batch = if batches.is_empty() {
+            RecordBatch::new_empty(schema)
+        } else {
+            table::concat(&path.display().to_string(), &batches).map_err(|e| e.to_string())?
+        };
+        Ok::<_, String>((batch, kv))
+    }));
+    DECODING.with(|d| d.set(was));
+    match res {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(e)) => Err(corrupt(e)),
+        Err(p) => Err(corrupt(format!("the decoder failed ({})", panic_text(&*p)))),
     }
-    let batch = if batches.is_empty() {
-        RecordBatch::new_empty(schema)
-    } else {
-        table::concat(&path.display().to_string(), &batches)?
-    };
+}
+
+/// Reads a Parquet file named by path (a file the user names, a run record) into one batch
+/// (schema metadata stripped) and its key-value metadata. Nothing to verify it against: use
+/// [`read_table`] for the tables of the store.
+pub fn read_parquet(path: &Path) -> Result<(RecordBatch, BTreeMap<String, String>), StoreError> {
+    let bytes = fs::read(path).map_err(io_err(path))?;
+    decode_parquet(path, bytes.into())
+}
+
+/// Reads the table `info` of the entry or unit directory `dir`, verified: the file is read
+/// once, its size and BLAKE3 must be those recorded, and its row count too. The one way the
+/// store's tables are read.
+pub fn read_table(
+    dir: &Path,
+    info: &TableInfo,
+) -> Result<(RecordBatch, BTreeMap<String, String>), StoreError> {
+    let path = dir.join(&info.file);
+    let bytes = read_verified(dir, info)?;
+    let (batch, kv) = decode_parquet(&path, bytes.into())?;
+    if batch.num_rows() as u64 != info.rows {
+        return Err(StoreError::Corrupt {
+            path,
+            reason: format!("{} rows, the record says {}", batch.num_rows(), info.rows),
+        });
+    }
     Ok((batch, kv))
+}
+
+/// A table's file name must be a plain name inside its directory.
+fn plain_file_name(name: &str) -> bool {
+    !name.is_empty()
+        && !name.starts_with('.')
+        && !name.contains('/')
+        && !name.contains('\\')
+        && !name.contains('\0')
+}
+
+/// The bytes of table `info` in `dir` after checking their size and checksum.
+fn read_verified(dir: &Path, info: &TableInfo) -> Result<Vec<u8>, StoreError> {
+    let path = dir.join(&info.file);
+    let corrupt = |reason: String| StoreError::Corrupt {
+        path: path.clone(),
+        reason,
+    };
+    if !plain_file_name(&info.file) {
+        return Err(corrupt(format!(
+            "table file name {:?} is not a plain file name",
+            info.file
+        )));
+    }
+    let bytes = fs::read(&path).map_err(io_err(&path))?;
+    check_bytes(&info.file, &bytes, info).map_err(corrupt)?;
+    Ok(bytes)
+}
+
+fn check_bytes(file: &str, bytes: &[u8], info: &TableInfo) -> Result<(), String> {
+    if bytes.len() as u64 != info.bytes {
+        return Err(format!(
+            "{file}: {} bytes, the record says {} (truncated?)",
+            bytes.len(),
+            info.bytes
+        ));
+    }
+    let h = blake3::hash(bytes).to_hex().to_string();
+    if h != info.blake3 {
+        return Err(format!(
+            "{file}: checksum {} differs from the recorded {}",
+            &h[..12],
+            info.blake3.get(..12).unwrap_or(&info.blake3)
+        ));
+    }
+    Ok(())
+}
+
+/// A complete artifact, opened for reading: its manifest (checksum verified) and, through
+/// [`Artifact::table`], its tables (each verified on read). What every command reads.
+#[derive(Clone, Debug)]
+pub struct Artifact {
+    /// Its directory.
+    pub dir: PathBuf,
+    /// Its manifest.
+    pub manifest: Manifest,
+}
+
+impl Artifact {
+    /// Opens the artifact in `dir`; with `verify_all`, every table's size and checksum is
+    /// checked now (else each when read).
+    pub fn open(dir: &Path, verify_all: bool) -> Result<Artifact, StoreError> {
+        match inspect_entry(dir, verify_all) {
+            EntryState::Complete(m) => Ok(Artifact {
+                dir: dir.to_path_buf(),
+                manifest: *m,
+            }),
+            EntryState::Corrupt(reason) => Err(StoreError::Corrupt {
+                path: dir.into(),
+                reason,
+            }),
+            _ => Err(StoreError::Corrupt {
+                path: dir.into(),
+                reason: "not a complete artifact (no manifest.json)".into(),
+            }),
+        }
+    }
+    /// The table `name`, verified.
+    pub fn table(&self, name: &str) -> Result<RecordBatch, StoreError> {
+        let info = self
+            .manifest
+            .tables
+            .get(name)
+            .ok_or_else(|| StoreError::Corrupt {
+                path: self.dir.clone(),
+                reason: format!(
+                    "no table `{name}` (tables: {})",
+                    self.manifest
+                        .tables
+                        .keys()
+                        .cloned()
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            })?;
+        Ok(read_table(&self.dir, info)?.0)
+    }
 }
 
 fn parquet_kv(kv: Option<&Vec<KeyValue>>) -> BTreeMap<String, String> {
@@ -454,26 +801,14 @@ fn parquet_kv(kv: Option<&Vec<KeyValue>>) -> BTreeMap<String, String> {
 
 /// Checks a file's size and checksum against `info`; `Err` says what is wrong.
 pub fn verify_file(dir: &Path, info: &TableInfo) -> Result<(), String> {
-    let path = dir.join(&info.file);
-    let bytes = fs::read(&path).map_err(|e| format!("{}: {e}", info.file))?;
-    if bytes.len() as u64 != info.bytes {
+    if !plain_file_name(&info.file) {
         return Err(format!(
-            "{}: {} bytes, manifest says {} (truncated?)",
-            info.file,
-            bytes.len(),
-            info.bytes
+            "table file name {:?} is not a plain file name",
+            info.file
         ));
     }
-    let h = blake3::hash(&bytes).to_hex().to_string();
-    if h != info.blake3 {
-        return Err(format!(
-            "{}: checksum {} differs from the recorded {}",
-            info.file,
-            &h[..12],
-            &info.blake3[..12.min(info.blake3.len())]
-        ));
-    }
-    Ok(())
+    let bytes = fs::read(dir.join(&info.file)).map_err(|e| format!("{}: {e}", info.file))?;
+    check_bytes(&info.file, &bytes, info)
 }
 
 /// What an entry directory holds.
@@ -501,10 +836,22 @@ pub fn inspect_entry(dir: &Path, verify: bool) -> EntryState {
     }
     let mpath = dir.join("manifest.json");
     if mpath.exists() {
-        let m: Manifest = match read_json(&mpath) {
+        let m: Manifest = match read_json_checked(&mpath, false) {
             Ok(m) => m,
             Err(e) => return EntryState::Corrupt(format!("manifest.json unreadable: {e}")),
         };
+        if m.tables.is_empty() {
+            return EntryState::Corrupt("manifest.json lists no tables".into());
+        }
+        let dir_key = dir
+            .file_name()
+            .and_then(|n| Key::parse(&n.to_string_lossy()));
+        if dir_key.is_some_and(|k| k != m.key) {
+            return EntryState::Corrupt(format!(
+                "manifest.json is of key {}, not of this directory's",
+                m.key.short()
+            ));
+        }
         if verify {
             for info in m.tables.values() {
                 if let Err(e) = verify_file(dir, info) {
@@ -514,7 +861,7 @@ pub fn inspect_entry(dir: &Path, verify: bool) -> EntryState {
         }
         return EntryState::Complete(Box::new(m));
     }
-    let num_units = read_json::<StageRecord>(&dir.join("stage.json"))
+    let num_units = read_json_checked::<StageRecord>(&dir.join("stage.json"), false)
         .ok()
         .map(|r| r.num_units);
     let units_done = count_done_units(dir);
@@ -539,7 +886,7 @@ pub fn remove_final(dir: &Path) -> Result<(), StoreError> {
         }
     }
     if let Some(m) = old {
-        for t in m.tables.values() {
+        for t in m.tables.values().filter(|t| plain_file_name(&t.file)) {
             let _ = fs::remove_file(dir.join(&t.file));
         }
     }
@@ -595,22 +942,68 @@ pub enum UnitState {
     Corrupt(String),
 }
 
-/// Inspects unit `unit` of the entry at `entry`, verifying checksums.
-pub fn unit_state(entry: &Path, unit: usize) -> UnitState {
+/// Inspects unit `unit` of the entry at `entry`: its record must be intact (own checksum), of
+/// this slot, this stage key and these inputs, list exactly the stage's tables, and every
+/// table must have its recorded size and checksum.
+pub fn unit_state(entry: &Path, unit: usize, id: &UnitIdentity) -> UnitState {
     let dir = unit_dir(entry, unit);
     if !dir.exists() {
         return UnitState::Missing;
     }
-    let rec: UnitRecord = match read_json(&dir.join("unit.json")) {
+    let bad = |r: String| UnitState::Corrupt(format!("unit {unit}: {r}"));
+    let rec: UnitRecord = match read_json_checked(&dir.join("unit.json"), true) {
         Ok(r) => r,
-        Err(e) => return UnitState::Corrupt(format!("unit {unit}: {e}")),
+        Err(StoreError::Json { source, .. }) => {
+            return bad(format!("unit.json: {source} (an older layout?)"))
+        }
+        Err(e) => return bad(format!("unit.json: {}", strip_path(&e))),
     };
+    if rec.schema != UNIT_SCHEMA {
+        return bad(format!(
+            "unit.json has layout {}, this mpcbo writes {UNIT_SCHEMA}",
+            rec.schema
+        ));
+    }
+    if rec.unit != unit {
+        return bad(format!(
+            "unit.json is of unit {} (copied into the wrong slot?)",
+            rec.unit
+        ));
+    }
+    if rec.key != id.key {
+        return bad(format!(
+            "unit.json is of stage key {}, not {} (copied from another artifact?)",
+            rec.key.short(),
+            id.key.short()
+        ));
+    }
+    if rec.inputs != id.inputs || rec.input_digest != id.input_digest {
+        return bad("computed from other inputs than the stage's current ones".into());
+    }
+    let names: BTreeSet<String> = rec.tables.keys().cloned().collect();
+    if names != id.tables {
+        return bad(format!(
+            "has tables [{}], the stage makes [{}]",
+            names.into_iter().collect::<Vec<_>>().join(", "),
+            id.tables.iter().cloned().collect::<Vec<_>>().join(", ")
+        ));
+    }
     for info in rec.tables.values() {
         if let Err(e) = verify_file(&dir, info) {
-            return UnitState::Corrupt(format!("unit {unit}: {e}"));
+            return bad(e);
         }
     }
     UnitState::Done(rec)
+}
+
+/// The reason of a store error without its leading path (for messages that name it already).
+fn strip_path(e: &StoreError) -> String {
+    match e {
+        StoreError::Corrupt { reason, .. } => reason.clone(),
+        StoreError::Json { source, .. } => source.to_string(),
+        StoreError::Io { source, .. } => source.to_string(),
+        other => other.to_string(),
+    }
 }
 
 /// Writes a finished unit atomically (a temporary directory renamed into place). Returns false
@@ -618,6 +1011,7 @@ pub fn unit_state(entry: &Path, unit: usize) -> UnitState {
 pub fn write_unit(
     entry: &Path,
     unit: usize,
+    id: &UnitIdentity,
     tables: &Tables,
     specs: &[TableSpec],
     kv: &BTreeMap<String, String>,
@@ -626,44 +1020,11 @@ pub fn write_unit(
     let final_dir = unit_dir(entry, unit);
     let tmp = tmp_name(&final_dir);
     fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
-    let mut infos = BTreeMap::new();
-    let mut kv = kv.clone();
-    kv.insert("mpcbo.unit".into(), unit.to_string());
-    for spec in specs {
-        let batch = tables.get(spec.name).ok_or_else(|| StoreError::Corrupt {
-            path: final_dir.clone(),
-            reason: format!("unit {unit} did not produce table `{}`", spec.name),
-        })?;
-        kv.insert("mpcbo.table".into(), spec.name.into());
-        kv.insert(
-            "mpcbo.key_columns".into(),
-            serde_json::to_string(spec.key_columns).expect("json"),
-        );
-        let info = write_parquet(
-            &tmp.join(format!("{}.parquet", spec.name)),
-            batch,
-            &kv,
-            spec.key_columns,
-        )?;
-        infos.insert(spec.name.to_string(), info);
+    let res = write_unit_files(&tmp, &final_dir, unit, id, tables, specs, kv, compute_s);
+    if let Err(e) = res {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e);
     }
-    for name in tables.names() {
-        if !specs.iter().any(|s| s.name == name) {
-            let _ = fs::remove_dir_all(&tmp);
-            return Err(StoreError::Corrupt {
-                path: final_dir,
-                reason: format!("unit {unit} produced undeclared table `{name}`"),
-            });
-        }
-    }
-    write_json(
-        &tmp.join("unit.json"),
-        &UnitRecord {
-            unit,
-            tables: infos,
-            compute_s,
-        },
-    )?;
     sync_dir(&tmp);
     match fs::rename(&tmp, &final_dir) {
         Ok(()) => {
@@ -684,12 +1045,83 @@ pub fn write_unit(
     }
 }
 
-/// Reads a verified unit's tables.
+#[allow(clippy::too_many_arguments)]
+fn write_unit_files(
+    tmp: &Path,
+    final_dir: &Path,
+    unit: usize,
+    id: &UnitIdentity,
+    tables: &Tables,
+    specs: &[TableSpec],
+    kv: &BTreeMap<String, String>,
+    compute_s: f64,
+) -> Result<(), StoreError> {
+    let mut infos = BTreeMap::new();
+    let mut kv = kv.clone();
+    kv.insert("mpcbo.unit".into(), unit.to_string());
+    for name in tables.names() {
+        if !specs.iter().any(|s| s.name == name) {
+            return Err(StoreError::Corrupt {
+                path: final_dir.into(),
+                reason: format!("unit {unit} produced undeclared table `{name}`"),
+            });
+        }
+    }
+    for spec in specs {
+        let batch = tables.get(spec.name).ok_or_else(|| StoreError::Corrupt {
+            path: final_dir.into(),
+            reason: format!("unit {unit} did not produce table `{}`", spec.name),
+        })?;
+        kv.insert("mpcbo.table".into(), spec.name.into());
+        kv.insert(
+            "mpcbo.key_columns".into(),
+            serde_json::to_string(spec.key_columns).expect("json"),
+        );
+        let info = write_parquet(
+            &tmp.join(format!("{}.parquet", spec.name)),
+            batch,
+            &kv,
+            spec.key_columns,
+        )?;
+        infos.insert(spec.name.to_string(), info);
+    }
+    write_json_checked(
+        &tmp.join("unit.json"),
+        &UnitRecord {
+            schema: UNIT_SCHEMA,
+            unit,
+            stage: id.stage.clone(),
+            key: id.key.clone(),
+            inputs: id.inputs.clone(),
+            input_digest: id.input_digest.clone(),
+            tables: infos,
+            compute_s,
+        },
+    )
+}
+
+/// Reads a unit's tables (each verified on read); their Parquet provenance must name the
+/// same stage key and unit.
 pub fn read_unit(entry: &Path, rec: &UnitRecord) -> Result<Tables, StoreError> {
     let dir = unit_dir(entry, rec.unit);
     let mut t = Tables::new();
     for (name, info) in &rec.tables {
-        t.insert(name, read_parquet(&dir.join(&info.file))?.0);
+        let (batch, kv) = read_table(&dir, info)?;
+        let unit = rec.unit.to_string();
+        if kv.get("mpcbo.key").map(String::as_str) != Some(rec.key.as_str())
+            || kv.get("mpcbo.unit") != Some(&unit)
+        {
+            return Err(StoreError::Corrupt {
+                path: dir.join(&info.file),
+                reason: format!(
+                    "its metadata names key {:?}, unit {:?}; the unit is {unit} of key {}",
+                    kv.get("mpcbo.key").map(|k| k.get(..12).unwrap_or(k)),
+                    kv.get("mpcbo.unit"),
+                    rec.key.short()
+                ),
+            });
+        }
+        t.insert(name, batch);
     }
     Ok(t)
 }
@@ -743,15 +1175,31 @@ mod tests {
             .contains("truncated"));
     }
 
+    fn identity(key: char) -> UnitIdentity {
+        UnitIdentity {
+            stage: "s".into(),
+            key: Key::parse(&key.to_string().repeat(64)).unwrap(),
+            inputs: BTreeMap::new(),
+            input_digest: "d".into(),
+            tables: BTreeSet::from(["t".to_string()]),
+        }
+    }
+
+    fn unit_kv(id: &UnitIdentity) -> BTreeMap<String, String> {
+        BTreeMap::from([("mpcbo.key".to_string(), id.key.to_string())])
+    }
+
     #[test]
     fn units_are_written_once_and_verified() {
         let dir = tempfile::tempdir().unwrap();
         let specs = [TableSpec::new("t", &["id"])];
         let t = Tables::new().with("t", batch());
-        assert_eq!(unit_state(dir.path(), 2), UnitState::Missing);
-        assert!(write_unit(dir.path(), 2, &t, &specs, &BTreeMap::new(), 0.1).unwrap());
-        assert!(!write_unit(dir.path(), 2, &t, &specs, &BTreeMap::new(), 0.1).unwrap());
-        let UnitState::Done(rec) = unit_state(dir.path(), 2) else {
+        let id = identity('a');
+        let kv = unit_kv(&id);
+        assert_eq!(unit_state(dir.path(), 2, &id), UnitState::Missing);
+        assert!(write_unit(dir.path(), 2, &id, &t, &specs, &kv, 0.1).unwrap());
+        assert!(!write_unit(dir.path(), 2, &id, &t, &specs, &kv, 0.1).unwrap());
+        let UnitState::Done(rec) = unit_state(dir.path(), 2, &id) else {
             panic!("unit not done")
         };
         assert_eq!(read_unit(dir.path(), &rec).unwrap(), t);
@@ -760,7 +1208,10 @@ mod tests {
         let n = bytes.len();
         bytes.truncate(n - 3);
         fs::write(&f, bytes).unwrap();
-        assert!(matches!(unit_state(dir.path(), 2), UnitState::Corrupt(_)));
+        assert!(matches!(
+            unit_state(dir.path(), 2, &id),
+            UnitState::Corrupt(_)
+        ));
         // no temporary directories left behind
         let left: Vec<_> = fs::read_dir(dir.path().join("units"))
             .unwrap()
@@ -768,6 +1219,118 @@ mod tests {
             .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
             .collect();
         assert!(left.is_empty());
+    }
+
+    #[test]
+    fn a_unit_is_tied_to_its_slot_its_key_its_inputs_and_its_record() {
+        let dir = tempfile::tempdir().unwrap();
+        let specs = [TableSpec::new("t", &["id"])];
+        let t = Tables::new().with("t", batch());
+        let id = identity('a');
+        write_unit(dir.path(), 3, &id, &t, &specs, &unit_kv(&id), 0.1).unwrap();
+        let corrupt = |u: usize, id: &UnitIdentity| match unit_state(dir.path(), u, id) {
+            UnitState::Corrupt(r) => r,
+            other => panic!("{other:?}"),
+        };
+        // Copied into another slot.
+        copy_dir(&unit_dir(dir.path(), 3), &unit_dir(dir.path(), 4));
+        assert!(corrupt(4, &id).contains("is of unit 3"));
+        // Another stage key, other inputs.
+        assert!(corrupt(3, &identity('b')).contains("of stage key aaaaaaaaaaaa, not bbbbbbbbbbbb"));
+        let other = UnitIdentity {
+            input_digest: "e".into(),
+            ..identity('a')
+        };
+        assert!(corrupt(3, &other).contains("other inputs"));
+        // A record edited (its own checksum) or of the old layout (no checksum).
+        let rec = unit_dir(dir.path(), 3).join("unit.json");
+        let text = fs::read_to_string(&rec).unwrap();
+        fs::write(
+            &rec,
+            text.replace("\"compute_s\": 0.1", "\"compute_s\": 0.2"),
+        )
+        .unwrap();
+        assert!(corrupt(3, &id).contains("checksum"), "{}", corrupt(3, &id));
+        let mut v: Value = serde_json::from_str(&text).unwrap();
+        v.as_object_mut().unwrap().remove("checksum");
+        fs::write(&rec, v.to_string()).unwrap();
+        assert!(corrupt(3, &id).contains("older mpcbo"));
+    }
+
+    fn copy_dir(a: &Path, b: &Path) {
+        fs::create_dir_all(b).unwrap();
+        for e in fs::read_dir(a).unwrap() {
+            let e = e.unwrap();
+            fs::copy(e.path(), b.join(e.file_name())).unwrap();
+        }
+    }
+
+    #[test]
+    fn corrupt_parquet_is_an_error_never_a_panic() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.parquet");
+        let info = write_parquet(&p, &batch(), &BTreeMap::new(), &[]).unwrap();
+        let good = fs::read(&p).unwrap();
+        for i in 0..good.len() {
+            for bit in [0x01u8, 0x10, 0x80] {
+                let mut b = good.clone();
+                b[i] ^= bit;
+                let _ = decode_parquet(&p, b.into());
+            }
+        }
+        let mut b = good.clone();
+        b[good.len() / 2] ^= 0x40;
+        fs::write(&p, &b).unwrap();
+        let e = read_table(dir.path(), &info).unwrap_err().to_string();
+        assert!(e.contains("checksum"), "{e}");
+        fs::write(&p, &good[..good.len() - 9]).unwrap();
+        let e = read_parquet(&p).unwrap_err().to_string();
+        assert!(e.contains("corrupt Parquet"), "{e}");
+    }
+
+    #[test]
+    fn checked_json_detects_edits_and_accepts_old_files_unless_required() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.json");
+        write_json_checked(&p, &serde_json::json!({"a": 1.5, "b": [1, 2]})).unwrap();
+        let v: Value = read_json_checked(&p, true).unwrap();
+        assert_eq!(v, serde_json::json!({"a": 1.5, "b": [1, 2]}));
+        let t = fs::read_to_string(&p).unwrap().replace("1.5", "2.5");
+        fs::write(&p, t).unwrap();
+        assert!(read_json_checked::<Value>(&p, false).is_err());
+        fs::write(&p, r#"{"a": 1}"#).unwrap();
+        assert!(read_json_checked::<Value>(&p, false).is_ok());
+        assert!(read_json_checked::<Value>(&p, true).is_err());
+    }
+
+    #[test]
+    fn stale_temporaries_are_told_by_their_writer() {
+        let dir = tempfile::tempdir().unwrap();
+        let mine = tmp_name(&dir.path().join("t.parquet"));
+        fs::write(&mine, b"x").unwrap();
+        assert!(!is_stale_temporary(&mine), "this live process's");
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        let theirs = dir
+            .path()
+            .join(format!(".t.parquet.tmp-{dead}-{}-0", host_tag()));
+        fs::write(&theirs, b"x").unwrap();
+        assert!(is_stale_temporary(&theirs), "a dead process's of this host");
+        let foreign = dir.path().join(format!(".t.parquet.tmp-{dead}-00000000-0"));
+        fs::write(&foreign, b"x").unwrap();
+        assert!(!is_stale_temporary(&foreign), "another host's, young");
+        let f = File::options().write(true).open(&foreign).unwrap();
+        f.set_modified(std::time::SystemTime::now() - Duration::from_secs(7200))
+            .unwrap();
+        assert!(
+            is_stale_temporary(&foreign),
+            "another host's, two hours old"
+        );
+        assert!(!is_stale_temporary(&dir.path().join("t.parquet")));
+        let removed = remove_stale_temporaries(dir.path());
+        assert_eq!(removed.len(), 2);
+        assert!(mine.exists());
     }
 
     #[test]

@@ -171,6 +171,94 @@ fn field_list(s: &Schema) -> Vec<String> {
         .collect()
 }
 
+/// Two rows of a table with the same key ([`first_duplicate_key`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DuplicateKey {
+    /// Index of the first row with the key.
+    pub first: usize,
+    /// Index of the later row with the same key.
+    pub second: usize,
+    /// The key, as `column=value, ...`.
+    pub key: String,
+}
+
+/// The first pair of rows of `batch` whose values in `columns` are all equal (nulls equal
+/// nulls, floats by their bits), or `None` if the columns identify every row (or there are no
+/// key columns).
+pub fn first_duplicate_key(
+    batch: &RecordBatch,
+    columns: &[&str],
+) -> Result<Option<DuplicateKey>, TableError> {
+    use arrow_cast::display::{ArrayFormatter, FormatOptions};
+    if columns.is_empty() || batch.num_rows() < 2 {
+        return Ok(None);
+    }
+    let cols: Vec<&ArrayRef> = columns
+        .iter()
+        .map(|c| {
+            batch.column_by_name(c).ok_or_else(|| TableError::NoColumn {
+                name: c.to_string(),
+                available: field_list(&batch.schema()).join(", "),
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let opts = FormatOptions::default();
+    let formatters: Vec<ArrayFormatter> = cols
+        .iter()
+        .map(|a| ArrayFormatter::try_new(a.as_ref(), &opts))
+        .collect::<Result<_, _>>()?;
+    let encode = |row: usize, out: &mut Vec<u8>| {
+        for (a, f) in cols.iter().zip(&formatters) {
+            if a.is_null(row) {
+                out.push(0);
+                continue;
+            }
+            out.push(1);
+            let any = a.as_any();
+            if let Some(x) = any.downcast_ref::<UInt32Array>() {
+                out.extend_from_slice(&x.value(row).to_le_bytes());
+            } else if let Some(x) = any.downcast_ref::<UInt64Array>() {
+                out.extend_from_slice(&x.value(row).to_le_bytes());
+            } else if let Some(x) = any.downcast_ref::<Int64Array>() {
+                out.extend_from_slice(&x.value(row).to_le_bytes());
+            } else if let Some(x) = any.downcast_ref::<Int32Array>() {
+                out.extend_from_slice(&x.value(row).to_le_bytes());
+            } else if let Some(x) = any.downcast_ref::<Float64Array>() {
+                out.extend_from_slice(&x.value(row).to_bits().to_le_bytes());
+            } else if let Some(x) = any.downcast_ref::<StringArray>() {
+                let s = x.value(row).as_bytes();
+                out.extend_from_slice(&(s.len() as u64).to_le_bytes());
+                out.extend_from_slice(s);
+            } else {
+                let s = f.value(row).to_string();
+                out.extend_from_slice(&(s.len() as u64).to_le_bytes());
+                out.extend_from_slice(s.as_bytes());
+            }
+        }
+    };
+    let mut seen: std::collections::HashMap<Vec<u8>, usize> =
+        std::collections::HashMap::with_capacity(batch.num_rows());
+    for row in 0..batch.num_rows() {
+        let mut k = Vec::with_capacity(8 * cols.len());
+        encode(row, &mut k);
+        if let Some(&first) = seen.get(&k) {
+            let key = columns
+                .iter()
+                .zip(&formatters)
+                .map(|(c, f)| format!("{c}={}", f.value(row)))
+                .collect::<Vec<_>>()
+                .join(", ");
+            return Ok(Some(DuplicateKey {
+                first,
+                second: row,
+                key,
+            }));
+        }
+        seen.insert(k, row);
+    }
+    Ok(None)
+}
+
 /// Values that become one Arrow column.
 pub trait IntoColumn {
     /// The column as an Arrow array, and whether its field is nullable (by type, not by data,
@@ -412,6 +500,22 @@ mod tests {
             .build()
             .unwrap();
         assert!(d.schema().field(0).is_nullable());
+    }
+
+    #[test]
+    fn duplicate_keys_are_found_and_unique_keys_pass() {
+        let b = TableBuilder::new()
+            .column("a", vec![1u32, 1, 2, 1])
+            .column("s", vec!["x", "y", "x", "x"])
+            .column("v", vec![0.0, 1.0, 2.0, 3.0])
+            .build()
+            .unwrap();
+        assert_eq!(first_duplicate_key(&b, &["a"]).unwrap().unwrap().second, 1);
+        let d = first_duplicate_key(&b, &["a", "s"]).unwrap().unwrap();
+        assert_eq!((d.first, d.second, d.key.as_str()), (0, 3, "a=1, s=x"));
+        assert_eq!(first_duplicate_key(&b, &["v"]).unwrap(), None);
+        assert_eq!(first_duplicate_key(&b, &[]).unwrap(), None);
+        assert!(first_duplicate_key(&b, &["zz"]).is_err());
     }
 
     #[test]
