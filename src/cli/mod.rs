@@ -24,6 +24,7 @@ macro_rules! errln {
 
 pub mod out;
 
+mod batch;
 mod bench;
 mod diff;
 mod gc;

@@ -3,8 +3,10 @@
 //! outcome per line in input order, run in parallel.
 //!
 //! Arguments are checked in two phases: everything the user typed (flags, every batch line,
-//! the map) is validated before any simulation runs, so bad input exits with code 2 and no
-//! partial output.
+//! the map) is validated before any simulation runs. A single run with bad input exits with
+//! code 2 and no output; in a batch every line is processed: a bad line (not JSON, not UTF-8,
+//! a value out of range) gets an error line with its number in its place, the other lines
+//! still run, and the exit code is 2.
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -189,6 +191,7 @@ fn strategy_of(
 
 /// Checks a job as `simulate` would, so that errors surface before any run.
 fn check_job(job: &Job) -> Result<(), String> {
+    super::batch::check_job(job)?;
     job.settings.validate().map_err(|e| e.to_string())?;
     job.x0.validate().map_err(|e| e.to_string())?;
     job.strategy.validate().map_err(|e| e.to_string())?;
@@ -326,59 +329,69 @@ struct BatchLine {
     steps_max: Option<usize>,
 }
 
+/// Parses every line of a batch: a job, or the error of that line (with its number).
 fn parse_batch(
     path: &Path,
-    text: &str,
+    bytes: &[u8],
     steps_default: Option<usize>,
-) -> anyhow::Result<Vec<(usize, Job)>> {
+) -> Vec<(usize, Result<Job, String>)> {
     let mut jobs = Vec::new();
-    for (i, l) in text.lines().enumerate() {
-        if l.trim().is_empty() {
-            continue;
-        }
-        let at = |msg: String| user(format!("{}, line {}: {msg}", path.display(), i + 1));
-        let line: BatchLine = serde_json::from_str(l).map_err(|e| at(format!("{e}")))?;
-        let strategy = strategy_of(line.strategy, line.omega1, line.hdv).map_err(&at)?;
-        let mut settings = SimSettings::default();
-        if let Some(n) = line.steps_max.or(steps_default) {
-            settings.steps_max = n;
-        }
-        let job = Job {
-            strategy,
-            x0: InitialState {
-                p1: line.p1,
-                v1: line.v1,
-                p2: line.p2,
-                v2: line.v2,
-            },
-            omega2_true: line.omega2,
-            settings,
-        };
-        check_job(&job).map_err(at)?;
-        jobs.push((i + 1, job));
+    for (n, l) in super::batch::lines(bytes) {
+        let at = |msg: String| format!("{}, line {n}: {msg}", path.display());
+        let job = (|| {
+            let line: BatchLine = serde_json::from_str(l?).map_err(|e| format!("{e}"))?;
+            let strategy = strategy_of(line.strategy, line.omega1, line.hdv)?;
+            let mut settings = SimSettings::default();
+            if let Some(n) = line.steps_max.or(steps_default) {
+                settings.steps_max = n;
+            }
+            let job = Job {
+                strategy,
+                x0: InitialState {
+                    p1: line.p1,
+                    v1: line.v1,
+                    p2: line.p2,
+                    v2: line.v2,
+                },
+                omega2_true: line.omega2,
+                settings,
+            };
+            check_job(&job)?;
+            Ok(job)
+        })();
+        jobs.push((n, job.map_err(at)));
     }
-    Ok(jobs)
+    jobs
 }
 
+/// Runs every valid line of a batch; a bad line (or a failed run) gets an error line
+/// `{"line": N, "error": ...}` in its place, and the exit code is then 2.
 fn run_batch(args: &Args, input: &Path) -> anyhow::Result<ExitCode> {
     let sc = Scenario::default();
-    let text =
-        std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
-    let jobs = parse_batch(input, &text, args.steps_max)?;
-    let map = load_map(args)?;
-    if let Some((line, _)) = jobs.iter().find(|(_, j)| j.strategy.needs_map()) {
-        if map.is_none() {
-            return Err(user(format!(
-                "{}, line {line}: strategy bayopt needs a weight map: --map FILE",
-                input.display()
-            )));
-        }
+    if let Some(p) = &args.output {
+        super::batch::refuse_same_file(input, p)?;
     }
     if args.threads == Some(0) {
         return Err(user("--threads must be >= 1"));
     }
+    let bytes = super::batch::read_input(input)?;
+    let mut jobs = parse_batch(input, &bytes, args.steps_max);
+    let map = load_map(args)?;
+    if map.is_none() {
+        for (line, j) in &mut jobs {
+            if j.as_ref().is_ok_and(|j| j.strategy.needs_map()) {
+                *j = Err(format!(
+                    "{}, line {line}: strategy bayopt needs a weight map: --map FILE",
+                    input.display()
+                ));
+            }
+        }
+    }
     let mpc = mpc_of(args, sc);
-    let only_jobs: Vec<Job> = jobs.iter().map(|(_, j)| *j).collect();
+    let only_jobs: Vec<Job> = jobs
+        .iter()
+        .filter_map(|(_, j)| j.as_ref().ok().copied())
+        .collect();
     let map_ref = map.as_ref().map(|m| m as &dyn WeightMap);
     let results = match args.threads {
         Some(n) => rayon::ThreadPoolBuilder::new()
@@ -394,10 +407,44 @@ fn run_batch(args: &Args, input: &Path) -> anyhow::Result<ExitCode> {
         )),
         None => Box::new(BufWriter::new(std::io::stdout().lock())),
     };
-    for ((line, _), r) in jobs.iter().zip(results) {
-        let run = r.map_err(|e| user(format!("{}, line {line}: {e}", input.display())))?;
-        writeln!(out, "{}", serde_json::to_string(&run.outcome)?)?;
+    let mut results = results.into_iter();
+    let mut n_bad = 0;
+    for (line, j) in &jobs {
+        let row = match j {
+            Ok(_) => match results.next() {
+                Some(Ok(run)) => serde_json::to_string(&run.outcome)?,
+                Some(Err(e)) => {
+                    n_bad += 1;
+                    serde_json::json!({"line": line, "error": format!("{}, line {line}: {e}", input.display())}).to_string()
+                }
+                None => anyhow::bail!("internal error: a batch result is missing"),
+            },
+            Err(e) => {
+                n_bad += 1;
+                serde_json::json!({"line": line, "error": e}).to_string()
+            }
+        };
+        if let Err(e) = writeln!(out, "{row}") {
+            return write_failed(e);
+        }
     }
-    out.flush()?;
+    if let Err(e) = out.flush() {
+        return write_failed(e);
+    }
+    if n_bad > 0 {
+        errln!(
+            "error: {n_bad} bad line(s) in {} (see the error lines in the output)",
+            input.display()
+        );
+        return Ok(ExitCode::from(super::EXIT_USAGE));
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A closed output pipe ends the batch quietly (exit 1: not every line was written).
+fn write_failed(e: std::io::Error) -> anyhow::Result<ExitCode> {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        return Ok(ExitCode::from(1));
+    }
+    Err(anyhow::Error::new(e).context("writing output"))
 }

@@ -1,15 +1,16 @@
 //! `mpcbo solve-mpc`: solves the game-theoretic MPC (SPEC sec. 2) for states read from a JSONL
 //! file, one output line per input line. A malformed line gives an error line naming its line
-//! number; the other lines are still solved, and the exit code is then 2.
+//! number (a line that is not UTF-8 too); the other lines are still solved, and the exit code
+//! is then 2. State values are range-checked as strictly as the pipeline's params.
 use std::fs::File;
-use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::Context;
 use serde::Deserialize;
 
+use super::batch::{self, DISTANCE, SPEED, WEIGHT};
 use super::{UserError, EXIT_USAGE};
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings, MpcState, MpcWeights, SolverKind, NU};
@@ -70,14 +71,14 @@ fn parse_line(text: &str) -> Result<(MpcState, MpcWeights, [f64; NU]), String> {
         ("a_v", w.a_v),
         ("h_u", w.h_u),
         ("h_v", w.h_v),
-        ("s", w.s),
     ] {
-        if !(v > 0.0 && v.is_finite()) {
-            return Err(format!(
-                "`{name}` = {v} is out of range: allowed a finite number > 0"
-            ));
-        }
+        batch::check(name, v, WEIGHT)?;
     }
+    batch::check("s", w.s, (1e-6, 1e9))?;
+    batch::check("d1", l.d1, DISTANCE)?;
+    batch::check("d2", l.d2, DISTANCE)?;
+    batch::check("v1", l.v1, SPEED)?;
+    batch::check("v2", l.v2, SPEED)?;
     let mut u0 = [0.0; NU];
     if let Some(v) = l.u0 {
         if v.len() != NU {
@@ -85,6 +86,9 @@ fn parse_line(text: &str) -> Result<(MpcState, MpcWeights, [f64; NU]), String> {
                 "`u0` has {} entries: allowed exactly {NU} (u1_0..u1_9 then u2_0..u2_9)",
                 v.len()
             ));
+        }
+        for (i, &x) in v.iter().enumerate() {
+            batch::check(&format!("u0[{i}]"), x, (-100.0, 100.0))?;
         }
         u0.copy_from_slice(&v);
     }
@@ -109,8 +113,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         ..Default::default()
     };
     settings.validate().map_err(|e| UserError(e.to_string()))?;
-    let file = File::open(&args.input)
-        .map_err(|e| UserError(format!("cannot open input {}: {e}", args.input.display())))?;
+    if let Some(p) = &args.output {
+        batch::refuse_same_file(&args.input, p)?;
+    }
+    let bytes = batch::read_input(&args.input)?;
     let mut out: Box<dyn Write> = match &args.output {
         Some(p) => Box::new(BufWriter::new(File::create(p).map_err(|e| {
             UserError(format!("cannot create output {}: {e}", p.display()))
@@ -119,14 +125,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     let mut mpc = Mpc::new(Scenario::default(), settings);
     let mut n_bad = 0usize;
-    for (idx, line) in BufReader::new(file).lines().enumerate() {
-        let lineno = idx + 1;
-        let text =
-            line.with_context(|| format!("reading {} line {lineno}", args.input.display()))?;
-        if text.trim().is_empty() {
-            continue;
-        }
-        let row = match parse_line(&text) {
+    for (lineno, text) in batch::lines(&bytes) {
+        let row = match text.and_then(parse_line) {
             Ok((x, w, u0)) => {
                 let t = Instant::now();
                 let sol = mpc.solve_from(&x, &w, &u0);
@@ -146,9 +146,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 serde_json::json!({ "line": lineno, "error": format!("{}:{lineno}: {msg}", args.input.display()) })
             }
         };
-        writeln!(out, "{row}").context("writing output")?;
+        if let Err(e) = writeln!(out, "{row}") {
+            return write_failed(e);
+        }
     }
-    out.flush().context("writing output")?;
+    if let Err(e) = out.flush() {
+        return write_failed(e);
+    }
     if n_bad > 0 {
         errln!(
             "error: {n_bad} malformed line(s) in {} (see the error lines in the output)",
@@ -157,6 +161,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(EXIT_USAGE));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A closed output pipe ends the batch quietly (exit 1: not every line was written); any
+/// other write error is an error.
+fn write_failed(e: std::io::Error) -> anyhow::Result<ExitCode> {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        return Ok(ExitCode::from(1));
+    }
+    Err(anyhow::Error::new(e).context("writing output"))
 }
 
 #[cfg(test)]
