@@ -1,6 +1,6 @@
 //! Finds what a user names on the command line: a run id (or unique prefix), a stage key (or
-//! unique prefix of at least 4 hex digits), a stage name (its artifact in the latest run that
-//! has it), or a path to an artifact directory, a table file or a run file.
+//! unique prefix of any length, unless a stage has that name), a stage name (its artifact in
+//! the latest run that has it), or a path to an artifact directory, a table file or a run file.
 use std::path::{Path, PathBuf};
 
 use crate::pipeline::runs::{read_run, read_runs, RunRecord};
@@ -55,7 +55,8 @@ pub fn locate(store: &Store, what: &str) -> Result<Located, String> {
         }
     }
     let entries = store.list_entries().map_err(|e| e.to_string())?;
-    if what.len() >= 4 && what.bytes().all(|b| b.is_ascii_hexdigit()) {
+    let is_stage = store.root().join(what).is_dir();
+    if !what.is_empty() && !is_stage && what.bytes().all(|b| b.is_ascii_hexdigit()) {
         let hits: Vec<_> = entries
             .iter()
             .filter(|e| e.key.as_str().starts_with(what))

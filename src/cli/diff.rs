@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use super::UserError;
 use crate::analysis::diff::{self, DiffOptions};
 use crate::analysis::locate::{locate, Located};
-use crate::pipeline::store::{read_parquet, Store};
+use crate::pipeline::store::{read_parquet_file, Store};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -64,8 +64,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             (s, serde_json::to_value(&d)?, same)
         }
         (Located::Table(x), Located::Table(y)) => {
-            let (ta, kva) = read_parquet(&x).map_err(user)?;
-            let (tb, _) = read_parquet(&y).map_err(user)?;
+            let (ta, kva) = read_parquet_file(&x).map_err(user)?;
+            let (tb, _) = read_parquet_file(&y).map_err(user)?;
             let keys: Vec<String> =
                 kva.get("mpcbo.key_columns").and_then(|k| serde_json::from_str(k).ok()).unwrap_or_default();
             let name = kva.get("mpcbo.table").cloned().unwrap_or_else(|| x.display().to_string());

@@ -29,7 +29,7 @@ use crate::pipeline::time::now_rfc3339;
 pub struct Args {
     /// Pipeline or experiment YAML (or NAME for pipelines/NAME.yaml or experiments/NAME.yaml).
     pub target: String,
-    /// Override a value: PATH=VALUE, e.g. stages.bo.params.n_init=5 (VALUE is YAML). Repeatable.
+    /// Override a value: PATH=VALUE, e.g. stages.bo.params.bo.j_init=5 (VALUE is YAML). Repeatable.
     #[arg(long = "set", value_name = "PATH=VALUE")]
     pub set: Vec<String>,
     /// Artifact store directory.

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use super::UserError;
 use crate::analysis::format::{head_text, schema_text};
 use crate::analysis::locate::{locate, Located};
-use crate::pipeline::store::{read_parquet, Artifact, Store};
+use crate::pipeline::store::{read_parquet_file, Artifact, Store};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -131,7 +131,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
         Located::Table(path) => {
-            let (batch, kv) = read_parquet(&path).map_err(|e| UserError(e.to_string()))?;
+            let (batch, kv) = read_parquet_file(&path).map_err(|e| UserError(e.to_string()))?;
             if let Some(t) = &args.table {
                 let name = kv.get("mpcbo.table");
                 if name != Some(t) {

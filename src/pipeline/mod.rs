@@ -3,6 +3,7 @@
 //! [`Stage`] implementations registered in a [`Registry`].
 //!
 //! - [`spec`]: pipelines and experiments in YAML (overrides, sweeps, aggregate stages);
+//! - [`limits`]: bounds on YAML input, stage names, sweeps and input kinds;
 //! - [`plan`]: the pure planner (validation, keys, dependency order, change reasons);
 //! - [`hash`]: canonical JSON, keys, per-unit seeds;
 //! - [`stage`]: the [`Stage`] trait, its context and the registry;
@@ -16,6 +17,7 @@
 pub mod claim;
 pub mod executor;
 pub mod hash;
+pub mod limits;
 pub mod plan;
 pub mod runs;
 pub mod slurm;

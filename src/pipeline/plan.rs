@@ -130,6 +130,12 @@ pub fn plan_pipeline(p: &PipelineSpec, registry: &Registry) -> Result<Plan, Spec
                 ));
             }
         }
+        super::limits::check_input_kinds(registry, &p.file, "stages", s, |n| {
+            p.stages
+                .iter()
+                .find(|x| x.name == n)
+                .map(|x| x.kind.as_str())
+        })?;
         built.push(build_stage(registry, s, "stages")?);
     }
     let order = topo_order(p)?;
@@ -198,6 +204,9 @@ pub fn plan_aggregates(
     let mut stages = Vec::new();
     for a in aggs {
         let stage = build_stage(registry, a, "aggregate")?;
+        super::limits::check_input_kinds(registry, &a.file, "aggregate", a, |n| {
+            points.first()?.1.get(n).map(|ps| ps.stage.kind())
+        })?;
         let mut inputs = BTreeMap::new();
         let mut in_keys = BTreeMap::new();
         for (role, input) in &a.inputs {

@@ -196,8 +196,7 @@ pub fn resolve_target_path(name: &str) -> PathBuf {
 }
 
 fn read_yaml(file: &Path) -> Result<(String, Yaml), SpecError> {
-    let text = std::fs::read_to_string(file)
-        .map_err(|e| SpecError::new(file, "", format!("cannot read: {e}")))?;
+    let text = super::limits::read_yaml_text(file)?;
     let v: Yaml = serde_yaml_ng::from_str(&text).map_err(|e| SpecError::yaml(file, e))?;
     if !v.is_mapping() {
         return Err(SpecError::new(
@@ -219,9 +218,11 @@ pub fn load_target(file: &Path, cli_sets: &[String]) -> Result<Target, SpecError
             SpecError::new(
                 file,
                 format!("--set {s}"),
-                "expected PATH=VALUE, e.g. stages.bo.params.n=5",
+                "expected PATH=VALUE, e.g. stages.bo.params.grid.n=5",
             )
         })?;
+        super::limits::check_yaml_text(val)
+            .map_err(|m| SpecError::new(file, format!("--set {s}"), m))?;
         let val: Yaml = serde_yaml_ng::from_str(val).map_err(|e| {
             SpecError::new(
                 file,
@@ -305,7 +306,7 @@ pub fn load_target(file: &Path, cli_sets: &[String]) -> Result<Target, SpecError
         }
     }
     let mut points = Vec::new();
-    let n: usize = axes.iter().map(|(_, v)| v.len()).product();
+    let n = super::limits::sweep_points(file, &axes)?;
     for i in 0..n {
         let mut doc = base.clone();
         let mut labels = BTreeMap::new();
@@ -398,6 +399,14 @@ fn key_str(k: &Yaml) -> Result<String, String> {
 
 fn yaml_inline(v: &Yaml) -> String {
     serde_json::to_string(&yaml_to_json(v).unwrap_or(serde_json::Value::Null)).unwrap_or_default()
+}
+
+/// `v` if every number in it is finite (JSON has no `.nan`), else an error at its leaf.
+fn finite(file: &Path, at: &str, v: Yaml) -> Result<Yaml, SpecError> {
+    match super::limits::non_finite(&v) {
+        Some((p, m)) => Err(SpecError::new(file, format!("{at}.{p}"), m)),
+        None => Ok(v),
+    }
 }
 
 fn yaml_to_json(v: &Yaml) -> Result<serde_json::Value, String> {
@@ -530,11 +539,12 @@ fn stage_from_yaml(
             "stage names use letters, digits, `_` and `-` (and `runs` is reserved)",
         ));
     }
+    super::limits::check_stage_name(file, &at(""), name)?;
     let raw: StageRaw = serde_yaml_ng::from_value(v.clone())
         .map_err(|e| SpecError::new(file, at(""), e.to_string()))?;
     let params = match &raw.params {
         None => serde_json::Value::Object(Default::default()),
-        Some(m) => yaml_to_json(&Yaml::Mapping(m.clone()))
+        Some(m) => yaml_to_json(&finite(file, &at("params"), Yaml::Mapping(m.clone()))?)
             .map_err(|m| SpecError::new(file, at("params"), m))?,
     };
     let mut inputs = Vec::new();

@@ -286,20 +286,75 @@ fn build_erased<S: Stage>(params: &Value) -> Result<Arc<dyn DynStage>, ParamErro
     let parsed: S = match serde_json::from_value(params.clone()) {
         Ok(s) => s,
         Err(e) => {
-            // Find the field that fails on its own, to name it (the struct is `serde(default)`).
+            // Find the field that fails on its own, to name it (the struct is `serde(default)`),
+            // then the leaf inside it: `bo.j_init`, not `bo`.
             if let Value::Object(m) = &params {
                 for (k, v) in m {
                     let one = Value::Object([(k.clone(), v.clone())].into_iter().collect());
                     if let Err(e1) = serde_json::from_value::<S>(one) {
-                        return Err(ParamError::new(k.clone(), e1.to_string()));
+                        let (path, msg) = failing_leaf::<S>(&[k.clone()], v, e1.to_string());
+                        return Err(ParamError::new(path, msg));
                     }
                 }
             }
             return Err(ParamError::new("", e.to_string()));
         }
     };
-    parsed.validate()?;
+    parsed
+        .validate()
+        .map_err(|e| leaf_of_validation(&params, e))?;
     Ok(Arc::new(Erased(parsed)))
+}
+
+/// `{path[0]: {path[1]: ... value}}`.
+fn nest(path: &[String], value: Value) -> Value {
+    path.iter().rev().fold(value, |v, k| {
+        Value::Object([(k.clone(), v)].into_iter().collect())
+    })
+}
+
+/// Descends into the mapping `v` at `path` while exactly one of its entries fails to parse on
+/// its own: the dotted path of the innermost failing entry, and its error.
+fn failing_leaf<S: Stage>(path: &[String], v: &Value, err: String) -> (String, String) {
+    let empty_ok =
+        serde_json::from_value::<S>(nest(path, Value::Object(Default::default()))).is_ok();
+    if let (Value::Object(m), true) = (v, empty_ok) {
+        for (k, x) in m {
+            let mut p = path.to_vec();
+            p.push(k.clone());
+            if let Err(e) = serde_json::from_value::<S>(nest(&p, x.clone())) {
+                return failing_leaf::<S>(&p, x, e.to_string());
+            }
+        }
+    }
+    (path.join("."), err)
+}
+
+/// A validation error at a mapping whose message names one of its keys in backquotes
+/// (`` `j_init` = 0: ... ``) is moved to that key: `bo.j_init`.
+fn leaf_of_validation(params: &Value, e: ParamError) -> ParamError {
+    let mut cur = params;
+    for seg in e.path.split('.').filter(|s| !s.is_empty()) {
+        match cur.get(seg) {
+            Some(v) => cur = v,
+            None => return e,
+        }
+    }
+    if let Value::Object(m) = cur {
+        let named: Vec<&String> = m
+            .keys()
+            .filter(|k| e.message.contains(&format!("`{k}`")))
+            .collect();
+        if let [k] = named.as_slice() {
+            let path = if e.path.is_empty() {
+                k.to_string()
+            } else {
+                format!("{}.{k}", e.path)
+            };
+            return ParamError::new(path, e.message);
+        }
+    }
+    e
 }
 
 /// What the registry knows of a kind without building it.
@@ -338,6 +393,7 @@ impl KindInfo {
 #[derive(Debug, Default, Clone)]
 pub struct Registry {
     kinds: BTreeMap<&'static str, KindInfo>,
+    accepts: BTreeMap<(&'static str, &'static str), &'static [&'static str]>,
 }
 
 impl Registry {
@@ -360,6 +416,24 @@ impl Registry {
             S::KIND
         );
         self
+    }
+    /// Declares that kind `kind` takes its input `role` only from stages of the kinds
+    /// `producers` (checked when a pipeline is planned; undeclared roles accept any kind).
+    pub fn accept_inputs(
+        &mut self,
+        kind: &'static str,
+        role: &'static str,
+        producers: &'static [&'static str],
+    ) -> &mut Self {
+        self.accepts.insert((kind, role), producers);
+        self
+    }
+    /// The kinds `kind` accepts for input `role`, if declared.
+    pub fn accepted_inputs(&self, kind: &str, role: &str) -> Option<&'static [&'static str]> {
+        self.accepts
+            .iter()
+            .find(|((k, r), _)| *k == kind && *r == role)
+            .map(|(_, v)| *v)
     }
     /// The kind `name`.
     pub fn get(&self, name: &str) -> Option<&KindInfo> {

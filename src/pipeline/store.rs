@@ -673,6 +673,38 @@ pub fn read_parquet(path: &Path) -> Result<(RecordBatch, BTreeMap<String, String
     decode_parquet(path, bytes.into())
 }
 
+/// Reads a Parquet file named by path: verified ([`read_table`]) if it is a table of an
+/// artifact or a unit of the store (its directory's `manifest.json` or `unit.json` lists it),
+/// else only decoded ([`read_parquet`]).
+pub fn read_parquet_file(
+    path: &Path,
+) -> Result<(RecordBatch, BTreeMap<String, String>), StoreError> {
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
+        return read_parquet(path);
+    };
+    let name = name.to_string_lossy();
+    for rec in ["manifest.json", "unit.json"] {
+        let rp = dir.join(rec);
+        if !rp.exists() {
+            continue;
+        }
+        let v: Value = read_json_checked(&rp, false)?;
+        let listed = v.get("tables").and_then(Value::as_object).and_then(|t| {
+            t.values()
+                .find(|i| i.get("file").and_then(Value::as_str) == Some(&name))
+        });
+        if let Some(info) = listed {
+            let info: TableInfo =
+                serde_json::from_value(info.clone()).map_err(|source| StoreError::Json {
+                    path: rp.clone(),
+                    source,
+                })?;
+            return read_table(dir, &info);
+        }
+    }
+    read_parquet(path)
+}
+
 /// Reads the table `info` of the entry or unit directory `dir`, verified: the file is read
 /// once, its size and BLAKE3 must be those recorded, and its row count too. The one way the
 /// store's tables are read.

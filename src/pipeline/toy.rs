@@ -21,7 +21,8 @@ use super::table::{col_f64, col_u32, TableBuilder, TableSpec, Tables};
 pub fn register(r: &mut Registry) {
     r.register::<ToySample>()
         .register::<ToyMap>()
-        .register::<ToyAggregate>();
+        .register::<ToyAggregate>()
+        .accept_inputs("toy_map", "source", &["toy_sample", "toy_map"]);
 }
 
 fn sleep_from_env() {

@@ -22,5 +22,22 @@ pub fn registry() -> Registry {
         .register::<trajectories::Trajectories>()
         .register::<statistics::Statistics>()
         .register::<statistics::SeedSummary>();
+    accept_inputs(&mut r);
     r
+}
+
+/// Which kind of stage feeds each input role (checked before anything runs).
+fn accept_inputs(r: &mut Registry) {
+    r.accept_inputs(
+        "bo_grid",
+        "initial_conditions",
+        &["sample_initial_conditions"],
+    )
+    .accept_inputs("gp_map", "cells", &["bo_grid"])
+    .accept_inputs("evaluate", "scenarios", &["sample_scenarios"])
+    .accept_inputs("evaluate", "map", &["gp_map"])
+    .accept_inputs("trajectories", "scenarios", &["sample_scenarios"])
+    .accept_inputs("trajectories", "map", &["gp_map"])
+    .accept_inputs("statistics", "evaluation", &["evaluate"])
+    .accept_inputs("seed_summary", "each", &["statistics"]);
 }
