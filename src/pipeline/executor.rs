@@ -531,6 +531,40 @@ pub fn reuse_complete(
     }
 }
 
+/// A complete entry's stored units are checked too: one that fails its checks (a flipped
+/// byte, a unit copied from elsewhere) is reported and recomputed, so that the store is whole
+/// again (the final tables, verified, are kept as they are). Missing units are left alone, and
+/// so is a stage whose inputs cannot be read (nothing is recomputed then).
+fn repair_units_of_complete(
+    store: &Store,
+    ps: &PlannedStage,
+    opts: &ExecOptions,
+    obs: &Arc<dyn Observer>,
+    out: &mut StageOutcome,
+) {
+    let dir = store.entry_dir(&ps.name, &ps.key);
+    let Ok((ctx, n)) = prepare(store, ps, obs) else {
+        return;
+    };
+    let id = unit_identity(ps, &ctx);
+    let bad: Vec<usize> = (0..n)
+        .filter(|&u| match unit_state(&dir, u, &id) {
+            UnitState::Corrupt(r) => {
+                obs.warn(&ps.name, &format!("{r}; recomputing it"));
+                out.repaired.push(r);
+                let _ = store::remove_tree(&unit_dir(&dir, u));
+                true
+            }
+            _ => false,
+        })
+        .collect();
+    for u in bad {
+        if let Ok(r) = compute_units(store, ps, &ctx, u..u + 1, opts, obs) {
+            out.units_computed += r.computed;
+        }
+    }
+}
+
 /// Runs one planned stage: cached if complete (corrupt entries are repaired), else computes
 /// the missing units and finalises. `force` first deletes the entry.
 pub fn run_stage(
@@ -561,6 +595,7 @@ fn run_stage_inner(
 ) -> Result<(), ExecError> {
     let t0 = Instant::now();
     if reuse_complete(store, ps, force, obs, out)? {
+        repair_units_of_complete(store, ps, opts, obs, out);
         return Ok(());
     }
     let dir = store.entry_dir(&ps.name, &ps.key);

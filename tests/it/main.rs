@@ -2,6 +2,7 @@
 mod bo;
 mod common;
 mod engine;
+mod integrity;
 mod mpc;
 mod paper;
 mod sim;
