@@ -421,6 +421,9 @@ fn run_batch(args: &Args, input: &Path) -> anyhow::Result<ExitCode> {
             },
             Err(e) => {
                 n_bad += 1;
+                if n_bad <= 20 {
+                    errln!("error: {e}");
+                }
                 serde_json::json!({"line": line, "error": e}).to_string()
             }
         };

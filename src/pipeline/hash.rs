@@ -16,10 +16,23 @@ use serde_json::Value;
 /// Version of the key material's layout itself; bump only if [`KeyMaterial`] changes shape.
 pub const KEY_SCHEMA: u32 = 1;
 
-/// A stage key: 64 lowercase hex digits of a BLAKE3 digest.
-#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+/// A stage key: 64 lowercase hex digits of a BLAKE3 digest (checked when read back, so that
+/// a damaged record cannot smuggle in something else).
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 #[serde(transparent)]
 pub struct Key(String);
+
+impl<'de> Deserialize<'de> for Key {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        Key::parse(&s).ok_or_else(|| {
+            serde::de::Error::custom(format!(
+                "{:?} is not a stage key (64 lowercase hex digits)",
+                s.chars().take(70).collect::<String>()
+            ))
+        })
+    }
+}
 
 impl Key {
     /// The full hex digest.

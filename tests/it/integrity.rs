@@ -302,10 +302,14 @@ fn corrupt_parquet_files_named_by_path_never_panic_show_or_diff() {
         fs::read(entry(&p.path().join("artifacts"), "sample").join("points.parquet")).unwrap();
     let f = p.path().join("loose.parquet");
     let mut rng = ChaCha8Rng::seed_from_u64(13);
-    for i in 0..40 {
+    // About one flip in fifty makes the Parquet decoder itself panic (e.g. an index out of
+    // bounds in its RLE decoder): go on until a few of those have been seen.
+    let (mut tried, mut decoder_panics) = (0, 0);
+    while tried < 40 || (decoder_panics < 2 && tried < 600) {
+        tried += 1;
         let mut b = good.clone();
         // Every tenth case flips the footer (thrift metadata), the rest the data pages.
-        let at = if i % 10 == 0 {
+        let at = if tried % 10 == 0 {
             b.len() - 8 - rng.random_range(1..200.min(b.len() - 8))
         } else {
             rng.random_range(4..b.len() - 8)
@@ -318,13 +322,20 @@ fn corrupt_parquet_files_named_by_path_never_panic_show_or_diff() {
         ] {
             let o = p.run(&args);
             no_panic(&o, &format!("{args:?} with byte {at} flipped"));
+            let err = text(&o.stderr);
             assert!(
-                o.status.success() || text(&o.stderr).contains("corrupt Parquet"),
-                "{args:?}: {}",
-                text(&o.stderr)
+                o.status.success() || err.contains("corrupt Parquet"),
+                "{args:?}: {err}"
             );
+            if err.contains("the decoder failed") {
+                decoder_panics += 1;
+            }
         }
     }
+    assert!(
+        decoder_panics >= 2,
+        "{tried} flips, {decoder_panics} decoder panics"
+    );
 }
 
 #[test]

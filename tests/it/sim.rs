@@ -181,7 +181,15 @@ fn bad_input_names_the_line_and_field() {
         assert_eq!(o.status.code(), Some(2), "{bad}: {}", stderr(&o));
         let e = stderr(&o);
         assert!(e.contains("line 2") && e.contains(field), "{bad}: {e}");
-        assert!(o.stdout.is_empty(), "nothing is computed on bad input");
+        // Every line is processed: the good one's outcome, then the bad one's error line.
+        let out = String::from_utf8_lossy(&o.stdout).to_string();
+        let lines: Vec<&str> = out.lines().collect();
+        assert_eq!(lines.len(), 2, "{out}");
+        assert!(lines[0].contains("\"safe\""), "{out}");
+        assert!(
+            lines[1].starts_with("{\"error\"") && lines[1].contains(field),
+            "{out}"
+        );
     }
     // A map that is not a full grid.
     let map = dir.path().join("holes.csv");
