@@ -292,7 +292,8 @@ fn build_erased<S: Stage>(params: &Value) -> Result<Arc<dyn DynStage>, ParamErro
                 for (k, v) in m {
                     let one = Value::Object([(k.clone(), v.clone())].into_iter().collect());
                     if let Err(e1) = serde_json::from_value::<S>(one) {
-                        let (path, msg) = failing_leaf::<S>(&[k.clone()], v, e1.to_string());
+                        let (path, msg) =
+                            failing_leaf::<S>(std::slice::from_ref(k), v, e1.to_string());
                         return Err(ParamError::new(path, msg));
                     }
                 }
