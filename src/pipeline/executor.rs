@@ -534,7 +534,8 @@ pub fn reuse_complete(
 /// A complete entry's stored units are checked too: one that fails its checks (a flipped
 /// byte, a unit copied from elsewhere) is reported and recomputed, so that the store is whole
 /// again (the final tables, verified, are kept as they are). Missing units are left alone, and
-/// so is a stage whose inputs cannot be read (nothing is recomputed then).
+/// so are units of an older layout (a store of an older mpcbo: they are recomputed only if a
+/// merge ever needs them) and a stage whose inputs cannot be read.
 fn repair_units_of_complete(
     store: &Store,
     ps: &PlannedStage,
@@ -549,7 +550,7 @@ fn repair_units_of_complete(
     let id = unit_identity(ps, &ctx);
     let bad: Vec<usize> = (0..n)
         .filter(|&u| match unit_state(&dir, u, &id) {
-            UnitState::Corrupt(r) => {
+            UnitState::Corrupt(r) if !store::unit_is_outdated(&dir, u) => {
                 obs.warn(&ps.name, &format!("{r}; recomputing it"));
                 out.repaired.push(r);
                 let _ = store::remove_tree(&unit_dir(&dir, u));

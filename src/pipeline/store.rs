@@ -1028,6 +1028,17 @@ pub fn unit_state(entry: &Path, unit: usize, id: &UnitIdentity) -> UnitState {
     UnitState::Done(rec)
 }
 
+/// Whether unit `unit`'s record is of an older layout (no checksum, or another
+/// [`UNIT_SCHEMA`]), as in a store written by an older mpcbo: not trusted for a merge, but no
+/// reason to recompute the unit of an entry whose verified final tables are complete.
+pub fn unit_is_outdated(entry: &Path, unit: usize) -> bool {
+    let Ok(v) = read_json::<Value>(&unit_dir(entry, unit).join("unit.json")) else {
+        return false;
+    };
+    v.get(CHECKSUM_FIELD).is_none()
+        || v.get("schema").and_then(Value::as_u64) != Some(UNIT_SCHEMA as u64)
+}
+
 /// The reason of a store error without its leading path (for messages that name it already).
 fn strip_path(e: &StoreError) -> String {
     match e {

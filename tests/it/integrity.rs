@@ -831,6 +831,43 @@ fn short_key_prefixes_missing_tables_and_nested_keys_are_named() {
     }
 }
 
+// ---- Stores of an older mpcbo ----
+
+#[test]
+fn an_old_store_stays_cached_and_its_old_units_are_recomputed_only_for_a_merge() {
+    let p = Proj::new();
+    p.write("p.yaml", CHAIN);
+    p.ok(&["run", "p.yaml", "-q"]);
+    let store = p.path().join("artifacts");
+    let reference = parquet(&store);
+    // The layout of the previous version: unit.json {unit, tables, compute_s}; no checksums.
+    for f in files(&store) {
+        let path = store.join(&f);
+        let name = f.file_name().unwrap().to_string_lossy().to_string();
+        if !name.ends_with(".json") {
+            continue;
+        }
+        let mut v: serde_json::Value = serde_json::from_slice(&fs::read(&path).unwrap()).unwrap();
+        let m = v.as_object_mut().unwrap();
+        m.remove("checksum");
+        if name == "unit.json" {
+            m.retain(|k, _| ["unit", "tables", "compute_s"].contains(&k.as_str()));
+        }
+        fs::write(&path, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+    }
+    let o = p.run(&["run", "p.yaml"]);
+    let (out, err) = (text(&o.stdout), text(&o.stderr));
+    assert!(o.status.success(), "{err}");
+    assert_eq!(out.matches(": cached").count(), 2, "{out}");
+    assert!(!err.contains("warning"), "{err}");
+    assert_eq!(parquet(&store), reference);
+    // A merge never trusts them: rebuilt from recomputed units, byte-identical.
+    fs::remove_file(entry(&store, "sample").join("manifest.json")).unwrap();
+    let out = p.ok(&["run", "p.yaml"]);
+    assert!(out.contains("computed 6 of 6 units"), "{out}");
+    assert_eq!(parquet(&store), reference);
+}
+
 // ---- The seeded fault loop ----
 
 /// Every file of a store (run records included), relative paths, sorted.
@@ -885,17 +922,48 @@ fn random_byte_flips_never_panic_a_read_command_and_run_repairs_the_store() {
     p.write("p.yaml", CHAIN);
     let store = p.path().join("artifacts");
     let iterations = 30;
-    for it in 0..iterations {
+    let fresh = |f: &Path, at: usize, bit: u8| {
         if store.exists() {
             fs::remove_dir_all(&store).unwrap();
         }
         copy_tree(&cstore, &store);
+        flip(&store.join(f), at, bit);
+    };
+    let check_runs = |what: &str| {
+        for args in [
+            vec!["run", "p.yaml", "-q"],
+            vec![
+                "run",
+                "p.yaml",
+                "-q",
+                "--set",
+                "stages.square.params.scale=3.0",
+            ],
+        ] {
+            let o = p.run(&args);
+            no_panic(&o, &format!("{what}: {args:?}"));
+            assert!(o.status.success(), "{what}: {args:?}: {}", text(&o.stderr));
+        }
+        let now = parquet(&store);
+        assert_eq!(
+            now.keys().collect::<Vec<_>>(),
+            reference.keys().collect::<Vec<_>>(),
+            "{what}"
+        );
+        for (k, v) in &reference {
+            assert!(
+                &now[k] == v,
+                "{what}: {k} differs from a clean store's after `run`"
+            );
+        }
+    };
+    for it in 0..iterations {
         let f = &all[rng.random_range(0..all.len())];
-        let len = fs::metadata(store.join(f)).unwrap().len() as usize;
+        let len = fs::metadata(cstore.join(f)).unwrap().len() as usize;
         let at = rng.random_range(0..len);
         let bit = 1u8 << rng.random_range(0..8);
-        flip(&store.join(f), at, bit);
         let what = format!("iteration {it}: {} byte {at} ^ {bit:#x}", f.display());
+        fresh(f, at, bit);
         let square_keys: Vec<String> = fs::read_dir(store.join("square"))
             .unwrap()
             .map(|e| key_of(&e.unwrap().path()))
@@ -926,45 +994,20 @@ fn random_byte_flips_never_panic_a_read_command_and_run_repairs_the_store() {
             cmds.push(vec!["show".into(), table.clone()]);
             cmds.push(vec!["diff".into(), table.clone(), table.clone()]);
         }
-        for k in [&sample, &square_keys[0], &square_keys[1]] {
-            cmds.push(vec![
-                "work".into(),
-                "--stage-key".into(),
-                k.clone(),
-                "-q".into(),
-            ]);
-        }
         for c in &cmds {
             let args: Vec<&str> = c.iter().map(String::as_str).collect();
             let o = p.run(&args);
             no_panic(&o, &format!("{what}: {c:?}"));
         }
-        for args in [
-            vec!["run", "p.yaml", "-q"],
-            vec![
-                "run",
-                "p.yaml",
-                "-q",
-                "--set",
-                "stages.square.params.scale=3.0",
-            ],
-        ] {
-            let o = p.run(&args);
-            no_panic(&o, &format!("{what}: {args:?}"));
-            assert!(o.status.success(), "{what}: {args:?}: {}", text(&o.stderr));
+        // `run` alone restores the store (no `work` ran before it to repair units).
+        check_runs(&what);
+        // `work` on every stage of the same damaged store, then `run` again.
+        fresh(f, at, bit);
+        for k in [&sample, &square_keys[0], &square_keys[1]] {
+            let o = p.run(&["work", "--stage-key", k, "-q"]);
+            no_panic(&o, &format!("{what}: work {k}"));
         }
-        let now = parquet(&store);
-        assert_eq!(
-            now.keys().collect::<Vec<_>>(),
-            reference.keys().collect::<Vec<_>>(),
-            "{what}"
-        );
-        for (k, v) in &reference {
-            assert!(
-                &now[k] == v,
-                "{what}: {k} differs from a clean store's after `run`"
-            );
-        }
+        check_runs(&what);
         assert!(
             snapshot(&store, Some(".claim")).is_empty(),
             "{what}: claims left"
