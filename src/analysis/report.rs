@@ -10,7 +10,7 @@ use arrow_array::{Array, RecordBatch};
 
 use crate::mpc::Mpc;
 use crate::pipeline::runs::{RunRecord, StageRun};
-use crate::pipeline::store::{read_parquet, Manifest, Store};
+use crate::pipeline::store::{Manifest, Store};
 use crate::pipeline::table::{col_f64, col_str, col_u32, col_u64};
 use crate::plot::{self, GridField, TrajectoryLines};
 use crate::sim::{simulate, GpMap, InitialState, SimSettings, Strategy, WeightMap};
@@ -46,8 +46,9 @@ struct Art {
 impl Art {
     fn open(store: &Store, s: &StageRun) -> Result<Art, ReportError> {
         let dir = store.entry_dir(&s.name, &s.key);
-        let manifest: Manifest = crate::pipeline::store::read_json(&dir.join("manifest.json"))
-            .map_err(|e| ReportError::Read(format!("artifact {}: {e}", dir.display())))?;
+        let manifest: Manifest =
+            crate::pipeline::store::read_json_checked(&dir.join("manifest.json"), false)
+                .map_err(|e| ReportError::Read(format!("artifact {}: {e}", dir.display())))?;
         Ok(Art { dir, manifest })
     }
     fn table(&self, name: &str) -> Result<RecordBatch, ReportError> {
@@ -57,7 +58,7 @@ impl Art {
                 self.dir.display()
             ))
         })?;
-        read_parquet(&self.dir.join(&info.file))
+        crate::pipeline::store::read_table(&self.dir, info)
             .map(|(b, _)| b)
             .map_err(|e| ReportError::Read(e.to_string()))
     }
@@ -257,13 +258,16 @@ const HUMANS: [(&str, [f64; 2]); 2] = [
     ("egoistic human (log10 h_u = log10 h_v = 1.5)", [1.5, 1.5]),
 ];
 
+/// A figure's closed loop: its label and its trajectory.
+pub type LabelledRun = (&'static str, Vec<crate::sim::TrajectoryRow>);
+
 /// Closed loops of `bayopt` on `map` for the two humans of [`HUMANS`] (scenarios 0 and 1 of
 /// `trajectories.parquet`), from the evaluation's standard start with the HDV level with the
 /// CAV, under the evaluation's settings.
 pub fn figure_trajectories(
     map: &dyn WeightMap,
     eval: &crate::stages::evaluate::Evaluate,
-) -> Result<Vec<(&'static str, Vec<crate::sim::TrajectoryRow>)>, ReportError> {
+) -> Result<Vec<LabelledRun>, ReportError> {
     let sc = eval.scenario;
     let mut mpc = Mpc::new(sc, eval.mpc.clone());
     let settings = SimSettings {
@@ -496,7 +500,9 @@ pub fn ablation_markdown(store: &Store, run: &RunRecord) -> Result<String, Repor
         col_f64(&t, "mean").map_err(read_err)?,
         col_f64(&t, "sd").map_err(read_err)?,
     );
-    let mut rows: BTreeMap<u32, (String, u32, BTreeMap<String, (f64, f64)>)> = BTreeMap::new();
+    // variant index -> (label, seeds, metric -> (mean, sd))
+    type Row = (String, u32, BTreeMap<String, (f64, f64)>);
+    let mut rows: BTreeMap<u32, Row> = BTreeMap::new();
     for i in 0..t.num_rows() {
         let r = rows
             .entry(vi.value(i))

@@ -200,11 +200,12 @@ impl Problem {
         self.v2_floor = c.hdv_speed_floor;
         self.v2_two_sided = c.hdv_speed_ceiling;
         (self.safety_r2, self.safety_radius) = match c.safety_margin {
-            Some(m) if m == 0.0 => (self.r * self.r, self.r),
-            Some(m) => {
+            // exactly SPEC's numbers at margin 0
+            Some(m) if m != 0.0 => {
                 let r2 = self.r * self.r + m;
                 (r2, r2.sqrt())
             }
+            Some(_) => (self.r * self.r, self.r),
             None => (0.0, 0.0),
         };
         self

@@ -270,6 +270,7 @@ pub fn histogram_overlay(
     tryd!(
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .label_font((FONT, 15))

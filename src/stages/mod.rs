@@ -27,7 +27,30 @@ pub fn registry() -> Registry {
         .register::<statistics::AblationSummary>()
         .register::<fig3::Fig3Comparison>()
         .register::<weight_table::WeightTable>();
+    accept_inputs(&mut r);
     r
+}
+
+/// Which kind of stage feeds each input role (checked before anything runs).
+fn accept_inputs(r: &mut Registry) {
+    r.accept_inputs(
+        "bo_grid",
+        "initial_conditions",
+        &["sample_initial_conditions"],
+    )
+    .accept_inputs("gp_map", "cells", &["bo_grid", "weight_table"])
+    .accept_inputs("evaluate", "scenarios", &["sample_scenarios"])
+    .accept_inputs("evaluate", "map", &["gp_map", "weight_table"])
+    .accept_inputs("trajectories", "scenarios", &["sample_scenarios"])
+    .accept_inputs("trajectories", "map", &["gp_map", "weight_table"])
+    .accept_inputs("statistics", "evaluation", &["evaluate"])
+    .accept_inputs("fig3_comparison", "evaluation", &["evaluate"])
+    .accept_inputs("seed_summary", "each", &["statistics", "fig3_comparison"])
+    .accept_inputs(
+        "ablation_summary",
+        "each",
+        &["fig3_comparison", "statistics"],
+    );
 }
 
 #[cfg(test)]

@@ -2,6 +2,7 @@
 mod bo;
 mod common;
 mod engine;
+mod integrity;
 mod model;
 mod mpc;
 mod paper;

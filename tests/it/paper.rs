@@ -9,7 +9,7 @@ use arrow_array::Array;
 use mpcbo::pipeline::store::read_parquet;
 use mpcbo::pipeline::table::{col_bool, col_f64, col_str, col_u32};
 
-use super::common::{snapshot, Proj};
+use super::common::{snapshot, text, Proj};
 
 /// The stages of pipelines/quick.yaml, shrunk to seconds: 2x2 grid, 3 initial conditions,
 /// 2 + 1 BO evaluations, 12 scenarios in shards of 5, five strategies (`map_at` read at the
@@ -296,8 +296,24 @@ fn every_shipped_pipeline_and_experiment_plans() {
                 continue;
             }
             let file = p.to_str().unwrap();
-            let out = proj.ok(&["run", file, "--dry-run", "--store", "s"]);
-            assert!(out.contains("to run"), "{file}: {out}");
+            let store = proj.path().join("s");
+            // from the repository root, where the experiments' relative data paths resolve
+            let o = proj
+                .cmd(&["run", file, "--dry-run", "--store", store.to_str().unwrap()])
+                .current_dir(root)
+                .output()
+                .unwrap();
+            let (out, err) = (text(&o.stdout), text(&o.stderr));
+            if !o.status.success()
+                && err.contains("authors_weight_table")
+                && !root.join("../shared/data").exists()
+            {
+                continue; // the authors' table is not shipped; CI has it beside the clone
+            }
+            assert!(
+                o.status.success() && out.contains("to run"),
+                "{file}: {out}{err}"
+            );
             n += 1;
         }
     }
