@@ -261,7 +261,7 @@ const HUMANS: [(&str, [f64; 2]); 2] = [
 /// A figure's closed loop: its label and its trajectory.
 pub type LabelledRun = (&'static str, Vec<crate::sim::TrajectoryRow>);
 
-/// Closed loops of `bayopt` on `map` for the two humans of [`HUMANS`] (scenarios 0 and 1 of
+/// Closed loops of `bayopt` on `map` for an altruistic and an egoistic human (scenarios 0 and 1 of
 /// `trajectories.parquet`), from the evaluation's standard start with the HDV level with the
 /// CAV, under the evaluation's settings.
 pub fn figure_trajectories(

@@ -1,6 +1,6 @@
 //! Standard output of the commands, without panics: `println!` panics when stdout is closed
 //! (`mpcbo runs | head -1`) or full (`> /dev/full`). Every command writes through
-//! [`write`] (the `outln!` and `out!` macros): a closed pipe silences further output, and the
+//! [`write()`] (the `outln!` and `out!` macros): a closed pipe silences further output, and the
 //! command goes on to finish its work (its exit code says whether that succeeded); any other
 //! write error is kept and reported by [`finish`] as the command ends, which then exits 1.
 use std::io::{self, Write};

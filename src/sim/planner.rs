@@ -81,7 +81,7 @@ impl Planner for CruisePlanner {
     fn reset(&mut self) {}
 }
 
-/// The game-theoretic MPC (SPEC sec. 2), warm-started along the run by [`Mpc::step`].
+/// The game-theoretic MPC (SPEC sec. 2), warm-started along the run by [`crate::mpc::Mpc::step`].
 impl Planner for crate::mpc::Mpc {
     fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
         self.step(x, w)
