@@ -55,36 +55,22 @@ pub fn reference(markdown: bool, all: bool) -> anyhow::Result<String> {
             .defaults()
             .map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
         let yaml = serde_yaml_ng::to_string(&defaults)?;
+        let facts = format!(
+            "version {}, {}; inputs: {}; shared: {}; tables: {}",
+            info.version,
+            if info.uses_seed {
+                "seeded"
+            } else {
+                "not seeded"
+            },
+            list(info.inputs),
+            list(info.shared),
+            tables
+        );
         if markdown {
-            let _ = writeln!(out, "## `{name}`\n");
-            let _ = writeln!(
-                out,
-                "version {}, {}; inputs: {}; shared: {}; tables: {}\n",
-                info.version,
-                if info.uses_seed {
-                    "seeded"
-                } else {
-                    "not seeded"
-                },
-                list(info.inputs),
-                list(info.shared),
-                tables
-            );
-            let _ = writeln!(out, "```yaml\n{}```\n", yaml);
+            let _ = writeln!(out, "## `{name}`\n\n{facts}\n\n```yaml\n{yaml}```\n");
         } else {
-            let _ = writeln!(
-                out,
-                "{name} (version {}, {}; inputs: {}; shared: {}; tables: {})",
-                info.version,
-                if info.uses_seed {
-                    "seeded"
-                } else {
-                    "not seeded"
-                },
-                list(info.inputs),
-                list(info.shared),
-                tables
-            );
+            let _ = writeln!(out, "{name} ({facts})");
             for l in yaml.lines() {
                 let _ = writeln!(out, "    {l}");
             }

@@ -503,19 +503,18 @@ fn dropped_safety_and_the_hdv_speed_ceiling_change_feasibility() {
         d2: -3.0,
         v2: 10.0,
     };
-    let mut mpc = Mpc::new(sc, MpcSettings::default());
-    assert_eq!(
-        mpc.solve_from(&close, &w, &[0.0; NU]).status,
-        MpcStatus::Elastic
-    );
-    mpc.set_constraints(Constraints::of(&ModelOptions {
+    let status = |model: ModelOptions, x: &MpcState| {
+        let mut mpc = Mpc::new(sc, MpcSettings::default());
+        mpc.set_constraints(Constraints::of(&model));
+        mpc.solve_from(x, &w, &[0.0; NU]).status
+    };
+    let spec = ModelOptions::default();
+    assert_eq!(status(spec, &close), MpcStatus::Elastic);
+    let no_safety = ModelOptions {
         safety: Safety::None,
-        ..Default::default()
-    }));
-    assert_eq!(
-        mpc.solve_from(&close, &w, &[0.0; NU]).status,
-        MpcStatus::Solved
-    );
+        ..spec
+    };
+    assert_eq!(status(no_safety, &close), MpcStatus::Solved);
     // a human at 14 m/s far from the CAV: 14 - 5 * 0.2 = 13 > 12 after one step
     let fast = MpcState {
         d1: -50.0,
@@ -523,17 +522,10 @@ fn dropped_safety_and_the_hdv_speed_ceiling_change_feasibility() {
         d2: 40.0,
         v2: 14.0,
     };
-    let mut mpc = Mpc::new(sc, MpcSettings::default());
-    assert_eq!(
-        mpc.solve_from(&fast, &w, &[0.0; NU]).status,
-        MpcStatus::Solved
-    );
-    mpc.set_constraints(Constraints::of(&ModelOptions {
+    assert_eq!(status(spec, &fast), MpcStatus::Solved);
+    let ceiling = ModelOptions {
         hdv_speed_bound: HdvSpeedBound::Both,
-        ..Default::default()
-    }));
-    assert_eq!(
-        mpc.solve_from(&fast, &w, &[0.0; NU]).status,
-        MpcStatus::Elastic
-    );
+        ..spec
+    };
+    assert_eq!(status(ceiling, &fast), MpcStatus::Elastic);
 }
