@@ -510,7 +510,9 @@ fn a_tiny_quick_pipeline_on_slurm_matches_the_local_run() {
         "slurm run of the tiny quick pipeline: {:.1} s",
         t.elapsed().as_secs_f64()
     );
-    assert_eq!(out.matches("submitted Slurm job").count(), 6, "{out}");
+    // one job per stage of the pipeline
+    let stages = quick.matches("    kind: ").count();
+    assert_eq!(out.matches("submitted Slurm job").count(), stages, "{out}");
     let r = Proj::new();
     r.write("pipelines/quick.yaml", quick);
     let mut args = vec!["run", "quick", "--no-report", "-q"];
