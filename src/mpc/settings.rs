@@ -10,12 +10,8 @@ use super::types::SolverKind;
 pub struct MpcSettings {
     /// Which solver backs the MPC. Default: `dense` (interior point).
     pub solver: SolverKind,
-    /// Scaled KKT tolerance (stationarity, feasibility, complementarity). Default 1e-9.
-    /// Closed loops amplify the solution's tolerance-sized differences: on 400 seeded `known`
-    /// runs (BO-stage distribution, `examples/workload`), 1e-8 / 1e-7 / 1e-6 changed t_f,
-    /// energy or D_min by more than 1e-6 (relative) in 81 / 175 / 313 runs (worst 6.6e-5 /
-    /// 1.5e-2 / 1.5e-2; no safety, crossing-order or exit flips) for 5 % / 12 % / 19 % fewer
-    /// iterations, so the default stays 1e-9.
+    /// Scaled KKT tolerance (stationarity, feasibility, complementarity). Default 1e-9 (why:
+    /// docs/tuning.md).
     pub tol: f64,
     /// Largest hard-constraint violation (physical units: m, m/s, m/s^2) still reported as
     /// `solved`; above it the answer is `elastic`. Default 1e-6.
