@@ -522,7 +522,7 @@ fn pipeline_from_doc(file: &Path, doc: &Yaml) -> Result<PipelineSpec, SpecError>
         None | Some(Yaml::Null) => serde_json::Map::new(),
         Some(v @ Yaml::Mapping(_)) => match yaml_to_json(v) {
             Ok(serde_json::Value::Object(m)) => m,
-            Ok(_) => unreachable!("a YAML mapping converts to a JSON object"),
+            Ok(_) => return Err(SpecError::new(file, "shared", "must be a mapping")),
             Err(m) => return Err(SpecError::new(file, "shared", m)),
         },
         Some(_) => {
