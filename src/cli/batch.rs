@@ -4,8 +4,9 @@
 //! the ranges of state values (as strict as the pipeline's params: `sample_scenarios` and
 //! `sample_initial_conditions` allow positions -60 ..= 50 m from the entry and speeds
 //! 0 ..= 30 m/s, weights 10^-6 ..= 10^6).
-use std::io::Read;
+use std::io::{Read, Write};
 use std::path::Path;
+use std::process::ExitCode;
 
 use super::UserError;
 
@@ -113,6 +114,31 @@ pub fn check_job(job: &crate::sim::Job) -> Result<(), String> {
         check("omega1[1]", omega1[1], WEIGHT)?;
     }
     Ok(())
+}
+
+/// An output write that failed: a closed pipe ends the batch quietly with exit 1, anything
+/// else is an error.
+pub fn write_failed(e: std::io::Error) -> anyhow::Result<ExitCode> {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        return Ok(ExitCode::from(1));
+    }
+    Err(anyhow::Error::new(e).context("writing output"))
+}
+
+/// Ends a batch whose rows are written: flushes `out`, and with `n_bad` error lines says so
+/// on stderr and exits with [`super::EXIT_USAGE`].
+pub fn finish(out: &mut dyn Write, n_bad: usize, input: &Path) -> anyhow::Result<ExitCode> {
+    if let Err(e) = out.flush() {
+        return write_failed(e);
+    }
+    if n_bad > 0 {
+        errln!(
+            "error: {n_bad} bad line(s) in {} (see the error lines in the output)",
+            input.display()
+        );
+        return Ok(ExitCode::from(super::EXIT_USAGE));
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 #[cfg(test)]

@@ -482,26 +482,8 @@ fn run_batch(args: &Args, input: &Path) -> anyhow::Result<ExitCode> {
             }
         };
         if let Err(e) = writeln!(out, "{row}") {
-            return write_failed(e);
+            return super::batch::write_failed(e);
         }
     }
-    if let Err(e) = out.flush() {
-        return write_failed(e);
-    }
-    if n_bad > 0 {
-        errln!(
-            "error: {n_bad} bad line(s) in {} (see the error lines in the output)",
-            input.display()
-        );
-        return Ok(ExitCode::from(super::EXIT_USAGE));
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// A closed output pipe ends the batch quietly (exit 1: not every line was written).
-fn write_failed(e: std::io::Error) -> anyhow::Result<ExitCode> {
-    if e.kind() == std::io::ErrorKind::BrokenPipe {
-        return Ok(ExitCode::from(1));
-    }
-    Err(anyhow::Error::new(e).context("writing output"))
+    super::batch::finish(&mut out, n_bad, input)
 }

@@ -11,7 +11,7 @@ use std::time::Instant;
 use serde::Deserialize;
 
 use super::batch::{self, DISTANCE, SPEED, WEIGHT};
-use super::{UserError, EXIT_USAGE};
+use super::UserError;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings, MpcState, MpcWeights, SolverKind, NU};
 
@@ -147,29 +147,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         };
         if let Err(e) = writeln!(out, "{row}") {
-            return write_failed(e);
+            return batch::write_failed(e);
         }
     }
-    if let Err(e) = out.flush() {
-        return write_failed(e);
-    }
-    if n_bad > 0 {
-        errln!(
-            "error: {n_bad} malformed line(s) in {} (see the error lines in the output)",
-            args.input.display()
-        );
-        return Ok(ExitCode::from(EXIT_USAGE));
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// A closed output pipe ends the batch quietly (exit 1: not every line was written); any
-/// other write error is an error.
-fn write_failed(e: std::io::Error) -> anyhow::Result<ExitCode> {
-    if e.kind() == std::io::ErrorKind::BrokenPipe {
-        return Ok(ExitCode::from(1));
-    }
-    Err(anyhow::Error::new(e).context("writing output"))
+    batch::finish(&mut out, n_bad, &args.input)
 }
 
 #[cfg(test)]
