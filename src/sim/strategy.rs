@@ -187,7 +187,7 @@ pub(crate) fn warm_up_weights(
         a_v,
         h_u: truth[0],
         h_v: truth[1],
-        s: sc.s,
+        ..w
     }
 }
 
