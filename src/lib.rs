@@ -19,6 +19,5 @@ pub mod mpc;
 pub mod pipeline;
 pub mod plot;
 pub mod sim;
-pub mod sim_io;
 pub mod stages;
 pub mod stats;

@@ -145,6 +145,79 @@ pub fn run(
     })
 }
 
+/// Median regrets of the best of BoTorch and scikit-optimize at 30 evaluations (same
+/// protocol): the bar `mpcbo bench bo` compares against.
+pub fn target_regret(f: TestFunction) -> f64 {
+    match f {
+        TestFunction::Branin => 0.0013,
+        TestFunction::SixHumpCamel => 0.034,
+        TestFunction::GoldsteinPrice => 11.5,
+        TestFunction::LogGoldsteinPrice => 0.149,
+        TestFunction::Rosenbrock => 0.046,
+        TestFunction::NoisyBranin => 0.034,
+    }
+}
+
+/// One function's runs over the seeds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// The function.
+    pub function: TestFunction,
+    /// Median, 25 % and 75 % quantiles of [`RunOutcome::regret`].
+    pub median: f64,
+    /// 25 % quantile.
+    pub q25: f64,
+    /// 75 % quantile.
+    pub q75: f64,
+    /// Median of [`RunOutcome::returned_regret`].
+    pub returned_median: f64,
+    /// Median wall time of one run, seconds.
+    pub wall_s_median: f64,
+}
+
+/// Runs `settings` on each function with seeds `first_seed..first_seed + seeds` (in parallel;
+/// each run is seeded, so the result does not depend on the thread count). The error names
+/// the function and seed.
+pub fn suite(
+    functions: &[TestFunction],
+    settings: &BoSettings,
+    first_seed: u64,
+    seeds: u64,
+) -> Result<Vec<Summary>, (TestFunction, u64, BoError)> {
+    use rayon::prelude::*;
+    let jobs: Vec<(TestFunction, u64)> = functions
+        .iter()
+        .flat_map(|&f| (first_seed..first_seed.saturating_add(seeds)).map(move |s| (f, s)))
+        .collect();
+    let results: Vec<(RunOutcome, f64)> = jobs
+        .par_iter()
+        .map(|&(f, seed)| {
+            let t0 = std::time::Instant::now();
+            let r = run(f, settings, seed).map_err(|e| (f, seed, e))?;
+            Ok((r, t0.elapsed().as_secs_f64()))
+        })
+        .collect::<Result<_, _>>()?;
+    let n = jobs.len() / functions.len().max(1);
+    Ok(functions
+        .iter()
+        .zip(results.chunks(n.max(1)))
+        .map(|(&function, chunk)| {
+            let q = crate::stats::quantile;
+            let reg: Vec<f64> = chunk.iter().map(|r| r.0.regret).collect();
+            let returned: Vec<f64> = chunk.iter().map(|r| r.0.returned_regret).collect();
+            let wall: Vec<f64> = chunk.iter().map(|r| r.1).collect();
+            Summary {
+                function,
+                median: q(&reg, 0.5),
+                q25: q(&reg, 0.25),
+                q75: q(&reg, 0.75),
+                returned_median: q(&returned, 0.5),
+                wall_s_median: q(&wall, 0.5),
+            }
+        })
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,13 +3,11 @@
 //! and prints simple-regret quartiles per function and the wall time per run.
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Instant;
 
 use anyhow::Context;
-use rayon::prelude::*;
 
 use super::UserError;
-use crate::bo::benchmark::{self, TestFunction};
+use crate::bo::benchmark::{self, target_regret, TestFunction};
 use crate::bo::BoSettings;
 
 #[derive(Debug, clap::Args)]
@@ -46,32 +44,9 @@ struct BoArgs {
     functions: Vec<String>,
 }
 
-/// Median regrets of the best of BoTorch and scikit-optimize at 30 evaluations (same protocol).
-fn target(f: TestFunction) -> f64 {
-    match f {
-        TestFunction::Branin => 0.0013,
-        TestFunction::SixHumpCamel => 0.034,
-        TestFunction::GoldsteinPrice => 11.5,
-        TestFunction::LogGoldsteinPrice => 0.149,
-        TestFunction::Rosenbrock => 0.046,
-        TestFunction::NoisyBranin => 0.034,
-    }
-}
-
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     match args.what {
         What::Bo(a) => run_bo(a),
-    }
-}
-
-/// Linear-interpolation quantile of sorted data.
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    let pos = q * (sorted.len() - 1) as f64;
-    let (i, frac) = (pos.floor() as usize, pos - pos.floor());
-    if i + 1 < sorted.len() {
-        sorted[i] + frac * (sorted[i + 1] - sorted[i])
-    } else {
-        sorted[i]
     }
 }
 
@@ -79,111 +54,95 @@ fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {
     if a.seeds == 0 {
         return Err(UserError("--seeds must be at least 1".into()).into());
     }
-    let settings: BoSettings = match &a.settings {
-        None => BoSettings::default(),
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let s: BoSettings = serde_yaml_ng::from_str(&text)
-                .map_err(|e| UserError(format!("{}: {e}", p.display())))?;
-            s.validate()
-                .map_err(|e| UserError(format!("{}: {e}", p.display())))?;
-            s
-        }
-    };
-    let mut chosen: Vec<TestFunction> = Vec::new();
-    for name in &a.functions {
-        match TestFunction::ALL.iter().find(|f| f.name() == name) {
-            Some(f) => chosen.push(*f),
-            None => {
-                let names: Vec<&str> = TestFunction::ALL.iter().map(|f| f.name()).collect();
-                return Err(UserError(format!(
-                    "--function {name}: unknown; one of {}",
-                    names.join(", ")
-                ))
-                .into());
-            }
-        }
-    }
-    if chosen.is_empty() {
-        chosen = TestFunction::ALL.to_vec();
-    }
-    let jobs: Vec<(TestFunction, u64)> = chosen
-        .iter()
-        .flat_map(|&f| (a.first_seed..a.first_seed.saturating_add(a.seeds)).map(move |s| (f, s)))
-        .collect();
-    let results: Vec<(benchmark::RunOutcome, f64)> = jobs
-        .par_iter()
-        .map(|&(f, seed)| {
-            let t0 = Instant::now();
-            let r = benchmark::run(f, &settings, seed)
-                .with_context(|| format!("{} seed {seed}", f.name()))?;
-            Ok((r, t0.elapsed().as_secs_f64()))
-        })
-        .collect::<anyhow::Result<_>>()?;
-    let mut json = serde_json::Map::new();
-    if !a.json {
-        outln!(
-            "BO benchmark: {} + {} evaluations, seeds {}..{} per function; regret = min over evaluated points of true f - optimum",
-            settings.j_init, settings.j_max, a.first_seed, a.first_seed.saturating_add(a.seeds)
-        );
-        outln!(
-            "{:<20} {:>10} {:>10} {:>10} {:>10} {:>8} {:>14} {:>10}",
-            "function",
-            "median",
-            "q25",
-            "q75",
-            "target",
-            "status",
-            "returned_med",
-            "wall_ms"
-        );
-    }
-    for (k, f) in chosen.iter().enumerate() {
-        let chunk = &results[k * a.seeds as usize..(k + 1) * a.seeds as usize];
-        let sorted = |v: Vec<f64>| {
-            let mut v = v;
-            v.sort_by(f64::total_cmp);
-            v
-        };
-        let reg = sorted(chunk.iter().map(|r| r.0.regret).collect());
-        let ret = sorted(chunk.iter().map(|r| r.0.returned_regret).collect());
-        let wall = sorted(chunk.iter().map(|r| r.1).collect());
-        let (med, q25, q75) = (
-            quantile(&reg, 0.5),
-            quantile(&reg, 0.25),
-            quantile(&reg, 0.75),
-        );
-        if a.json {
-            json.insert(
-                f.name().to_string(),
-                serde_json::json!({
-                    "median_regret": med,
-                    "q25": q25,
-                    "q75": q75,
-                    "wall_s_median": quantile(&wall, 0.5),
-                    "returned_median_regret": quantile(&ret, 0.5),
-                    "target_median_regret": target(*f),
+    let settings = bo_settings(&a)?;
+    let chosen = functions(&a)?;
+    let results = benchmark::suite(&chosen, &settings, a.first_seed, a.seeds)
+        .map_err(|(f, seed, e)| anyhow::anyhow!("{} seed {seed}: {e}", f.name()))?;
+    if a.json {
+        let json: serde_json::Map<String, serde_json::Value> = results
+            .iter()
+            .map(|r| {
+                let v = serde_json::json!({
+                    "median_regret": r.median,
+                    "q25": r.q25,
+                    "q75": r.q75,
+                    "wall_s_median": r.wall_s_median,
+                    "returned_median_regret": r.returned_median,
+                    "target_median_regret": target_regret(r.function),
                     "seeds": a.seeds,
                     "first_seed": a.first_seed,
-                }),
-            );
-        } else {
-            outln!(
-                "{:<20} {:>10.3e} {:>10.3e} {:>10.3e} {:>10.3e} {:>8} {:>14.3e} {:>10.2}",
-                f.name(),
-                med,
-                q25,
-                q75,
-                target(*f),
-                if med <= target(*f) { "ok" } else { "MISS" },
-                quantile(&ret, 0.5),
-                1e3 * quantile(&wall, 0.5)
-            );
-        }
-    }
-    if a.json {
+                });
+                (r.function.name().to_string(), v)
+            })
+            .collect();
         outln!("{}", serde_json::Value::Object(json));
+        return Ok(ExitCode::SUCCESS);
+    }
+    outln!(
+        "BO benchmark: {} + {} evaluations, seeds {}..{} per function; regret = min over evaluated points of true f - optimum",
+        settings.j_init, settings.j_max, a.first_seed, a.first_seed.saturating_add(a.seeds)
+    );
+    outln!(
+        "{:<20} {:>10} {:>10} {:>10} {:>10} {:>8} {:>14} {:>10}",
+        "function",
+        "median",
+        "q25",
+        "q75",
+        "target",
+        "status",
+        "returned_med",
+        "wall_ms"
+    );
+    for r in &results {
+        let target = target_regret(r.function);
+        outln!(
+            "{:<20} {:>10.3e} {:>10.3e} {:>10.3e} {:>10.3e} {:>8} {:>14.3e} {:>10.2}",
+            r.function.name(),
+            r.median,
+            r.q25,
+            r.q75,
+            target,
+            if r.median <= target { "ok" } else { "MISS" },
+            r.returned_median,
+            1e3 * r.wall_s_median
+        );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--settings FILE` (validated), or the defaults.
+fn bo_settings(a: &BoArgs) -> anyhow::Result<BoSettings> {
+    let Some(p) = &a.settings else {
+        return Ok(BoSettings::default());
+    };
+    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    let s: BoSettings =
+        serde_yaml_ng::from_str(&text).map_err(|e| UserError(format!("{}: {e}", p.display())))?;
+    s.validate()
+        .map_err(|e| UserError(format!("{}: {e}", p.display())))?;
+    Ok(s)
+}
+
+/// The `--function` names (all functions if none).
+fn functions(a: &BoArgs) -> anyhow::Result<Vec<TestFunction>> {
+    if a.functions.is_empty() {
+        return Ok(TestFunction::ALL.to_vec());
+    }
+    a.functions
+        .iter()
+        .map(|name| {
+            TestFunction::ALL
+                .iter()
+                .find(|f| f.name() == name)
+                .copied()
+                .ok_or_else(|| {
+                    let names: Vec<&str> = TestFunction::ALL.iter().map(|f| f.name()).collect();
+                    UserError(format!(
+                        "--function {name}: unknown; one of {}",
+                        names.join(", ")
+                    ))
+                    .into()
+                })
+        })
+        .collect()
 }

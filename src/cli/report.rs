@@ -35,7 +35,7 @@ fn find_run(store: &Store, what: Option<&str>, kinds: &[&str]) -> anyhow::Result
             .collect(),
         None => runs
             .into_iter()
-            .filter(|r| has(r) && r.status.as_str() == "ok")
+            .filter(|r| has(r) && r.status == crate::pipeline::status::RunStatus::Ok)
             .collect(),
     };
     match (what, hits.len()) {

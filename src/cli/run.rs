@@ -2,9 +2,8 @@
 //! (units in parallel), records each run under `<store>/runs/`, prints progress and results.
 //! With `--executor slurm` each stage's units run as a Slurm job array instead of threads of
 //! this process.
-use std::collections::BTreeMap;
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -12,18 +11,16 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use serde_json::Value;
 
 use super::UserError;
-use crate::pipeline::executor::{
-    self, ExecOptions, Observer, PlanStatus, StageOutcome, StageStatus,
-};
-use crate::pipeline::plan::{self, explain, Plan};
-use crate::pipeline::runs::{self, last_material, RunRecord, RunStatus, StageRun, RUN_SCHEMA};
-use crate::pipeline::slurm::{self, SlurmObserver, SlurmOptions, Submission, TaskEnd};
+use crate::pipeline::executor::{ExecOptions, Observer, StageOutcome};
+use crate::pipeline::invocation::{Invocation, LocalExecutor, Part, RunEvents};
+use crate::pipeline::plan::PlannedStage;
+use crate::pipeline::runs::{self, RunRecord};
+use crate::pipeline::slurm::{SlurmExecutor, SlurmObserver, SlurmOptions, Submission, TaskEnd};
 use crate::pipeline::spec::{self, resolve_target_path};
+use crate::pipeline::status::{RunStatus, StageStatus};
 use crate::pipeline::store::{Store, TOOL_VERSION};
-use crate::pipeline::time::now_rfc3339;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -150,9 +147,9 @@ fn slurm_options(args: &Args) -> anyhow::Result<Option<SlurmOptions>> {
 }
 
 /// Prints the Slurm executor's events (stdout; periodic progress on stderr when no bar shows).
+/// Stage names arrive with their sweep point's label.
 struct SlurmLog {
     quiet: bool,
-    label: String,
     last_progress: Mutex<Option<Instant>>,
 }
 
@@ -160,8 +157,7 @@ impl SlurmObserver for SlurmLog {
     fn submitted(&self, stage: &str, s: &Submission) {
         if !self.quiet {
             outln!(
-                "{}{stage}: submitted Slurm job {} ({} tasks, {} units{}); script {}",
-                self.label,
+                "{stage}: submitted Slurm job {} ({} tasks, {} units{}); script {}",
                 s.job_id,
                 s.tasks.len(),
                 s.units,
@@ -173,8 +169,8 @@ impl SlurmObserver for SlurmLog {
     fn adopted(&self, stage: &str, s: &Submission) {
         if !self.quiet {
             outln!(
-                "{}{stage}: Slurm job {} of an earlier run is still queued or running: waiting for it",
-                self.label, s.job_id
+                "{stage}: Slurm job {} of an earlier run is still queued or running: waiting for it",
+                s.job_id
             );
         }
     }
@@ -187,10 +183,7 @@ impl SlurmObserver for SlurmLog {
             return;
         }
         *last = Some(Instant::now());
-        errln!(
-            "{}{stage}: {done}/{total} units stored, {running} tasks of job {job} running",
-            self.label
-        );
+        errln!("{stage}: {done}/{total} units stored, {running} tasks of job {job} running");
     }
     fn job_ended(&self, stage: &str, job: &str, missing: usize, failed: &[TaskEnd]) {
         let tasks: Vec<String> = failed
@@ -198,8 +191,7 @@ impl SlurmObserver for SlurmLog {
             .map(|t| format!("{job}_{} {}", t.task, t.state))
             .collect();
         errln!(
-            "warning: {}{stage}: Slurm job {job} ended with {missing} units not stored{}",
-            self.label,
+            "warning: {stage}: Slurm job {job} ended with {missing} units not stored{}",
             if tasks.is_empty() {
                 String::new()
             } else {
@@ -209,270 +201,142 @@ impl SlurmObserver for SlurmLog {
     }
 }
 
-/// One sweep point's plan (or the aggregates).
-struct Part {
-    label: String,
-    labels: BTreeMap<String, Value>,
-    plan: Plan,
-    seed: u64,
-    config: Value,
-}
-
 fn user(e: impl std::fmt::Display) -> anyhow::Error {
     UserError(e.to_string()).into()
 }
 
-pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    // Phase 1: everything the user typed, validated without touching the store.
+/// Loads and plans the target and checks `--until` and `--force`, without touching the store.
+fn plan(args: &Args) -> anyhow::Result<Invocation> {
     if args.jobs == Some(0) {
         return Err(user("--jobs: must be at least 1"));
     }
-    let registry = crate::stages::registry();
     let path = resolve_target_path(&args.target);
     let target = spec::load_target(&path, &args.set).map_err(user)?;
-    let mut parts = Vec::new();
-    let mut point_plans = Vec::new();
-    let n_points = target.points.len();
-    for (i, p) in target.points.iter().enumerate() {
-        let plan = plan::plan_pipeline(&p.pipeline, &registry).map_err(user)?;
-        let label = if n_points == 1 {
-            String::new()
-        } else {
-            let l: Vec<String> = p.labels.iter().map(|(k, v)| format!("{k}={v}")).collect();
-            format!("[p{i} {}] ", l.join(" "))
-        };
-        point_plans.push((p.labels.clone(), plan.clone()));
-        parts.push(Part {
-            label,
-            labels: p.labels.clone(),
-            plan,
-            seed: p.pipeline.seed,
-            config: p.pipeline.doc.clone(),
-        });
-    }
-    let agg = plan::plan_aggregates(
-        &target.aggregates,
-        &point_plans,
-        target.base_seed,
-        &registry,
-    )
-    .map_err(user)?;
-    let all_names: Vec<String> = parts[0]
-        .plan
-        .stages
-        .iter()
-        .chain(&agg.stages)
-        .map(|s| s.name.clone())
-        .collect();
-    let mut agg_part = (!agg.stages.is_empty()).then(|| Part {
-        label: "[aggregate] ".into(),
-        labels: BTreeMap::from([("aggregate".to_string(), Value::Bool(true))]),
-        plan: agg,
-        seed: target.base_seed,
-        config: serde_json::json!({"aggregate": target.aggregates.iter().map(|a| (a.name.clone(), serde_json::json!({"kind": a.kind, "params": a.params, "inputs": a.inputs}))).collect::<BTreeMap<_, _>>()}),
-    });
+    let mut inv = Invocation::plan(target, &crate::stages::registry()).map_err(user)?;
     if let Some(u) = &args.until {
-        if parts[0].plan.get(u).is_some() {
-            for p in &mut parts {
-                p.plan = p.plan.until(u).expect("stage exists in every point");
-            }
-            agg_part = None;
-        } else if let Some(a) = agg_part.as_mut().filter(|a| a.plan.get(u).is_some()) {
-            a.plan.stages.retain(|s| &s.name == u);
-        } else {
-            return Err(user(format!(
-                "--until {u}: no such stage (stages: {})",
-                all_names.join(", ")
-            )));
-        }
+        inv.until(u).map_err(user)?;
     }
-    for f in &args.force {
-        if !all_names.contains(f) {
-            return Err(user(format!(
-                "--force {f}: no such stage (stages: {})",
-                all_names.join(", ")
-            )));
-        }
-    }
+    inv.check_stages("--force", &args.force).map_err(user)?;
+    Ok(inv)
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let inv = plan(&args)?;
     let store = Store::new(&args.store);
-    let (prev_runs, _) = runs::read_runs(&store);
     let slurm_opts = slurm_options(&args)?;
     if args.dry_run {
-        print_plan(&store, &parts, agg_part.as_ref(), &prev_runs, &args.force);
+        let (prev, _) = runs::read_runs(&store);
+        outln!("plan (store {}):", store.root().display());
+        for l in inv.dry_run(&store, &prev, &args.force) {
+            outln!(
+                "  {}{} ({} {}): {}",
+                l.label,
+                l.stage,
+                l.kind,
+                l.key.short(),
+                l.status
+            );
+        }
         return Ok(ExitCode::SUCCESS);
     }
-    if slurm_opts.is_some() {
-        for prog in ["sbatch", "squeue"] {
-            if !on_path(prog) {
-                return Err(user(format!(
-                    "--executor slurm: `{prog}` is not on PATH (run on a Slurm login node, or use --executor local)"
-                )));
-            }
-        }
-    }
-
-    // Phase 2: run.
-    let jobs = args
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let opts = ExecOptions {
-        jobs,
+    let options = ExecOptions {
+        jobs: args
+            .jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
         keep_going: args.keep_going,
     };
     let bars = Arc::new(Bars::new(args.quiet));
-    let obs: Arc<dyn Observer> = bars.clone();
-    let group = runs::new_run_id();
-    let n_parts = parts.len() + usize::from(agg_part.is_some());
-    let mut failed = false;
-    let mut slurm_rejected = false;
-    let mut all = parts;
-    all.extend(agg_part);
-    // Every run of this invocation is recorded before anything runs, so that a concurrent
-    // `gc` keeps all the artifacts it will use.
-    let mut recs = Vec::new();
-    for (i, part) in all.iter().enumerate() {
-        let run_id = if n_parts == 1 {
-            group.clone()
-        } else if part.labels.contains_key("aggregate") {
-            format!("{group}-agg")
-        } else {
-            format!("{group}-p{i}")
-        };
-        let rec = RunRecord {
-            schema: RUN_SCHEMA,
-            run_id: run_id.clone(),
-            group: group.clone(),
-            started: now_rfc3339(),
-            finished: None,
-            status: RunStatus::Running,
-            pipeline: target.pipeline_file.display().to_string(),
-            experiment: target
-                .experiment_file
-                .as_ref()
-                .map(|p| p.display().to_string()),
-            overrides: target.overrides.clone(),
-            sweep_point: part.labels.clone(),
-            seed: part.seed,
-            config: part.config.clone(),
-            duration_s: 0.0,
-            stages: part
-                .plan
-                .stages
-                .iter()
-                .map(|s| StageRun {
-                    name: s.name.clone(),
-                    kind: s.material.kind.clone(),
-                    key: s.key.clone(),
-                    material: s.material.clone(),
-                    status: "pending".into(),
-                    duration_s: 0.0,
-                    units_total: 0,
-                    units_computed: 0,
-                    metrics: Default::default(),
-                })
-                .collect(),
-            error: None,
-            tool_version: TOOL_VERSION.into(),
-            pid: std::process::id(),
-        };
-        runs::write_run(&store, &rec).context("recording the run")?;
-        recs.push(rec);
-    }
-    for (part, mut rec) in all.iter().zip(recs) {
-        let run_id = rec.run_id.clone();
-        if failed {
-            // An earlier sweep point failed: later points and aggregates do not run.
-            rec.status = RunStatus::Failed;
-            rec.finished = Some(now_rfc3339());
-            rec.error = Some("not run: an earlier sweep point failed".into());
-            for s in &mut rec.stages {
-                s.status = "skipped".into();
-            }
-            runs::write_run(&store, &rec).context("recording the run")?;
-            continue;
-        }
-        rec.started = now_rfc3339();
-        let t0 = Instant::now();
-        for (j, ps) in part.plan.stages.iter().enumerate() {
-            if failed {
-                rec.stages[j].status = "skipped".into();
-                continue;
-            }
-            bars.set_prefix(&format!("{}{}", part.label, ps.name));
-            let force = args.force.contains(&ps.name);
-            let out = match &slurm_opts {
-                None => executor::run_stage(&store, ps, force, &opts, &obs),
-                Some(so) => {
-                    let log = SlurmLog {
-                        quiet: args.quiet,
-                        label: part.label.clone(),
-                        last_progress: Mutex::new(None),
-                    };
-                    let r = slurm::run_stage(&store, ps, force, &opts, so, &obs, &log);
-                    slurm_rejected |= r.rejected;
-                    r.outcome
-                }
+    let printer = Printer {
+        store: &store,
+        bars: bars.clone(),
+        quiet: args.quiet,
+        report: !args.no_report,
+    };
+    let (outcome, rejected) = match slurm_opts {
+        None => {
+            let exec = LocalExecutor {
+                options,
+                observer: bars,
             };
-            let sr = &mut rec.stages[j];
-            sr.status = out.status.as_str().into();
-            sr.duration_s = out.duration_s;
-            sr.units_total = out.units_total as u64;
-            sr.units_computed = out.units_computed as u64;
-            sr.metrics = out.metrics.clone();
-            if !args.quiet {
-                outln!("{}", stage_line(&part.label, ps, &out));
-            }
-            if out.status == StageStatus::Failed {
-                failed = true;
-                rec.error = out.error.clone();
-                errln!(
-                    "error: {}{}: {}",
-                    part.label,
-                    ps.name,
-                    out.error.as_deref().unwrap_or("failed")
-                );
-            }
+            let o = inv.execute(&store, &exec, &args.force, TOOL_VERSION, &printer);
+            (o, false)
         }
-        rec.duration_s = t0.elapsed().as_secs_f64();
-        rec.finished = Some(now_rfc3339());
-        rec.status = if failed {
-            RunStatus::Failed
-        } else {
-            RunStatus::Ok
-        };
-        let file = runs::write_run(&store, &rec).context("recording the run")?;
-        if !args.quiet {
-            let count = |s: &str| rec.stages.iter().filter(|x| x.status == s).count();
-            outln!(
-                "{}run {run_id} {}: {} computed, {} cached, {} failed, {} skipped in {:.2} s; record {}",
-                part.label,
-                rec.status.as_str(),
-                count("computed"),
-                count("cached"),
-                count("failed"),
-                count("skipped"),
-                rec.duration_s,
-                file.display()
-            );
-        }
-        if !failed && !args.no_report {
-            match super::report::after_run(&store, &rec) {
-                Some(Ok(md)) if !args.quiet => outln!("{}report {}", part.label, md.display()),
-                Some(Err(e)) => errln!("warning: {e:#}"),
-                _ => {}
+        Some(so) => {
+            for prog in ["sbatch", "squeue"] {
+                if !on_path(prog) {
+                    return Err(user(format!(
+                        "--executor slurm: `{prog}` is not on PATH (run on a Slurm login node, or use --executor local)"
+                    )));
+                }
             }
+            let log = Arc::new(SlurmLog {
+                quiet: args.quiet,
+                last_progress: Mutex::new(None),
+            });
+            let exec = SlurmExecutor::new(options, so, bars, log);
+            let o = inv.execute(&store, &exec, &args.force, TOOL_VERSION, &printer);
+            (o, exec.rejected())
         }
-    }
-    Ok(if slurm_rejected {
+    };
+    let outcome = outcome.context("recording the run")?;
+    Ok(if rejected {
         ExitCode::from(super::EXIT_USAGE)
-    } else if failed {
+    } else if outcome.failed {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS
     })
 }
 
-fn stage_line(label: &str, ps: &plan::PlannedStage, out: &StageOutcome) -> String {
+/// Prints an invocation's stage lines, errors and run summaries, and writes the report of
+/// each successful run that has a `statistics` stage.
+struct Printer<'a> {
+    store: &'a Store,
+    bars: Arc<Bars>,
+    quiet: bool,
+    report: bool,
+}
+
+impl RunEvents for Printer<'_> {
+    fn stage_starting(&self, part: &Part, ps: &PlannedStage) {
+        self.bars.set_prefix(&format!("{}{}", part.label, ps.name));
+    }
+    fn stage_ended(&self, part: &Part, ps: &PlannedStage, out: &StageOutcome) {
+        if !self.quiet {
+            outln!("{}", stage_line(&part.label, ps, out));
+        }
+        if out.status == StageStatus::Failed {
+            let e = out.error.as_deref().unwrap_or("failed");
+            errln!("error: {}{}: {e}", part.label, ps.name);
+        }
+    }
+    fn run_ended(&self, part: &Part, rec: &RunRecord, file: &Path) {
+        if !self.quiet {
+            let count = |s| rec.stages.iter().filter(|x| x.status == s).count();
+            outln!(
+                "{}run {} {}: {} computed, {} cached, {} failed, {} skipped in {:.2} s; record {}",
+                part.label,
+                rec.run_id,
+                rec.status.as_str(),
+                count(StageStatus::Computed),
+                count(StageStatus::Cached),
+                count(StageStatus::Failed),
+                count(StageStatus::Skipped),
+                rec.duration_s,
+                file.display()
+            );
+        }
+        if rec.status == RunStatus::Ok && self.report {
+            match super::report::after_run(self.store, rec) {
+                Some(Ok(md)) if !self.quiet => outln!("{}report {}", part.label, md.display()),
+                Some(Err(e)) => errln!("warning: {e:#}"),
+                _ => {}
+            }
+        }
+    }
+}
+
+fn stage_line(label: &str, ps: &PlannedStage, out: &StageOutcome) -> String {
     let mut s = format!(
         "{label}{} ({} {}): ",
         ps.name,
@@ -489,6 +353,7 @@ fn stage_line(label: &str, ps: &plan::PlannedStage, out: &StageOutcome) -> Strin
             "FAILED after computing {} of {} units",
             out.units_computed, out.units_total
         )),
+        StageStatus::Pending | StageStatus::Skipped => s.push_str(out.status.as_str()),
     }
     if !out.repaired.is_empty() {
         s.push_str(&format!(" (repaired: {})", out.repaired.join("; ")));
@@ -497,52 +362,6 @@ fn stage_line(label: &str, ps: &plan::PlannedStage, out: &StageOutcome) -> Strin
         s.push_str(&format!("\n{label}    {k} = {v}"));
     }
     s
-}
-
-fn print_plan(
-    store: &Store,
-    parts: &[Part],
-    agg: Option<&Part>,
-    prev: &[RunRecord],
-    force: &[String],
-) {
-    outln!("plan (store {}):", store.root().display());
-    for part in parts.iter().chain(agg) {
-        for ps in &part.plan.stages {
-            let st = executor::plan_status(store, ps);
-            let why = |partial: bool| {
-                let r = explain(last_material(prev, &ps.name), &ps.material);
-                if !r.is_empty() {
-                    r.join("; ")
-                } else if partial {
-                    "resumes an interrupted run (same config as the last recorded run)".to_string()
-                } else {
-                    "not in the store (same config as the last recorded run; removed?)".to_string()
-                }
-            };
-            let status = if force.contains(&ps.name) {
-                "to run: forced".to_string()
-            } else {
-                match st {
-                    PlanStatus::Cached => "cached".into(),
-                    PlanStatus::Partial { done, total } => format!(
-                        "partial ({done} of {} units): {}",
-                        total.map_or("?".into(), |t| t.to_string()),
-                        why(true)
-                    ),
-                    PlanStatus::ToRun => format!("to run: {}", why(false)),
-                    PlanStatus::Corrupt(r) => format!("corrupt, will recompute: {r}"),
-                }
-            };
-            outln!(
-                "  {}{} ({} {}): {status}",
-                part.label,
-                ps.name,
-                ps.material.kind,
-                ps.key.short()
-            );
-        }
-    }
 }
 
 /// `waiting: STAGE: unit 3 is held by pid 12 on host h, held for 4.0 s, last heartbeat 0.5 s

@@ -20,9 +20,9 @@ use crate::model::{ModelOptions, Scenario};
 use crate::mpc::{Mpc, MpcSettings, SolverKind};
 use crate::sim::{
     simulate, simulate_many, BilinearTable, HdvBelief, InitialState, Job, SimSettings, Strategy,
-    WeightMap,
+    TrajectoryRow, WeightMap,
 };
-use crate::sim_io::{self, MapFormat};
+use crate::stages::weight_file::{self, MapFormat};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -182,8 +182,8 @@ fn load_map(args: &Args) -> anyhow::Result<Option<BilinearTable>> {
         MapFormatArg::Authors => MapFormat::Authors,
         MapFormatArg::Parquet => MapFormat::Parquet,
     };
-    let table = sim_io::load_weight_table(path, format).map_err(|e| match e {
-        sim_io::LoadError::Io { .. } => {
+    let table = weight_file::load_weight_table(path, format).map_err(|e| match e {
+        weight_file::LoadError::Io { .. } => {
             anyhow::Error::new(e).context("reading the weight map (--map)")
         }
         other => user(format!("--map: {other}")),
@@ -264,6 +264,31 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
 fn run_single(args: &Args) -> anyhow::Result<ExitCode> {
     let sc = Scenario::default();
+    let job = single_job(args)?;
+    let map = load_map(args)?;
+    if job.strategy.needs_map() && map.is_none() {
+        return Err(user("strategy bayopt needs a weight map: --map FILE"));
+    }
+    let mut mpc = mpc_of(args, sc);
+    let run = simulate(
+        &sc,
+        &mut mpc,
+        &job.strategy,
+        map.as_ref().map(|m| m as &dyn WeightMap),
+        &job.x0,
+        job.omega2_true,
+        &job.settings,
+    )
+    .map_err(|e| user(e.to_string()))?;
+    if let Some(tr) = &run.trajectory {
+        write_trajectory(args, &job, &tr.rows, sc.r)?;
+    }
+    outln!("{}", serde_json::to_string_pretty(&run.outcome)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The run the flags describe, checked.
+fn single_job(args: &Args) -> anyhow::Result<Job> {
     let name = args
         .strategy
         .ok_or_else(|| user("--strategy is required (or --input FILE.jsonl for a batch)"))?;
@@ -313,49 +338,31 @@ fn run_single(args: &Args) -> anyhow::Result<ExitCode> {
         settings,
     };
     check_job(&job).map_err(|e| user(format!("--{}", e.replace("steps_max", "steps-max"))))?;
-    let map = load_map(args)?;
-    if strategy.needs_map() && map.is_none() {
-        return Err(user("strategy bayopt needs a weight map: --map FILE"));
-    }
-    let mut mpc = mpc_of(args, sc);
-    let run = simulate(
-        &sc,
-        &mut mpc,
-        &strategy,
-        map.as_ref().map(|m| m as &dyn WeightMap),
-        &x0,
-        omega2,
-        &settings,
-    )
-    .map_err(|e| user(e.to_string()))?;
-    if let (Some(path), Some(tr)) = (&args.trajectory, &run.trajectory) {
-        // the `trajectories` stage's schema (scenario 0), written atomically
-        let table = crate::stages::trajectories::steps_table([(0, strategy.name(), &tr.rows[..])])
+    Ok(job)
+}
+
+/// `--trajectory FILE` (the `trajectories` stage's schema, scenario 0, written atomically)
+/// and `--plot FILE`.
+fn write_trajectory(args: &Args, job: &Job, rows: &[TrajectoryRow], r: f64) -> anyhow::Result<()> {
+    let name = job.strategy.name();
+    if let Some(path) = &args.trajectory {
+        let table = crate::stages::trajectories::steps_table([(0, name, rows)])
             .map_err(anyhow::Error::new)
             .and_then(|t| {
-                crate::pipeline::store::write_parquet(
-                    path,
-                    &t,
-                    &Default::default(),
-                    &["scenario", "strategy", "step"],
-                )
-                .map_err(anyhow::Error::new)
+                let keys = ["scenario", "strategy", "step"];
+                crate::pipeline::store::write_parquet(path, &t, &Default::default(), &keys)
+                    .map_err(anyhow::Error::new)
             });
         table.with_context(|| format!("writing the trajectory to {}", path.display()))?;
     }
-    if let (Some(path), Some(tr)) = (&args.plot, &run.trajectory) {
-        let label = format!(
-            "{} (omega2 = {}, {})",
-            strategy.name(),
-            omega2[0],
-            omega2[1]
-        );
-        let lines = crate::analysis::report::trajectory_lines(&label, &tr.rows);
-        crate::plot::trajectories(path, &[lines], sc.r)
+    if let Some(path) = &args.plot {
+        let [u, v] = job.omega2_true;
+        let label = format!("{name} (omega2 = {u}, {v})");
+        let lines = crate::analysis::report::trajectory_lines(&label, rows);
+        crate::plot::trajectories(path, &[lines], r)
             .with_context(|| format!("drawing {}", path.display()))?;
     }
-    outln!("{}", serde_json::to_string_pretty(&run.outcome)?);
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }
 
 /// One line of a batch file.

@@ -99,15 +99,6 @@ pub fn holder(path: &Path) -> Option<ClaimHolder> {
     })
 }
 
-/// This machine's host name (best effort).
-pub fn host_name() -> String {
-    fs::read_to_string("/proc/sys/kernel/hostname")
-        .or_else(|_| fs::read_to_string("/etc/hostname"))
-        .map(|s| s.trim().to_string())
-        .or_else(|_| std::env::var("HOSTNAME"))
-        .unwrap_or_else(|_| "unknown".into())
-}
-
 /// Whether process `pid` on this host is alive; `None` if it cannot be told (no /proc).
 fn pid_alive(pid: u32) -> Option<bool> {
     if !Path::new("/proc/self").exists() {
@@ -164,7 +155,7 @@ impl Claims {
             thread: Some(thread),
             me: ClaimInfo {
                 pid: std::process::id(),
-                host: host_name(),
+                host: crate::pipeline::store::host_name(),
                 since_ms: None,
             },
         }
@@ -319,7 +310,7 @@ mod tests {
         child.wait().unwrap();
         let info = ClaimInfo {
             pid,
-            host: host_name(),
+            host: crate::pipeline::store::host_name(),
             since_ms: None,
         };
         fs::write(&p, serde_json::to_vec(&info).unwrap()).unwrap();
@@ -340,7 +331,7 @@ mod tests {
             .unwrap();
         let info = ClaimInfo {
             pid: child.id(),
-            host: host_name(),
+            host: crate::pipeline::store::host_name(),
             since_ms: None,
         };
         fs::write(&p, serde_json::to_vec(&info).unwrap()).unwrap();

@@ -18,6 +18,7 @@ use super::claim::{self as claim_mod, Claim, ClaimHolder, Claims};
 use super::hash::{canonical_json, unit_rng, Key, KEY_SCHEMA};
 use super::plan::PlannedStage;
 use super::stage::{InputArtifact, Metrics, Registry, StageCtx};
+use super::status::StageStatus;
 use super::store::{
     self, claim_path, inspect_entry, unit_dir, unit_state, EntryState, Manifest, StageRecord,
     Store, StoreError, UnitIdentity, UnitState, STORE_SCHEMA, TOOL_VERSION,
@@ -64,28 +65,6 @@ pub trait Observer: Send + Sync {
 #[derive(Debug, Default)]
 pub struct Silent;
 impl Observer for Silent {}
-
-/// How a stage ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum StageStatus {
-    /// Found complete in the store.
-    Cached,
-    /// Computed (wholly or in part) and finalised now.
-    Computed,
-    /// A unit or the finalisation failed; finished units are kept.
-    Failed,
-}
-
-impl StageStatus {
-    /// Lowercase name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            StageStatus::Cached => "cached",
-            StageStatus::Computed => "computed",
-            StageStatus::Failed => "failed",
-        }
-    }
-}
 
 /// The result of [`run_stage`].
 #[derive(Clone, Debug)]
@@ -916,7 +895,8 @@ mod tests {
 
     #[test]
     fn claims_of_dead_processes_are_cleared_whether_their_unit_was_stored_or_not() {
-        use crate::pipeline::claim::{host_name, ClaimInfo};
+        use crate::pipeline::claim::ClaimInfo;
+        use crate::pipeline::store::host_name;
         let obs: Arc<dyn Observer> = Arc::new(Silent);
         let opts = ExecOptions {
             jobs: 1,

@@ -128,6 +128,19 @@ fn write_canonical(v: &Value, out: &mut String) {
     }
 }
 
+/// Where an input artifact lives: the producing stage, its key and (for aggregate inputs) the
+/// sweep point it came from. The planner resolves it; `stage.json` records it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InputLoc {
+    /// Producing stage name.
+    pub stage: String,
+    /// Its key.
+    pub key: Key,
+    /// Sweep point labels (aggregate inputs only).
+    #[serde(default)]
+    pub sweep_point: BTreeMap<String, Value>,
+}
+
 /// BLAKE3 of [`canonical_json`].
 pub fn hash_canonical(v: &Value) -> Key {
     Key(blake3::hash(canonical_json(v).as_bytes())

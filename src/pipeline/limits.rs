@@ -9,9 +9,6 @@ use std::path::Path;
 
 use serde_yaml_ng::Value as Yaml;
 
-use super::spec::{SpecError, StageSpec};
-use super::stage::Registry;
-
 /// Largest pipeline or experiment file (bytes).
 pub const MAX_YAML_BYTES: u64 = 1 << 20;
 /// Deepest nesting of mappings and lists in YAML input.
@@ -23,27 +20,23 @@ pub const MAX_SWEEP_POINTS: usize = 10_000;
 
 /// Reads a YAML file of at most [`MAX_YAML_BYTES`] whose nesting is at most
 /// [`MAX_YAML_DEPTH`] deep.
-pub fn read_yaml_text(file: &Path) -> Result<String, SpecError> {
-    let f = std::fs::File::open(file)
-        .map_err(|e| SpecError::new(file, "", format!("cannot read: {e}")))?;
+/// The error is a message (the caller names the file).
+pub fn read_yaml_text(file: &Path) -> Result<String, String> {
+    let f = std::fs::File::open(file).map_err(|e| format!("cannot read: {e}"))?;
     let mut bytes = Vec::new();
     f.take(MAX_YAML_BYTES + 1)
         .read_to_end(&mut bytes)
-        .map_err(|e| SpecError::new(file, "", format!("cannot read: {e}")))?;
+        .map_err(|e| format!("cannot read: {e}"))?;
     if bytes.len() as u64 > MAX_YAML_BYTES {
-        return Err(SpecError::new(
-            file,
-            "",
-            format!(
-                "larger than {} KiB; allowed: at most {} KiB of YAML",
-                MAX_YAML_BYTES >> 10,
-                MAX_YAML_BYTES >> 10
-            ),
+        return Err(format!(
+            "larger than {} KiB; allowed: at most {} KiB of YAML",
+            MAX_YAML_BYTES >> 10,
+            MAX_YAML_BYTES >> 10
         ));
     }
-    let text = String::from_utf8(bytes)
-        .map_err(|e| SpecError::new(file, "", format!("cannot read: not UTF-8 text ({e})")))?;
-    check_yaml_text(&text).map_err(|m| SpecError::new(file, "", m))?;
+    let text =
+        String::from_utf8(bytes).map_err(|e| format!("cannot read: not UTF-8 text ({e})"))?;
+    check_yaml_text(&text)?;
     Ok(text)
 }
 
@@ -105,24 +98,20 @@ pub fn check_yaml_text(text: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// Checks a stage name's length (`path` names it in the error).
-pub fn check_stage_name(file: &Path, path: &str, name: &str) -> Result<(), SpecError> {
+/// Checks a stage name's length.
+pub fn check_stage_name(name: &str) -> Result<(), String> {
     if name.len() > MAX_STAGE_NAME {
-        return Err(SpecError::new(
-            file,
-            path,
-            format!(
-                "the stage name is {} characters long; allowed: 1 ..= {MAX_STAGE_NAME}",
-                name.len()
-            ),
+        return Err(format!(
+            "the stage name is {} characters long; allowed: 1 ..= {MAX_STAGE_NAME}",
+            name.len()
         ));
     }
     Ok(())
 }
 
 /// The number of points of a sweep with axes of these lengths, at most
-/// [`MAX_SWEEP_POINTS`].
-pub fn sweep_points(file: &Path, axes: &[(String, Vec<Yaml>)]) -> Result<usize, SpecError> {
+/// [`MAX_SWEEP_POINTS`] (the error is the message for the `sweep` key).
+pub fn sweep_points(axes: &[(String, Vec<Yaml>)]) -> Result<usize, String> {
     let mut n: usize = 1;
     for (_, v) in axes {
         n = n.saturating_mul(v.len());
@@ -132,18 +121,14 @@ pub fn sweep_points(file: &Path, axes: &[(String, Vec<Yaml>)]) -> Result<usize, 
             .iter()
             .map(|(p, v)| format!("{p}: {}", v.len()))
             .collect();
-        return Err(SpecError::new(
-            file,
-            "sweep",
-            format!(
-                "{} points ({}); allowed: at most {MAX_SWEEP_POINTS} runs in one sweep",
-                if n == usize::MAX {
-                    "too many".to_string()
-                } else {
-                    n.to_string()
-                },
-                sizes.join(" x ")
-            ),
+        return Err(format!(
+            "{} points ({}); allowed: at most {MAX_SWEEP_POINTS} runs in one sweep",
+            if n == usize::MAX {
+                "too many".to_string()
+            } else {
+                n.to_string()
+            },
+            sizes.join(" x ")
         ));
     }
     Ok(n)
@@ -184,40 +169,6 @@ pub fn non_finite(v: &Yaml) -> Option<(String, String)> {
         }
     }
     walk(v, &mut Vec::new())
-}
-
-/// Each input role of `s` must be fed by a stage of a kind the consuming kind accepts for it
-/// ([`Registry::accept_inputs`]; roles without a declaration accept any kind). `kind_of` gives
-/// the kind of a stage name.
-pub fn check_input_kinds<'a>(
-    registry: &Registry,
-    file: &Path,
-    section: &str,
-    s: &StageSpec,
-    kind_of: impl Fn(&str) -> Option<&'a str>,
-) -> Result<(), SpecError> {
-    for (role, input) in &s.inputs {
-        let (Some(accepted), Some(k)) = (registry.accepted_inputs(&s.kind, role), kind_of(input))
-        else {
-            continue;
-        };
-        if !accepted.contains(&k) {
-            return Err(SpecError::new(
-                file,
-                format!("{section}.{}.inputs.{role}", s.name),
-                format!(
-                    "stage `{input}` is of kind `{k}`; kind `{}` takes its `{role}` input from a stage of kind {}",
-                    s.kind,
-                    accepted
-                        .iter()
-                        .map(|a| format!("`{a}`"))
-                        .collect::<Vec<_>>()
-                        .join(" or ")
-                ),
-            ));
-        }
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -7,22 +7,31 @@
 //! - [`plan`]: the pure planner (validation, keys, dependency order, change reasons);
 //! - [`hash`]: canonical JSON, keys, per-unit seeds;
 //! - [`stage`]: the [`Stage`] trait, its context and the registry;
+//! - [`reference`]: each param's default and what its validation allows, probed;
 //! - [`table`]: named Arrow tables and builders;
 //! - [`store`]: the on-disk store (atomic writes, checksums, manifests, units);
 //! - [`claim`]: unit claims between processes;
 //! - [`executor`]: parallel execution, resume, finalisation, the `work` primitive;
+//! - [`status`]: run and stage statuses;
 //! - [`runs`]: run records;
+//! - [`invocation`]: a target's sweep points and aggregates run in order on an executor
+//!   (local threads or Slurm), recorded, skip-after-failure;
+//! - [`gc`]: garbage collection (what no kept run needs, leftovers of dead processes);
 //! - [`slurm`]: a stage's work units as a Slurm job array;
 //! - [`toy`]: toy stage kinds for tests.
 pub mod claim;
 pub mod executor;
+pub mod gc;
 pub mod hash;
+pub mod invocation;
 pub mod limits;
 pub mod plan;
+pub mod reference;
 pub mod runs;
 pub mod slurm;
 pub mod spec;
 pub mod stage;
+pub mod status;
 pub mod store;
 pub mod table;
 pub mod time;

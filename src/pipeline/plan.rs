@@ -2,14 +2,14 @@
 //! order. It checks kinds, params (through each kind), inputs and cycles, so that a bad file is
 //! rejected before anything touches the store.
 use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
 use std::sync::Arc;
 
 use serde_json::{Map, Value};
 
-use super::hash::{Key, KeyMaterial, KEY_SCHEMA};
+use super::hash::{InputLoc, Key, KeyMaterial, KEY_SCHEMA};
 use super::spec::{PipelineSpec, SpecError, StageSpec};
 use super::stage::{DynStage, Registry};
-use super::store::InputLoc;
 
 /// A validated stage with its key.
 #[derive(Clone)]
@@ -206,7 +206,7 @@ pub fn plan_pipeline(p: &PipelineSpec, registry: &Registry) -> Result<Plan, Spec
                 ));
             }
         }
-        super::limits::check_input_kinds(registry, &p.file, "stages", s, |n| {
+        check_input_kinds(registry, &p.file, "stages", s, |n| {
             p.stages
                 .iter()
                 .find(|x| x.name == n)
@@ -281,7 +281,7 @@ pub fn plan_aggregates(
     let mut stages = Vec::new();
     for a in aggs {
         let stage = build_stage(registry, a, "aggregate", &Map::new())?;
-        super::limits::check_input_kinds(registry, &a.file, "aggregate", a, |n| {
+        check_input_kinds(registry, &a.file, "aggregate", a, |n| {
             points.first()?.1.get(n).map(|ps| ps.stage.kind())
         })?;
         let mut inputs = BTreeMap::new();
@@ -410,6 +410,40 @@ pub fn json_diff(path: &str, a: &Value, b: &Value, out: &mut Vec<String>) {
         _ if a != b => out.push(format!("{path}: {a} -> {b}")),
         _ => {}
     }
+}
+
+/// Each input role of `s` must be fed by a stage of a kind the consuming kind accepts for it
+/// ([`Registry::accept_inputs`]; roles without a declaration accept any kind). `kind_of` gives
+/// the kind of a stage name.
+pub fn check_input_kinds<'a>(
+    registry: &Registry,
+    file: &Path,
+    section: &str,
+    s: &StageSpec,
+    kind_of: impl Fn(&str) -> Option<&'a str>,
+) -> Result<(), SpecError> {
+    for (role, input) in &s.inputs {
+        let (Some(accepted), Some(k)) = (registry.accepted_inputs(&s.kind, role), kind_of(input))
+        else {
+            continue;
+        };
+        if !accepted.contains(&k) {
+            return Err(SpecError::new(
+                file,
+                format!("{section}.{}.inputs.{role}", s.name),
+                format!(
+                    "stage `{input}` is of kind `{k}`; kind `{}` takes its `{role}` input from a stage of kind {}",
+                    s.kind,
+                    accepted
+                        .iter()
+                        .map(|a| format!("`{a}`"))
+                        .collect::<Vec<_>>()
+                        .join(" or ")
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -15,34 +15,12 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::hash::{Key, KeyMaterial};
-use super::stage::Metrics;
+use super::status::{RunStatus, StageStatus};
+use super::store::Metrics;
 use super::store::{self, metrics_json, Store, StoreError, TOOL_VERSION};
 
 /// Layout version of run records.
 pub const RUN_SCHEMA: u32 = 1;
-
-/// Status of a run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RunStatus {
-    /// Started, not finished (or the process died).
-    Running,
-    /// Every stage succeeded.
-    Ok,
-    /// A stage failed.
-    Failed,
-}
-
-impl RunStatus {
-    /// Lowercase name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            RunStatus::Running => "running",
-            RunStatus::Ok => "ok",
-            RunStatus::Failed => "failed",
-        }
-    }
-}
 
 /// One stage within a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -55,8 +33,8 @@ pub struct StageRun {
     pub key: Key,
     /// What the key hashes (for `--dry-run` reasons and `diff`).
     pub material: KeyMaterial,
-    /// pending / cached / computed / failed / skipped.
-    pub status: String,
+    /// How the stage ended in this run (`pending` until it runs).
+    pub status: StageStatus,
     /// Seconds.
     pub duration_s: f64,
     /// Units of the stage.
@@ -363,7 +341,7 @@ mod tests {
                 kind: "toy".into(),
                 key: material.key(),
                 material,
-                status: "computed".into(),
+                status: crate::pipeline::status::StageStatus::Computed,
                 duration_s: 0.1,
                 units_total: 2,
                 units_computed: 2,

@@ -19,13 +19,16 @@ use std::io::{self, Write};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use super::executor::{self, ExecError, ExecOptions, Observer, StageOutcome, StageStatus};
+use super::executor::{self, ExecError, ExecOptions, Observer, StageOutcome};
+use super::invocation::Executor;
 use super::plan::PlannedStage;
+use super::status::StageStatus;
 use super::store::{self, StoreError};
 use super::time::now_rfc3339;
 
@@ -520,6 +523,96 @@ pub fn run_stage(
     res.outcome.duration_s = t0.elapsed().as_secs_f64();
     obs.stage_end(&ps.name, &res.outcome);
     res
+}
+
+/// Each stage's units as a Slurm job array ([`run_stage`]), for [`Invocation::execute`].
+///
+/// [`Invocation::execute`]: super::invocation::Invocation::execute
+pub struct SlurmExecutor {
+    /// Threads per array task and failure policy.
+    pub options: ExecOptions,
+    /// Partition, retries, polling, extra sbatch arguments.
+    pub slurm: SlurmOptions,
+    /// Progress events.
+    pub observer: Arc<dyn Observer>,
+    /// Slurm events; stage names arrive prefixed with the sweep point's label.
+    pub events: Arc<dyn SlurmObserver>,
+    rejected: AtomicBool,
+}
+
+impl std::fmt::Debug for SlurmExecutor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SlurmExecutor")
+            .field("options", &self.options)
+            .field("slurm", &self.slurm)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SlurmExecutor {
+    /// An executor with these settings.
+    pub fn new(
+        options: ExecOptions,
+        slurm: SlurmOptions,
+        observer: Arc<dyn Observer>,
+        events: Arc<dyn SlurmObserver>,
+    ) -> Self {
+        SlurmExecutor {
+            options,
+            slurm,
+            observer,
+            events,
+            rejected: AtomicBool::new(false),
+        }
+    }
+    /// Whether sbatch rejected a job or could not be run (bad Slurm options or environment).
+    pub fn rejected(&self) -> bool {
+        self.rejected.load(Ordering::Relaxed)
+    }
+}
+
+impl Executor for SlurmExecutor {
+    fn run_stage(
+        &self,
+        store: &store::Store,
+        ps: &PlannedStage,
+        force: bool,
+        label: &str,
+    ) -> StageOutcome {
+        let ev = Labelled(label, self.events.as_ref());
+        let r = run_stage(
+            store,
+            ps,
+            force,
+            &self.options,
+            &self.slurm,
+            &self.observer,
+            &ev,
+        );
+        if r.rejected {
+            self.rejected.store(true, Ordering::Relaxed);
+        }
+        r.outcome
+    }
+}
+
+/// Prefixes stage names with a sweep point's label.
+struct Labelled<'a>(&'a str, &'a dyn SlurmObserver);
+impl SlurmObserver for Labelled<'_> {
+    fn submitted(&self, stage: &str, s: &Submission) {
+        self.1.submitted(&format!("{}{stage}", self.0), s)
+    }
+    fn adopted(&self, stage: &str, s: &Submission) {
+        self.1.adopted(&format!("{}{stage}", self.0), s)
+    }
+    fn progress(&self, stage: &str, job: &str, done: usize, total: usize, run: usize) {
+        self.1
+            .progress(&format!("{}{stage}", self.0), job, done, total, run)
+    }
+    fn job_ended(&self, stage: &str, job: &str, missing: usize, failed: &[TaskEnd]) {
+        self.1
+            .job_ended(&format!("{}{stage}", self.0), job, missing, failed)
+    }
 }
 
 /// Forwards everything but the stage's start and end (which [`run_stage`] reports itself).

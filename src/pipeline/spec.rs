@@ -202,7 +202,7 @@ pub fn resolve_target_path(name: &str) -> PathBuf {
 }
 
 fn read_yaml(file: &Path) -> Result<(String, Yaml), SpecError> {
-    let text = super::limits::read_yaml_text(file)?;
+    let text = super::limits::read_yaml_text(file).map_err(|m| SpecError::new(file, "", m))?;
     let v: Yaml = serde_yaml_ng::from_str(&text).map_err(|e| SpecError::yaml(file, e))?;
     if !v.is_mapping() {
         return Err(SpecError::new(
@@ -312,7 +312,7 @@ pub fn load_target(file: &Path, cli_sets: &[String]) -> Result<Target, SpecError
         }
     }
     let mut points = Vec::new();
-    let n = super::limits::sweep_points(file, &axes)?;
+    let n = super::limits::sweep_points(&axes).map_err(|m| SpecError::new(file, "sweep", m))?;
     for i in 0..n {
         let mut doc = base.clone();
         let mut labels = BTreeMap::new();
@@ -580,7 +580,7 @@ fn stage_from_yaml(
             "stage names use letters, digits, `_` and `-` (and `runs` is reserved)",
         ));
     }
-    super::limits::check_stage_name(file, &at(""), name)?;
+    super::limits::check_stage_name(name).map_err(|m| SpecError::new(file, at(""), m))?;
     let raw: StageRaw = serde_yaml_ng::from_value(v.clone())
         .map_err(|e| SpecError::new(file, at(""), e.to_string()))?;
     let params = match &raw.params {

@@ -72,8 +72,7 @@ use super::hash::Key;
 use super::store::{self, Manifest, StoreError};
 use super::table::{TableError, TableSpec, Tables};
 
-/// Headline numbers a stage reports (recorded in the manifest and in the run).
-pub type Metrics = BTreeMap<String, f64>;
+pub use super::store::Metrics;
 
 /// A bad parameter: `path` is relative to the stage's `params` (e.g. `grid.step`).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -41,13 +41,15 @@ use parquet::file::properties::{WriterProperties, WriterVersion};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use super::hash::{canonical_json, Key, KeyMaterial};
-use super::stage::Metrics;
+use super::hash::{canonical_json, InputLoc, Key, KeyMaterial};
 use super::table::{self, TableSpec, Tables};
 
 /// Layout version written into manifests and stage records.
 pub const STORE_SCHEMA: u32 = 1;
 /// Tool version recorded in manifests and Parquet metadata.
+/// Headline numbers a stage reports (recorded in the manifest and in the run).
+pub type Metrics = BTreeMap<String, f64>;
+
 pub const TOOL_VERSION: &str = concat!("mpcbo ", env!("CARGO_PKG_VERSION"));
 /// Layout version of `unit.json` (2: the unit's slot, stage key, inputs and a checksum).
 /// Unit records of an older layout are not trusted: their units are recomputed.
@@ -189,18 +191,6 @@ pub mod metrics_json {
             _ => None,
         }
     }
-}
-
-/// Where an input artifact lives, as recorded in `stage.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct InputLoc {
-    /// Producing stage name.
-    pub stage: String,
-    /// Its key.
-    pub key: Key,
-    /// Sweep point labels (aggregate inputs only).
-    #[serde(default)]
-    pub sweep_point: BTreeMap<String, Value>,
 }
 
 /// `stage.json`: a planned stage, enough to compute its units from the store alone.
@@ -363,7 +353,16 @@ static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 /// be told to be this host's).
 fn host_tag() -> &'static str {
     static TAG: OnceLock<String> = OnceLock::new();
-    TAG.get_or_init(|| blake3::hash(super::claim::host_name().as_bytes()).to_hex()[..8].to_string())
+    TAG.get_or_init(|| blake3::hash(host_name().as_bytes()).to_hex()[..8].to_string())
+}
+
+/// This machine's host name (best effort).
+pub fn host_name() -> String {
+    fs::read_to_string("/proc/sys/kernel/hostname")
+        .or_else(|_| fs::read_to_string("/etc/hostname"))
+        .map(|s| s.trim().to_string())
+        .or_else(|_| std::env::var("HOSTNAME"))
+        .unwrap_or_else(|_| "unknown".into())
 }
 
 /// A fresh temporary name next to `path` (hidden, unique in this process and across processes):

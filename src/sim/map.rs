@@ -1,7 +1,7 @@
 //! Weight maps of the `bayopt` strategy (SPEC sec. 5): from the estimated HDV weights
 //! `log10 omega_2` to the CAV weights `log10 omega_1`. The paper's map is a GP posterior mean
 //! (fitted by a later stage, which implements [`WeightMap`]); [`BilinearTable`] interpolates a
-//! table on a rectangular grid, as the authors' code did. Pure: loading lives in `sim_io`.
+//! table on a rectangular grid, as the authors' code did. Pure: loading lives in `stages::weight_file`.
 use serde::{Deserialize, Serialize};
 
 /// `log10 omega_2 = (log10 h_u, log10 h_v)` -> `log10 omega_1 = (log10 a_u, log10 a_v)`.

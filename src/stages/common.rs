@@ -68,6 +68,11 @@ pub fn validate_science(
     check_finite_range("scenario.v_max", sc.v_max, 0.1, 100.0)?;
     check_finite_range("scenario.a_min", sc.a_min, -100.0, -1e-3)?;
     check_finite_range("scenario.a_max", sc.a_max, 1e-3, 100.0)?;
+    check_finite_range("scenario.length1", sc.length1, 1.0, 1e4)?;
+    check_finite_range("scenario.length2", sc.length2, 1.0, 1e4)?;
+    check_finite_range("scenario.conflict1", sc.conflict1, 0.0, sc.length1)?;
+    check_finite_range("scenario.conflict2", sc.conflict2, 0.0, sc.length2)?;
+    check_finite_range("scenario.gamma", sc.gamma, 1e-6, 1e6)?;
     mpc.validate()
         .map_err(|e| ParamError::new("mpc", e.to_string()))?;
     sim.validate()

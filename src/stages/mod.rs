@@ -8,6 +8,7 @@ pub mod gp_map;
 pub mod sample;
 pub mod statistics;
 pub mod trajectories;
+pub mod weight_file;
 pub mod weight_table;
 
 use crate::pipeline::Registry;

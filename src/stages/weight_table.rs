@@ -7,11 +7,11 @@ use std::path::Path;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use super::weight_file::{load_weight_table, MapFormat};
 use crate::pipeline::table::{col_f64, TableBuilder, TableSpec, Tables};
 use crate::pipeline::{ParamError, Stage, StageCtx, StageError};
 use crate::sim::map::TABLE_COLUMNS;
 use crate::sim::BilinearTable;
-use crate::sim_io::{load_weight_table, MapFormat};
 
 /// `weight_table` params.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]

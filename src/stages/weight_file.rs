@@ -1,13 +1,11 @@
-//! File IO for the simulator, kept out of the pure `sim` layer: loading a bilinear weight
-//! table (CSV with a header, the authors' headerless CSV, or Parquet).
+//! Reading a weight-table file (CSV with a header, the authors' headerless CSV, or Parquet)
+//! into a [`BilinearTable`], for the `weight_table` stage and `mpcbo simulate --map-table`;
+//! kept out of the pure `sim` layer, which only interpolates.
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
-use arrow_array::{Array, ArrayRef, Float64Array, RecordBatch};
-use arrow_schema::{DataType, Field, Schema};
+use arrow_array::{Array, Float64Array};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::ArrowWriter;
 use serde::{Deserialize, Serialize};
 
 use crate::sim::map::{BilinearTable, MapError, TABLE_COLUMNS};
@@ -238,37 +236,43 @@ fn parquet_rows(path: &Path) -> Result<Vec<[f64; 4]>, LoadError> {
     Ok(rows)
 }
 
-/// Writes a weight table as Parquet (the format [`load_weight_table`] reads).
-pub fn write_weight_table_parquet(path: &Path, rows: &[[f64; 4]]) -> Result<(), LoadError> {
-    let fields: Vec<Field> = TABLE_COLUMNS
-        .iter()
-        .map(|c| Field::new(*c, DataType::Float64, false))
-        .collect();
-    let cols: Vec<ArrayRef> = (0..4)
-        .map(|k| Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r[k]))) as ArrayRef)
-        .collect();
-    write_batch(path, Schema::new(fields), cols)
-}
-
-fn write_batch(path: &Path, schema: Schema, cols: Vec<ArrayRef>) -> Result<(), LoadError> {
-    let schema = Arc::new(schema);
-    let batch = RecordBatch::try_new(schema.clone(), cols)
-        .map_err(|e| file_err(path, format!("building the batch: {e}")))?;
-    let file = File::create(path).map_err(|source| LoadError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let mut w =
-        ArrowWriter::try_new(file, schema, None).map_err(|e| file_err(path, format!("{e}")))?;
-    w.write(&batch)
-        .map_err(|e| file_err(path, format!("{e}")))?;
-    w.close().map_err(|e| file_err(path, format!("{e}")))?;
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use arrow_array::{ArrayRef, RecordBatch};
+    use arrow_schema::{DataType, Field, Schema};
+    use parquet::arrow::ArrowWriter;
+    use std::sync::Arc;
+
+    /// Writes a weight table as Parquet (the format [`load_weight_table`] reads; tests only).
+    fn write_weight_table_parquet(path: &Path, rows: &[[f64; 4]]) -> Result<(), LoadError> {
+        let fields: Vec<Field> = TABLE_COLUMNS
+            .iter()
+            .map(|c| Field::new(*c, DataType::Float64, false))
+            .collect();
+        let cols: Vec<ArrayRef> = (0..4)
+            .map(|k| {
+                Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r[k]))) as ArrayRef
+            })
+            .collect();
+        write_batch(path, Schema::new(fields), cols)
+    }
+
+    fn write_batch(path: &Path, schema: Schema, cols: Vec<ArrayRef>) -> Result<(), LoadError> {
+        let schema = Arc::new(schema);
+        let batch = RecordBatch::try_new(schema.clone(), cols)
+            .map_err(|e| file_err(path, format!("building the batch: {e}")))?;
+        let file = File::create(path).map_err(|source| LoadError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut w =
+            ArrowWriter::try_new(file, schema, None).map_err(|e| file_err(path, format!("{e}")))?;
+        w.write(&batch)
+            .map_err(|e| file_err(path, format!("{e}")))?;
+        w.close().map_err(|e| file_err(path, format!("{e}")))?;
+        Ok(())
+    }
     use crate::sim::WeightMap;
 
     fn grid_rows() -> Vec<[f64; 4]> {
