@@ -21,3 +21,11 @@ pub mod plot;
 pub mod sim;
 pub mod stages;
 pub mod stats;
+
+/// This application's name in what the engine writes: the store's metadata keys
+/// (`mpcbo.key`, ...), the contexts of unit seeds and input digests, environment variables
+/// (`MPCBO_...`) and Slurm job names. [`stages::registry`] and [`cli::main`] install it.
+pub const IDENTITY: pipeline::identity::Identity = pipeline::identity::Identity {
+    name: "mpcbo",
+    version: concat!("mpcbo ", env!("CARGO_PKG_VERSION")),
+};

@@ -67,8 +67,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             let (ta, kva) = read_parquet_file(&x).map_err(user)?;
             let (tb, _) = read_parquet_file(&y).map_err(user)?;
             let keys: Vec<String> =
-                kva.get("mpcbo.key_columns").and_then(|k| serde_json::from_str(k).ok()).unwrap_or_default();
-            let name = kva.get("mpcbo.table").cloned().unwrap_or_else(|| x.display().to_string());
+                kva.get(&crate::pipeline::identity::current().meta("key_columns")).and_then(|k| serde_json::from_str(k).ok()).unwrap_or_default();
+            let name = kva.get(&crate::pipeline::identity::current().meta("table")).cloned().unwrap_or_else(|| x.display().to_string());
             let d = diff::diff_tables(&name, &ta, &tb, &keys, &opts);
             let mut s = String::new();
             diff::render_table(&d, &mut s);

@@ -83,6 +83,8 @@ enum Command {
 /// their whole chain; user-input errors exit with [`EXIT_USAGE`].
 pub fn main() -> ExitCode {
     quiet_panics();
+    // Nothing else installs an identity in this binary, so this cannot be refused.
+    let _ = crate::pipeline::identity::install(crate::IDENTITY);
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

@@ -20,7 +20,7 @@ use crate::pipeline::runs::{self, RunRecord};
 use crate::pipeline::slurm::{SlurmExecutor, SlurmObserver, SlurmOptions, Submission, TaskEnd};
 use crate::pipeline::spec::{self, resolve_target_path};
 use crate::pipeline::status::{RunStatus, StageStatus};
-use crate::pipeline::store::{Store, TOOL_VERSION};
+use crate::pipeline::store::Store;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -258,7 +258,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 options,
                 observer: bars,
             };
-            let o = inv.execute(&store, &exec, &args.force, TOOL_VERSION, &printer);
+            let o = inv.execute(&store, &exec, &args.force, &printer);
             (o, false)
         }
         Some(so) => {
@@ -274,7 +274,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 last_progress: Mutex::new(None),
             });
             let exec = SlurmExecutor::new(options, so, bars, log);
-            let o = inv.execute(&store, &exec, &args.force, TOOL_VERSION, &printer);
+            let o = inv.execute(&store, &exec, &args.force, &printer);
             (o, exec.rejected())
         }
     };

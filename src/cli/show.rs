@@ -148,7 +148,7 @@ fn show_artifact(args: &Args, dir: &Path) -> anyhow::Result<()> {
 fn show_table_file(args: &Args, path: &Path) -> anyhow::Result<()> {
     let (batch, kv) = read_parquet_file(path).map_err(|e| UserError(e.to_string()))?;
     if let Some(t) = &args.table {
-        let name = kv.get("mpcbo.table");
+        let name = kv.get(&crate::pipeline::identity::current().meta("table"));
         if name != Some(t) {
             return Err(UserError(format!(
                 "--table {t}: {} is table {}",

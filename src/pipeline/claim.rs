@@ -21,10 +21,10 @@ use serde::{Deserialize, Serialize};
 pub const HEARTBEAT: Duration = Duration::from_secs(2);
 
 /// A claim is stale after this long without heartbeat (default 30 s; env
-/// `MPCBO_CLAIM_STALE_SECS` overrides, for tests).
+/// `NAME_CLAIM_STALE_SECS` overrides, for tests).
 pub fn stale_after() -> Duration {
-    std::env::var("MPCBO_CLAIM_STALE_SECS")
-        .ok()
+    super::identity::current()
+        .env("CLAIM_STALE_SECS")
         .and_then(|s| s.parse().ok())
         .map(Duration::from_secs_f64)
         .unwrap_or(Duration::from_secs(30))

@@ -16,12 +16,13 @@ use rayon::prelude::*;
 
 use super::claim::{self as claim_mod, Claim, ClaimHolder, Claims};
 use super::hash::{canonical_json, unit_rng, Key, KEY_SCHEMA};
+use super::identity::current;
 use super::plan::PlannedStage;
 use super::stage::{InputArtifact, Metrics, Registry, StageCtx};
 use super::status::StageStatus;
 use super::store::{
     self, claim_path, inspect_entry, unit_dir, unit_state, EntryState, Manifest, StageRecord,
-    Store, StoreError, UnitIdentity, UnitState, STORE_SCHEMA, TOOL_VERSION,
+    Store, StoreError, UnitIdentity, UnitState, STORE_SCHEMA,
 };
 use super::time::now_rfc3339;
 
@@ -134,9 +135,7 @@ pub enum ExecError {
         message: String,
     },
     /// `work`: no planned stage with that key.
-    #[error(
-        "no planned stage with key {0} in the store (`mpcbo run` plans a stage when it starts it)"
-    )]
+    #[error("no planned stage with key {key} in the store (`{name} run` plans a stage when it starts it)", key = .0, name = current().name)]
     NotPlanned(String),
 }
 
@@ -178,22 +177,23 @@ pub fn plan_status(store: &Store, ps: &PlannedStage) -> PlanStatus {
 /// Provenance written into every Parquet file of an entry.
 fn provenance(ps: &PlannedStage) -> BTreeMap<String, String> {
     let m = &ps.material;
+    let id = current();
     BTreeMap::from([
-        ("mpcbo.schema".to_string(), STORE_SCHEMA.to_string()),
-        ("mpcbo.key".to_string(), ps.key.to_string()),
-        ("mpcbo.stage".to_string(), ps.name.clone()),
-        ("mpcbo.kind".to_string(), m.kind.clone()),
-        ("mpcbo.version".to_string(), m.version.to_string()),
-        ("mpcbo.params".to_string(), canonical_json(&m.params)),
+        (id.meta("schema"), STORE_SCHEMA.to_string()),
+        (id.meta("key"), ps.key.to_string()),
+        (id.meta("stage"), ps.name.clone()),
+        (id.meta("kind"), m.kind.clone()),
+        (id.meta("version"), m.version.to_string()),
+        (id.meta("params"), canonical_json(&m.params)),
         (
-            "mpcbo.inputs".to_string(),
+            id.meta("inputs"),
             serde_json::to_string(&m.inputs).expect("json"),
         ),
         (
-            "mpcbo.seed".to_string(),
+            id.meta("seed"),
             m.seed.map_or("null".into(), |s| s.to_string()),
         ),
-        ("mpcbo.tool_version".to_string(), TOOL_VERSION.to_string()),
+        (id.meta("tool_version"), id.version.to_string()),
     ])
 }
 
@@ -226,9 +226,10 @@ pub fn build_ctx(
                     return Err(stage_err(
                         ps,
                         format!(
-                            "input `{role}` (stage `{}`, key {}) is corrupt: {r}; not computing from it (`mpcbo run` recomputes it)",
+                            "input `{role}` (stage `{}`, key {}) is corrupt: {r}; not computing from it (`{} run` recomputes it)",
                             l.stage,
-                            l.key.short()
+                            l.key.short(),
+                            current().name
                         ),
                     ))
                 }
@@ -513,7 +514,7 @@ pub fn reuse_complete(
 /// A complete entry's stored units are checked too: one that fails its checks (a flipped
 /// byte, a unit copied from elsewhere) is reported and recomputed, so that the store is whole
 /// again (the final tables, verified, are kept as they are). Missing units are left alone, and
-/// so are units of an older layout (a store of an older mpcbo: they are recomputed only if a
+/// so are units of an older layout (a store of an older version: they are recomputed only if a
 /// merge ever needs them) and a stage whose inputs cannot be read.
 fn repair_units_of_complete(
     store: &Store,
@@ -683,9 +684,9 @@ fn finalize(
             )
         })?;
         let mut kv = base.clone();
-        kv.insert("mpcbo.table".into(), spec.name.into());
+        kv.insert(current().meta("table"), spec.name.into());
         kv.insert(
-            "mpcbo.key_columns".into(),
+            current().meta("key_columns"),
             serde_json::to_string(spec.key_columns).expect("json"),
         );
         for c in spec.key_columns {
@@ -728,7 +729,7 @@ fn finalize(
         params: ps.material.params.clone(),
         inputs: ps.material.inputs.clone(),
         seed: ps.material.seed,
-        tool_version: TOOL_VERSION.into(),
+        tool_version: current().version.into(),
         created: now_rfc3339(),
         num_units: n,
         durations: store::Durations {
@@ -743,7 +744,7 @@ fn finalize(
     Ok(Some(m))
 }
 
-/// Computes units `units` of the stage with key `key` that an earlier `mpcbo run` planned into
+/// Computes units `units` of the stage with key `key` that an earlier `run` planned into
 /// the store (its `stage.json`), e.g. from a Slurm array task. The stage is rebuilt from the
 /// registry and must hash to the same key (else the binary's kind differs from the planner's).
 pub fn work(
@@ -956,12 +957,12 @@ mod tests {
             dir.join("units/000002/points.parquet"),
         ] {
             let (_, kv) = store::read_parquet(&f).unwrap();
-            assert_eq!(kv["mpcbo.key"], ps.key.as_str());
-            assert_eq!(kv["mpcbo.kind"], "toy_sample");
-            assert_eq!(kv["mpcbo.seed"], "4");
-            assert_eq!(kv["mpcbo.key_columns"], "[\"unit\",\"row\"]");
+            assert_eq!(kv[&current().meta("key")], ps.key.as_str());
+            assert_eq!(kv[&current().meta("kind")], "toy_sample");
+            assert_eq!(kv[&current().meta("seed")], "4");
+            assert_eq!(kv[&current().meta("key_columns")], "[\"unit\",\"row\"]");
             assert_eq!(
-                kv["mpcbo.params"],
+                kv[&current().meta("params")],
                 r#"{"fail_unit":null,"rows":7,"units":3}"#
             );
         }

@@ -2,7 +2,7 @@
 //! the last N runs count and older run records are removed too), and what killed processes
 //! left behind: half-written temporaries, trees being deleted, stale claims.
 //!
-//! A run of an experiment (every sweep point and its aggregate: one `mpcbo run`, one run
+//! A run of an experiment (every sweep point and its aggregate: one invocation, one run
 //! group) counts as one run for `--keep-last`. An artifact is kept if a kept run names it, or
 //! if a kept artifact was computed from it (its inputs, followed through the manifests and
 //! stage records), so no kept run ever loses an input.

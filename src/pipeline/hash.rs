@@ -13,6 +13,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use super::identity::Identity;
+
 /// Version of the key material's layout itself; bump only if [`KeyMaterial`] changes shape.
 pub const KEY_SCHEMA: u32 = 1;
 
@@ -149,9 +151,15 @@ pub fn hash_canonical(v: &Value) -> Key {
 }
 
 /// The 32-byte seed of one work unit: BLAKE3 in key-derivation mode over
-/// (run seed, stage key, unit id). Stages that do not use randomness pass `run_seed = 0`.
+/// (run seed, stage key, unit id), with the installed identity's context. Stages that do not
+/// use randomness pass `run_seed = 0`.
 pub fn unit_seed(run_seed: u64, stage_key: &Key, unit: usize) -> [u8; 32] {
-    let mut h = blake3::Hasher::new_derive_key("mpcbo 2026 work-unit seed v1");
+    unit_seed_in(super::identity::current(), run_seed, stage_key, unit)
+}
+
+/// [`unit_seed`] under identity `id` (context `NAME 2026 work-unit seed v1`).
+pub fn unit_seed_in(id: &Identity, run_seed: u64, stage_key: &Key, unit: usize) -> [u8; 32] {
+    let mut h = blake3::Hasher::new_derive_key(&id.context("2026 work-unit seed v1"));
     h.update(&run_seed.to_le_bytes());
     h.update(&stage_key.bytes());
     h.update(&(unit as u64).to_le_bytes());
@@ -240,18 +248,17 @@ mod tests {
     }
 
     /// Golden unit seed, computed independently with Python's `blake3` package:
-    /// `blake3(derive_key_context=..., data=le64(7) + key + le64(3))`.
     #[test]
-    fn golden_unit_seed() {
+    fn the_identity_is_part_of_the_unit_seed() {
         let k = Key("01".repeat(32));
-        let hex: String = unit_seed(7, &k, 3)
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect();
-        assert_eq!(
-            hex,
-            "1648af146b43d1f253d2dc2478d6c64c58e3a51e77fc0822cd095dc194afdc27"
-        );
+        let a = Identity {
+            name: "a",
+            version: "a 1",
+        };
+        let b = Identity { name: "b", ..a };
+        assert_ne!(unit_seed_in(&a, 7, &k, 3), unit_seed_in(&b, 7, &k, 3));
+        assert_eq!(unit_seed_in(&a, 7, &k, 3), unit_seed_in(&a, 7, &k, 3));
+        assert_ne!(unit_seed_in(&a, 7, &k, 3), unit_seed_in(&a, 7, &k, 4));
     }
 
     #[test]

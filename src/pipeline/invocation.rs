@@ -13,6 +13,7 @@ use serde_json::{json, Value};
 
 use super::executor::{self, ExecOptions, Observer, PlanStatus, StageOutcome};
 use super::hash::Key;
+use super::identity::current;
 use super::plan::{self, explain, Plan, PlannedStage};
 use super::runs::{self, last_material, RunRecord, StageRun, RUN_SCHEMA};
 use super::spec::{SpecError, Target};
@@ -283,7 +284,7 @@ impl Invocation {
     /// Records every part's run as running (stages pending), so that a concurrent `gc`
     /// keeps everything this invocation will use. Run ids: the group id for a single part,
     /// else `<group>-p<i>` per sweep point and `<group>-agg` for the aggregates.
-    fn record_all(&self, store: &Store, tool_version: &str) -> Result<Vec<RunRecord>, StoreError> {
+    fn record_all(&self, store: &Store) -> Result<Vec<RunRecord>, StoreError> {
         let group = runs::new_run_id();
         let single = self.parts.len() == 1;
         let mut recs = Vec::with_capacity(self.parts.len());
@@ -313,7 +314,7 @@ impl Invocation {
                 duration_s: 0.0,
                 stages: part.plan.stages.iter().map(pending).collect(),
                 error: None,
-                tool_version: tool_version.into(),
+                tool_version: current().version.into(),
                 pid: std::process::id(),
             };
             runs::write_run(store, &rec)?;
@@ -330,10 +331,9 @@ impl Invocation {
         store: &Store,
         exec: &dyn Executor,
         force: &[String],
-        tool_version: &str,
         events: &dyn RunEvents,
     ) -> Result<InvocationOutcome, StoreError> {
-        let recs = self.record_all(store, tool_version)?;
+        let recs = self.record_all(store)?;
         let mut failed = false;
         let mut records = Vec::with_capacity(recs.len());
         for (part, mut rec) in self.parts.iter().zip(recs) {
@@ -474,7 +474,7 @@ mod tests {
         assert_eq!(inv.stage_names(), ["a", "b", "all"]);
         let store = Store::new(dir.path().join("store"));
         let log = Log::default();
-        let out = inv.execute(&store, &local(), &[], "test 0", &log).unwrap();
+        let out = inv.execute(&store, &local(), &[], &log).unwrap();
         assert!(out.failed);
         let st =
             |r: &RunRecord| -> Vec<StageStatus> { r.stages.iter().map(|s| s.status).collect() };
@@ -524,7 +524,7 @@ mod tests {
         let store = Store::new(dir.path().join("store"));
         let plan = || Invocation::plan(load_target(&p, &[]).unwrap(), &registry()).unwrap();
         let first = plan()
-            .execute(&store, &local(), &[], "t", &Log::default())
+            .execute(&store, &local(), &[], &Log::default())
             .unwrap();
         assert!(!first.failed);
         let (prev, _) = runs::read_runs(&store);
@@ -532,7 +532,7 @@ mod tests {
         let s: Vec<&str> = lines.iter().map(|l| l.status.as_str()).collect();
         assert_eq!(s, ["cached", "to run: forced"]);
         let again = plan()
-            .execute(&store, &local(), &[], "t", &Log::default())
+            .execute(&store, &local(), &[], &Log::default())
             .unwrap();
         let st: Vec<StageStatus> = again.records[0].stages.iter().map(|s| s.status).collect();
         assert_eq!(st, [StageStatus::Cached, StageStatus::Cached]);

@@ -6,6 +6,7 @@
 //! - [`limits`]: bounds on YAML input, stage names, sweeps and input kinds;
 //! - [`plan`]: the pure planner (validation, keys, dependency order, change reasons);
 //! - [`hash`]: canonical JSON, keys, per-unit seeds;
+//! - [`identity`]: the application's name in metadata, seeds and job names;
 //! - [`stage`]: the [`Stage`] trait, its context and the registry;
 //! - [`reference`]: each param's default and what its validation allows, probed;
 //! - [`table`]: named Arrow tables and builders;
@@ -23,6 +24,7 @@ pub mod claim;
 pub mod executor;
 pub mod gc;
 pub mod hash;
+pub mod identity;
 pub mod invocation;
 pub mod limits;
 pub mod plan;

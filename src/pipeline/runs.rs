@@ -1,6 +1,6 @@
-//! Run records: one Parquet file per `mpcbo run` (per sweep point) under `<store>/runs/`, so
+//! Run records: one Parquet file per run (per sweep point of an invocation) under `<store>/runs/`, so
 //! `pl.scan_parquet("artifacts/runs/*.parquet")` lists them. Every file has the same schema;
-//! the full record is also kept as JSON in the key-value metadata `mpcbo.run`, which is what
+//! the full record is also kept as JSON in the key-value metadata `NAME.run`, which is what
 //! the Rust side reads back.
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -15,9 +15,10 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::hash::{Key, KeyMaterial};
+use super::identity::current;
 use super::status::{RunStatus, StageStatus};
 use super::store::Metrics;
-use super::store::{self, metrics_json, Store, StoreError, TOOL_VERSION};
+use super::store::{self, metrics_json, Store, StoreError};
 
 /// Layout version of run records.
 pub const RUN_SCHEMA: u32 = 1;
@@ -247,29 +248,35 @@ pub fn write_run(store: &Store, r: &RunRecord) -> Result<PathBuf, StoreError> {
     let j = serde_json::to_string(r).expect("json");
     let kv = BTreeMap::from([
         (
-            "mpcbo.run.blake3".to_string(),
+            current().meta("run.blake3"),
             blake3::hash(j.as_bytes()).to_hex().to_string(),
         ),
-        ("mpcbo.run".to_string(), j),
-        ("mpcbo.tool_version".to_string(), TOOL_VERSION.to_string()),
+        (current().meta("run"), j),
+        (
+            current().meta("tool_version"),
+            current().version.to_string(),
+        ),
     ]);
     store::write_parquet(&path, &batch, &kv, &["run_id"])?;
     Ok(path)
 }
 
-/// Reads one run file; the record's checksum (`mpcbo.run.blake3`, absent in records of
+/// Reads one run file; the record's checksum (`NAME.run.blake3`, absent in records of
 /// older versions) must match.
 pub fn read_run(path: &std::path::Path) -> Result<RunRecord, StoreError> {
     let (_, kv) = store::read_parquet(path)?;
-    let j = kv.get("mpcbo.run").ok_or_else(|| StoreError::Corrupt {
-        path: path.into(),
-        reason: "no `mpcbo.run` metadata (not a run record)".into(),
-    })?;
-    if let Some(c) = kv.get("mpcbo.run.blake3") {
+    let j = kv
+        .get(&current().meta("run"))
+        .ok_or_else(|| StoreError::Corrupt {
+            path: path.into(),
+            reason: format!("no `{}` metadata (not a run record)", current().meta("run")),
+        })?;
+    let sum = current().meta("run.blake3");
+    if let Some(c) = kv.get(&sum) {
         if blake3::hash(j.as_bytes()).to_hex().as_str() != c {
             return Err(StoreError::Corrupt {
                 path: path.into(),
-                reason: "the run record fails its checksum (`mpcbo.run.blake3`)".into(),
+                reason: format!("the run record fails its checksum (`{sum}`)"),
             });
         }
     }
@@ -348,7 +355,7 @@ mod tests {
                 metrics: Metrics::from([("m".to_string(), f64::NAN), ("n".to_string(), 2.0)]),
             }],
             error: None,
-            tool_version: TOOL_VERSION.into(),
+            tool_version: current().version.into(),
             pid: 1,
         }
     }

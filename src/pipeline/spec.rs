@@ -127,7 +127,7 @@ pub struct SweepPoint {
     pub pipeline: PipelineSpec,
 }
 
-/// What `mpcbo run FILE` runs.
+/// What `run FILE` runs: a pipeline, or an experiment's sweep over one.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Target {
     /// The pipeline file.

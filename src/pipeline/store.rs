@@ -42,6 +42,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::hash::{canonical_json, InputLoc, Key, KeyMaterial};
+use super::identity::current;
 use super::table::{self, TableSpec, Tables};
 
 /// Layout version written into manifests and stage records.
@@ -50,7 +51,6 @@ pub const STORE_SCHEMA: u32 = 1;
 /// Headline numbers a stage reports (recorded in the manifest and in the run).
 pub type Metrics = BTreeMap<String, f64>;
 
-pub const TOOL_VERSION: &str = concat!("mpcbo ", env!("CARGO_PKG_VERSION"));
 /// Layout version of `unit.json` (2: the unit's slot, stage key, inputs and a checksum).
 /// Unit records of an older layout are not trusted: their units are recomputed.
 pub const UNIT_SCHEMA: u32 = 2;
@@ -133,7 +133,7 @@ pub struct Manifest {
     pub inputs: BTreeMap<String, Vec<Key>>,
     /// Run seed if the kind uses randomness.
     pub seed: Option<u64>,
-    /// [`TOOL_VERSION`] of the writer.
+    /// The writer's [`Identity::version`](super::identity::Identity::version).
     pub tool_version: String,
     /// RFC 3339 UTC time of finalisation.
     pub created: String,
@@ -252,7 +252,7 @@ pub struct UnitIdentity {
 /// Digest of the exact input artifacts a stage reads: each role's artifacts in order, each
 /// with its key and the name and BLAKE3 of every table.
 pub fn input_digest<'a>(inputs: impl IntoIterator<Item = (&'a str, &'a [&'a Manifest])>) -> String {
-    let mut h = blake3::Hasher::new_derive_key("mpcbo 2026 unit inputs v1");
+    let mut h = blake3::Hasher::new_derive_key(&current().context("2026 unit inputs v1"));
     for (role, arts) in inputs {
         h.update(role.as_bytes());
         h.update(&[0]);
@@ -511,7 +511,7 @@ pub fn write_json_checked(path: &Path, value: &impl Serialize) -> Result<(), Sto
 }
 
 /// Reads a JSON file written by [`write_json_checked`] and verifies its checksum. A file
-/// without one (written by an older mpcbo) is accepted unless `require`.
+/// without one (written by an older version) is accepted unless `require`.
 pub fn read_json_checked<T: serde::de::DeserializeOwned>(
     path: &Path,
     require: bool,
@@ -540,7 +540,7 @@ pub fn read_json_checked<T: serde::de::DeserializeOwned>(
         Some(Some(_)) => return Err(corrupt("`checksum` is not a string".into())),
         Some(None) if require => {
             return Err(corrupt(
-                "no `checksum` (written by an older mpcbo; not trusted)".into(),
+                "no `checksum` (written by an older version; not trusted)".into(),
             ))
         }
         Some(None) => {}
@@ -556,7 +556,7 @@ fn writer_props(kv: &BTreeMap<String, String>) -> WriterProperties {
     WriterProperties::builder()
         .set_writer_version(WriterVersion::PARQUET_1_0)
         .set_compression(Compression::SNAPPY)
-        .set_created_by(TOOL_VERSION.to_string())
+        .set_created_by(current().version.to_string())
         .set_key_value_metadata(Some(
             kv.iter()
                 .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
@@ -629,7 +629,7 @@ fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
         .unwrap_or_else(|| "panic".into())
 }
 
-/// Decodes Parquet bytes into one batch and the `mpcbo.*` key-value metadata. Every failure,
+/// Decodes Parquet bytes into one batch and its key-value metadata (without Arrow's schema). Every failure,
 /// a panic of the decoder included, is [`StoreError::Corrupt`] naming `path`.
 pub fn decode_parquet(
     path: &Path,
@@ -823,7 +823,7 @@ impl Artifact {
 fn parquet_kv(kv: Option<&Vec<KeyValue>>) -> BTreeMap<String, String> {
     kv.map(|v| {
         v.iter()
-            .filter(|k| k.key.starts_with("mpcbo."))
+            .filter(|k| !k.key.starts_with("ARROW:"))
             .map(|k| (k.key.clone(), k.value.clone().unwrap_or_default()))
             .collect()
     })
@@ -991,7 +991,7 @@ pub fn unit_state(entry: &Path, unit: usize, id: &UnitIdentity) -> UnitState {
     };
     if rec.schema != UNIT_SCHEMA {
         return bad(format!(
-            "unit.json has layout {}, this mpcbo writes {UNIT_SCHEMA}",
+            "unit.json has layout {}, this version writes {UNIT_SCHEMA}",
             rec.schema
         ));
     }
@@ -1028,7 +1028,7 @@ pub fn unit_state(entry: &Path, unit: usize, id: &UnitIdentity) -> UnitState {
 }
 
 /// Whether unit `unit`'s record is of an older layout (no checksum, or another
-/// [`UNIT_SCHEMA`]), as in a store written by an older mpcbo: not trusted for a merge, but no
+/// [`UNIT_SCHEMA`]), as in a store written by an older version: not trusted for a merge, but no
 /// reason to recompute the unit of an entry whose verified final tables are complete.
 pub fn unit_is_outdated(entry: &Path, unit: usize) -> bool {
     let Ok(v) = read_json::<Value>(&unit_dir(entry, unit).join("unit.json")) else {
@@ -1100,7 +1100,7 @@ fn write_unit_files(
 ) -> Result<(), StoreError> {
     let mut infos = BTreeMap::new();
     let mut kv = kv.clone();
-    kv.insert("mpcbo.unit".into(), unit.to_string());
+    kv.insert(current().meta("unit"), unit.to_string());
     for name in tables.names() {
         if !specs.iter().any(|s| s.name == name) {
             return Err(StoreError::Corrupt {
@@ -1114,9 +1114,9 @@ fn write_unit_files(
             path: final_dir.into(),
             reason: format!("unit {unit} did not produce table `{}`", spec.name),
         })?;
-        kv.insert("mpcbo.table".into(), spec.name.into());
+        kv.insert(current().meta("table"), spec.name.into());
         kv.insert(
-            "mpcbo.key_columns".into(),
+            current().meta("key_columns"),
             serde_json::to_string(spec.key_columns).expect("json"),
         );
         let info = write_parquet(
@@ -1150,15 +1150,16 @@ pub fn read_unit(entry: &Path, rec: &UnitRecord) -> Result<Tables, StoreError> {
     for (name, info) in &rec.tables {
         let (batch, kv) = read_table(&dir, info)?;
         let unit = rec.unit.to_string();
-        if kv.get("mpcbo.key").map(String::as_str) != Some(rec.key.as_str())
-            || kv.get("mpcbo.unit") != Some(&unit)
+        let (key, unit_key) = (current().meta("key"), current().meta("unit"));
+        if kv.get(&key).map(String::as_str) != Some(rec.key.as_str())
+            || kv.get(&unit_key) != Some(&unit)
         {
             return Err(StoreError::Corrupt {
                 path: dir.join(&info.file),
                 reason: format!(
                     "its metadata names key {:?}, unit {:?}; the unit is {unit} of key {}",
-                    kv.get("mpcbo.key").map(|k| k.get(..12).unwrap_or(k)),
-                    kv.get("mpcbo.unit"),
+                    kv.get(&key).map(|k| k.get(..12).unwrap_or(k)),
+                    kv.get(&unit_key),
                     rec.key.short()
                 ),
             });
@@ -1184,7 +1185,8 @@ mod tests {
 
     #[test]
     fn parquet_bytes_are_deterministic_and_round_trip_with_metadata() {
-        let kv = BTreeMap::from([("mpcbo.key".to_string(), "abc".to_string())]);
+        let key = current().meta("key");
+        let kv = BTreeMap::from([(key.clone(), "abc".to_string())]);
         let a = parquet_bytes(&batch(), &kv).unwrap();
         let b = parquet_bytes(&batch(), &kv).unwrap();
         assert_eq!(a, b);
@@ -1195,7 +1197,7 @@ mod tests {
         assert_eq!(fs::read(&p).unwrap(), a);
         let (back, kv2) = read_parquet(&p).unwrap();
         assert_eq!(back, batch());
-        assert_eq!(kv2.get("mpcbo.key").map(String::as_str), Some("abc"));
+        assert_eq!(kv2.get(&key).map(String::as_str), Some("abc"));
         assert!(verify_file(dir.path(), &info).is_ok());
     }
 
@@ -1228,7 +1230,7 @@ mod tests {
     }
 
     fn unit_kv(id: &UnitIdentity) -> BTreeMap<String, String> {
-        BTreeMap::from([("mpcbo.key".to_string(), id.key.to_string())])
+        BTreeMap::from([(current().meta("key"), id.key.to_string())])
     }
 
     #[test]
@@ -1296,7 +1298,7 @@ mod tests {
         let mut v: Value = serde_json::from_str(&text).unwrap();
         v.as_object_mut().unwrap().remove("checksum");
         fs::write(&rec, v.to_string()).unwrap();
-        assert!(corrupt(3, &id).contains("older mpcbo"));
+        assert!(corrupt(3, &id).contains("older version"));
     }
 
     fn copy_dir(a: &Path, b: &Path) {

@@ -40,7 +40,7 @@ pub enum TableError {
     Arrow(#[from] ArrowError),
 }
 
-/// A table a stage kind produces, with the columns that identify a row (used by `mpcbo diff`
+/// A table a stage kind produces, with the columns that identify a row (used by `diff`
 /// to join two versions of the table; recorded in the manifest and the Parquet metadata).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct TableSpec {

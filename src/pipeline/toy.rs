@@ -2,7 +2,8 @@
 //! driven by integration tests and CI; they know nothing of the science).
 //!
 //! - `toy_sample`: `units` units of `rows` random rows each (table `points`: unit, row, x, y).
-//!   `fail_unit: N` makes unit N fail. Env `MPCBO_TOY_UNIT_SLEEP_MS` sleeps in every unit so a
+//!   `fail_unit: N` makes unit N fail. Env `NAME_TOY_UNIT_SLEEP_MS` (NAME: the installed
+//!   [`identity`](super::identity)) sleeps in every unit so a
 //!   test can kill the process mid-stage (the env var is not part of the key).
 //! - `toy_map`: table `points` of its `source` input with `x <- scale * x^2 + offset + y`, no
 //!   randomness, split into `units` chunks of rows (its output is a valid `source` again).
@@ -26,8 +27,8 @@ pub fn register(r: &mut Registry) {
 }
 
 fn sleep_from_env() {
-    if let Some(ms) = std::env::var("MPCBO_TOY_UNIT_SLEEP_MS")
-        .ok()
+    if let Some(ms) = super::identity::current()
+        .env("TOY_UNIT_SLEEP_MS")
         .and_then(|s| s.parse::<u64>().ok())
     {
         std::thread::sleep(std::time::Duration::from_millis(ms));

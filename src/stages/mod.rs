@@ -14,7 +14,11 @@ pub mod weight_table;
 use crate::pipeline::Registry;
 
 /// Every stage kind this binary knows. The `toy_*` kinds are for tests of the engine only.
+/// Installs [`crate::IDENTITY`] first, so that whatever plans with these kinds seeds and
+/// names its artifacts as the `mpcbo` binary does.
 pub fn registry() -> Registry {
+    // Only this crate installs an identity, and always the same one: this cannot be refused.
+    let _ = crate::pipeline::identity::install(crate::IDENTITY);
     let mut r = Registry::new();
     crate::pipeline::toy::register(&mut r);
     r.register::<sample::SampleInitialConditions>()
@@ -57,6 +61,21 @@ fn accept_inputs(r: &mut Registry) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `blake3(derive_key_context="mpcbo 2026 work-unit seed v1", data=le64(7) + key +
+    /// le64(3))`: every seeded artifact of every store depends on it.
+    #[test]
+    fn golden_unit_seed() {
+        let k = crate::pipeline::Key::parse(&"01".repeat(32)).unwrap();
+        let hex: String = crate::pipeline::hash::unit_seed_in(&crate::IDENTITY, 7, &k, 3)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        assert_eq!(
+            hex,
+            "1648af146b43d1f253d2dc2478d6c64c58e3a51e77fc0822cd095dc194afdc27"
+        );
+    }
     use crate::pipeline::hash::canonical_json;
     use crate::pipeline::plan::plan_pipeline;
     use crate::pipeline::spec::load_target;

@@ -49,6 +49,28 @@ impl Proj {
     }
 }
 
+/// The binary as a command, outside any project directory.
+pub fn mpcbo() -> Command {
+    let mut c = Command::new(BIN);
+    c.env_remove("MPCBO_TOY_UNIT_SLEEP_MS");
+    c
+}
+
+/// Runs the binary with `args` (outside any project directory).
+pub fn mpcbo_run(args: &[&str]) -> Output {
+    mpcbo().args(args).output().expect("run mpcbo")
+}
+
+/// The authors' weight table, if this checkout sits next to the shared data (it is never in
+/// the repository).
+pub fn authors_table() -> Option<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    ["../shared/data", "../../shared/data"]
+        .iter()
+        .map(|d| root.join(d).join("authors_weight_table_81_TE.csv"))
+        .find(|p| p.exists())
+}
+
 pub fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).to_string()
 }

@@ -1,10 +1,6 @@
 //! `mpcbo solve-mpc` through the binary: good lines are solved, a malformed line yields an
 //! error line naming its number, and the exit code is then 2.
-use std::process::Command;
-
-fn mpcbo() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_mpcbo"))
-}
+use crate::common::mpcbo;
 
 #[test]
 fn solve_mpc_solves_good_lines_and_reports_malformed_ones() {

@@ -1,26 +1,7 @@
 //! `mpcbo simulate` through the real binary: single runs, batches, trajectories, bad input.
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn mpcbo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mpcbo"))
-        .args(args)
-        .output()
-        .expect("run mpcbo")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// The authors' table, if this checkout sits next to the shared data (never in the repo).
-fn authors_table() -> Option<PathBuf> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    ["../shared/data", "../../shared/data"]
-        .iter()
-        .map(|d| root.join(d).join("authors_weight_table_81_TE.csv"))
-        .find(|p| p.exists())
-}
+use crate::common::{authors_table, mpcbo_run, text};
 
 fn linear_table(dir: &Path) -> PathBuf {
     let p = dir.join("map.csv");
@@ -39,7 +20,7 @@ fn linear_table(dir: &Path) -> PathBuf {
 fn single_run_prints_its_outcome_and_writes_a_trajectory() {
     let dir = tempfile::tempdir().unwrap();
     let tr = dir.path().join("tr.parquet");
-    let o = mpcbo(&[
+    let o = mpcbo_run(&[
         "simulate",
         "--strategy",
         "known",
@@ -58,7 +39,7 @@ fn single_run_prints_its_outcome_and_writes_a_trajectory() {
         "--trajectory",
         tr.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(o.status.success(), "{}", text(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     for key in [
         "t_f", "energy", "d_min", "safe", "cost", "cost_bo", "steps", "first",
@@ -87,7 +68,7 @@ fn batch_keeps_input_order_and_matches_single_runs() {
     let out1 = dir.path().join("out1.jsonl");
     let out2 = dir.path().join("out2.jsonl");
     for (threads, out) in [("1", &out1), ("2", &out2)] {
-        let o = mpcbo(&[
+        let o = mpcbo_run(&[
             "simulate",
             "--input",
             input.to_str().unwrap(),
@@ -98,21 +79,21 @@ fn batch_keeps_input_order_and_matches_single_runs() {
             "--output",
             out.to_str().unwrap(),
         ]);
-        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(o.status.success(), "{}", text(&o.stderr));
     }
-    let text = std::fs::read_to_string(&out1).unwrap();
+    let lines = std::fs::read_to_string(&out1).unwrap();
     assert_eq!(
-        text,
+        lines,
         std::fs::read_to_string(&out2).unwrap(),
         "thread count changed a result"
     );
-    let rows: Vec<serde_json::Value> = text
+    let rows: Vec<serde_json::Value> = lines
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(rows.len(), 4);
     // Line 2 as a single run gives the same outcome (the svo run reports its angle).
-    let o = mpcbo(&[
+    let o = mpcbo_run(&[
         "simulate",
         "--strategy",
         "svo",
@@ -129,7 +110,7 @@ fn batch_keeps_input_order_and_matches_single_runs() {
         "--steps-max",
         "200",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(o.status.success(), "{}", text(&o.stderr));
     let single: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(single, rows[1]);
     assert!(rows[1]["phi"].is_f64() && rows[0]["phi"].is_null());
@@ -177,9 +158,9 @@ fn bad_input_names_the_line_and_field() {
     ];
     for (bad, field) in cases {
         std::fs::write(&input, format!("{ok}\n{bad}\n")).unwrap();
-        let o = mpcbo(&["simulate", "--input", input.to_str().unwrap()]);
-        assert_eq!(o.status.code(), Some(2), "{bad}: {}", stderr(&o));
-        let e = stderr(&o);
+        let o = mpcbo_run(&["simulate", "--input", input.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{bad}: {}", text(&o.stderr));
+        let e = text(&o.stderr);
         assert!(e.contains("line 2") && e.contains(field), "{bad}: {e}");
         // Every line is processed: the good one's outcome, then the bad one's error line.
         let out = String::from_utf8_lossy(&o.stdout).to_string();
@@ -199,7 +180,7 @@ fn bad_input_names_the_line_and_field() {
     )
     .unwrap();
     std::fs::write(&input, format!("{ok}\n")).unwrap();
-    let o = mpcbo(&[
+    let o = mpcbo_run(&[
         "simulate",
         "--input",
         input.to_str().unwrap(),
@@ -207,9 +188,13 @@ fn bad_input_names_the_line_and_field() {
         map.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("not a full grid"), "{}", stderr(&o));
+    assert!(
+        text(&o.stderr).contains("not a full grid"),
+        "{}",
+        text(&o.stderr)
+    );
     // Flags of a single run.
-    let o = mpcbo(&[
+    let o = mpcbo_run(&[
         "simulate",
         "--strategy",
         "known",
@@ -227,7 +212,7 @@ fn bad_input_names_the_line_and_field() {
         "1",
     ]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--omega1"));
+    assert!(text(&o.stderr).contains("--omega1"));
 }
 
 #[test]
@@ -236,7 +221,7 @@ fn bayopt_runs_with_the_authors_table() {
         eprintln!("skipped: the authors' table is not next to this checkout");
         return;
     };
-    let o = mpcbo(&[
+    let o = mpcbo_run(&[
         "simulate",
         "--strategy",
         "bayopt",
@@ -255,7 +240,7 @@ fn bayopt_runs_with_the_authors_table() {
         "--steps-max",
         "200",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(o.status.success(), "{}", text(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(v["estimator_iterations"].as_u64().unwrap() > 0);
     // The authors' CAV weights are within 10^[-1, 3] on their grid.
