@@ -18,9 +18,10 @@ pub struct Args {
     /// Print the records as JSON (one array).
     #[arg(long)]
     pub json: bool,
-    /// Only the runs of this invocation (its group id, e.g. 20261217T021352-bc23bf).
+    /// Only the runs of this invocation (its group id, e.g. 20261217T021352-bc23bf) or this
+    /// run id. Repeatable.
     #[arg(long, value_name = "GROUP")]
-    pub group: Option<String>,
+    pub group: Vec<String>,
     /// Print a Markdown table of these metrics, one row per run (STAGE.METRIC, e.g.
     /// statistics.mean_improvement_pct; repeatable): what the docs quote, with its run ids.
     #[arg(long = "metric", value_name = "STAGE.METRIC")]
@@ -29,10 +30,7 @@ pub struct Args {
 
 /// `running` records whose process is gone (on this host) are shown as `interrupted`.
 fn status(r: &RunRecord) -> &'static str {
-    if r.status == RunStatus::Running
-        && std::path::Path::new("/proc/self").exists()
-        && !std::path::Path::new(&format!("/proc/{}", r.pid)).exists()
-    {
+    if r.status == RunStatus::Running && r.runner_alive() == Some(false) {
         "interrupted"
     } else {
         r.status.as_str()
@@ -91,8 +89,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for e in errs {
         errln!("warning: unreadable run record: {e}");
     }
-    if let Some(g) = &args.group {
-        runs.retain(|r| &r.group == g);
+    if !args.group.is_empty() {
+        runs.retain(|r| args.group.iter().any(|g| g == &r.group || g == &r.run_id));
     }
     if let Some(n) = args.last {
         runs.drain(..runs.len().saturating_sub(n));

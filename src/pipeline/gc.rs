@@ -177,8 +177,7 @@ fn dir_size(p: &Path) -> u64 {
 
 /// A `running` record whose process is alive on this host (a run in progress: never dropped).
 fn in_progress(r: &RunRecord) -> bool {
-    r.status == RunStatus::Running
-        && (!Path::new("/proc/self").exists() || Path::new(&format!("/proc/{}", r.pid)).exists())
+    r.status == RunStatus::Running && r.runner_alive() != Some(false)
 }
 
 /// The runs grouped by invocation (`group`), oldest group first (by its first start).

@@ -16,12 +16,19 @@ pub struct ParamRange {
     /// What the validator says is allowed, from its messages for the probe values (several
     /// checks joined with `; `); `None` if it accepted every probe.
     pub allowed: Option<String>,
+    /// False if the kind resets this leaf to its default ([`Stage::normalized`]): a changed
+    /// value leaves the resolved params, and so the key, unchanged.
+    ///
+    /// [`Stage::normalized`]: super::Stage::normalized
+    pub read: bool,
 }
 
 /// Every leaf of the default params (objects are walked; a list is one leaf), with what the
 /// validator allows for it.
 pub fn param_ranges(info: &KindInfo) -> Result<Vec<ParamRange>, ParamError> {
     let defaults = info.defaults()?;
+    // Kinds whose defaults are incomplete (a required path) cannot tell what they reset.
+    let resolved = info.build(&defaults).ok().map(|s| s.params());
     let mut leaves = Vec::new();
     walk(&defaults, &mut Vec::new(), &mut leaves);
     Ok(leaves
@@ -43,10 +50,17 @@ pub fn param_ranges(info: &KindInfo) -> Result<Vec<ParamRange>, ParamError> {
                     allowed.push(a);
                 }
             }
+            let read = match (&resolved, changed(&default)) {
+                (Some(r), Some(c)) => !info
+                    .build(&with_leaf(&defaults, &path, c))
+                    .is_ok_and(|s| &s.params() == r),
+                _ => true,
+            };
             ParamRange {
                 path: path.join("."),
                 default,
                 allowed: (!allowed.is_empty()).then(|| allowed.join("; ")),
+                read,
             }
         })
         .collect())
@@ -66,11 +80,26 @@ fn walk(v: &Value, path: &mut Vec<String>, out: &mut Vec<(Vec<String>, Value)>) 
     }
 }
 
-/// Values that a range check rejects if it has a bound on that side.
+/// A different value of the same type (`None` for strings and lists).
+fn changed(default: &Value) -> Option<Value> {
+    match default {
+        Value::Bool(b) => Some(Value::Bool(!b)),
+        Value::Number(n) if n.is_u64() => n.as_u64().map(|x| Value::from(x + 1)),
+        Value::Number(n) => n.as_f64().map(|x| Value::from(x * 1.5 + 0.5)),
+        _ => None,
+    }
+}
+
+/// Values that a range check rejects if it has a bound on that side (`2^31 - 1` for
+/// integer fields too narrow for `2^53`).
 fn probes(default: &Value) -> Vec<Value> {
     match default {
         Value::Number(n) if n.is_u64() || n.is_i64() => {
-            vec![Value::from(0u64), Value::from(1u64 << 53)]
+            vec![
+                Value::from(0u64),
+                Value::from((1u64 << 31) - 1),
+                Value::from(1u64 << 53),
+            ]
         }
         Value::Number(_) => vec![Value::from(-1e300), Value::from(0.0), Value::from(1e300)],
         Value::String(_) => vec![Value::from("?")],
@@ -143,6 +172,7 @@ mod tests {
         assert_eq!(units.allowed.as_deref(), Some("1 ..= 100000"));
         let rows = ranges.iter().find(|p| p.path == "rows").unwrap();
         assert_eq!(rows.allowed.as_deref(), Some("0 ..= 1000000"));
+        assert!(ranges.iter().all(|p| p.read));
     }
 
     #[test]

@@ -87,6 +87,13 @@ pub struct RunRecord {
 }
 
 impl RunRecord {
+    /// Whether the process that wrote this record is alive (pid on this host; `None` where
+    /// that cannot be told: no /proc). Meaningful for `running` records.
+    pub fn runner_alive(&self) -> Option<bool> {
+        std::path::Path::new("/proc/self")
+            .exists()
+            .then(|| std::path::Path::new(&format!("/proc/{}", self.pid)).exists())
+    }
     /// The stage `name`.
     pub fn stage(&self, name: &str) -> Option<&StageRun> {
         self.stages.iter().find(|s| s.name == name)
