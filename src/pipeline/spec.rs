@@ -218,8 +218,36 @@ fn read_yaml(file: &Path) -> Result<(String, Yaml), SpecError> {
 /// parsed as YAML). Structure errors name the file and line; semantic checks come in `plan`.
 pub fn load_target(file: &Path, cli_sets: &[String]) -> Result<Target, SpecError> {
     let (text, v) = read_yaml(file)?;
+    let cli = parse_sets(file, cli_sets)?;
+    if v.get("pipeline").is_some() {
+        return load_experiment(file, &text, &v, &cli);
+    }
+    serde_yaml_ng::from_str::<PipelineRaw>(&text).map_err(|e| SpecError::yaml(file, e))?;
+    let mut doc = v;
+    let mut overrides = Vec::new();
+    for (p, val) in &cli {
+        apply_override(&mut doc, p, val.clone(), true)
+            .map_err(|m| SpecError::new(file, format!("--set {p}"), m))?;
+        overrides.push(format!("{p}={}", yaml_inline(val)));
+    }
+    let pipeline = pipeline_from_doc(file, &doc)?;
+    Ok(Target {
+        pipeline_file: file.to_path_buf(),
+        experiment_file: None,
+        overrides,
+        base_seed: pipeline.seed,
+        points: vec![SweepPoint {
+            labels: BTreeMap::new(),
+            pipeline,
+        }],
+        aggregates: Vec::new(),
+    })
+}
+
+/// `--set PATH=VALUE` flags, each value checked and parsed as YAML.
+fn parse_sets(file: &Path, sets: &[String]) -> Result<Vec<(String, Yaml)>, SpecError> {
     let mut cli = Vec::new();
-    for s in cli_sets {
+    for s in sets {
         let (p, val) = s.split_once('=').ok_or_else(|| {
             SpecError::new(
                 file,
@@ -238,31 +266,27 @@ pub fn load_target(file: &Path, cli_sets: &[String]) -> Result<Target, SpecError
         })?;
         cli.push((p.trim().to_string(), val));
     }
-    if v.get("pipeline").is_none() {
-        serde_yaml_ng::from_str::<PipelineRaw>(&text).map_err(|e| SpecError::yaml(file, e))?;
-        let mut doc = v;
-        let mut overrides = Vec::new();
-        for (p, val) in &cli {
-            apply_override(&mut doc, p, val.clone(), true)
-                .map_err(|m| SpecError::new(file, format!("--set {p}"), m))?;
-            overrides.push(format!("{p}={}", yaml_inline(val)));
-        }
-        let pipeline = pipeline_from_doc(file, &doc)?;
-        return Ok(Target {
-            pipeline_file: file.to_path_buf(),
-            experiment_file: None,
-            overrides,
-            base_seed: pipeline.seed,
-            points: vec![SweepPoint {
-                labels: BTreeMap::new(),
-                pipeline,
-            }],
-            aggregates: Vec::new(),
-        });
+    Ok(cli)
+}
+
+/// An override of the pipeline, or (`aggregate.NAME...`) of the aggregate stages.
+fn apply_to(base: &mut Yaml, aggs: &mut Yaml, p: &str, val: &Yaml) -> Result<(), String> {
+    if let Some(rest) = p.strip_prefix("aggregate.") {
+        apply_override(aggs, &format!("stages.{rest}"), val.clone(), false)
+    } else {
+        apply_override(base, p, val.clone(), true)
     }
-    // An experiment.
-    let raw: ExperimentRaw =
-        serde_yaml_ng::from_str(&text).map_err(|e| SpecError::yaml(file, e))?;
+}
+
+/// An experiment: its pipeline with `set` and `--set` applied, one point per sweep
+/// combination, and the aggregate stages.
+fn load_experiment(
+    file: &Path,
+    text: &str,
+    v: &Yaml,
+    cli: &[(String, Yaml)],
+) -> Result<Target, SpecError> {
+    let raw: ExperimentRaw = serde_yaml_ng::from_str(text).map_err(|e| SpecError::yaml(file, e))?;
     let pfile = file.parent().unwrap_or(Path::new("")).join(&raw.pipeline);
     let (ptext, pdoc) = read_yaml(&pfile)?;
     serde_yaml_ng::from_str::<PipelineRaw>(&ptext).map_err(|e| SpecError::yaml(&pfile, e))?;
@@ -276,28 +300,38 @@ pub fn load_target(file: &Path, cli_sets: &[String]) -> Result<Target, SpecError
         None => Yaml::Mapping(Mapping::new()),
     };
     let mut overrides = Vec::new();
-    let apply = |base: &mut Yaml, aggs: &mut Yaml, p: &str, val: &Yaml| -> Result<(), String> {
-        if let Some(rest) = p.strip_prefix("aggregate.") {
-            apply_override(aggs, &format!("stages.{rest}"), val.clone(), false)
-        } else {
-            apply_override(base, p, val.clone(), true)
-        }
-    };
     for (k, val) in raw.set.iter().flatten() {
         let p = key_str(k).map_err(|m| SpecError::new(file, "set", m))?;
-        apply(&mut base, &mut aggs, &p, val)
+        apply_to(&mut base, &mut aggs, &p, val)
             .map_err(|m| SpecError::new(file, format!("set.{p}"), m))?;
         overrides.push(format!("{p}={}", yaml_inline(val)));
     }
     let mut with_cli = base.clone();
-    for (p, val) in &cli {
-        apply(&mut with_cli, &mut aggs, p, val)
+    for (p, val) in cli {
+        apply_to(&mut with_cli, &mut aggs, p, val)
             .map_err(|m| SpecError::new(file, format!("--set {p}"), m))?;
         overrides.push(format!("{p}={}", yaml_inline(val)));
     }
     let base_seed = pipeline_from_doc(&pfile, &with_cli)?.seed;
-    // Sweep: cartesian product, first key slowest.
-    let mut axes: Vec<(String, Vec<Yaml>)> = Vec::new();
+    let axes = sweep_axes(file, &raw)?;
+    let n = super::limits::sweep_points(&axes).map_err(|m| SpecError::new(file, "sweep", m))?;
+    let points = (0..n)
+        .map(|i| sweep_point(file, &pfile, &base, &axes, i, cli))
+        .collect::<Result<Vec<_>, _>>()?;
+    let aggregates = aggregate_stages(file, &aggs, &points[0].pipeline)?;
+    Ok(Target {
+        pipeline_file: pfile,
+        experiment_file: Some(file.to_path_buf()),
+        overrides,
+        base_seed,
+        points,
+        aggregates,
+    })
+}
+
+/// The sweep's axes in declaration order (each a non-empty list of values).
+fn sweep_axes(file: &Path, raw: &ExperimentRaw) -> Result<Vec<(String, Vec<Yaml>)>, SpecError> {
+    let mut axes = Vec::new();
     for (k, vals) in raw.sweep.iter().flatten() {
         let p = key_str(k).map_err(|m| SpecError::new(file, "sweep", m))?;
         match vals {
@@ -311,62 +345,70 @@ pub fn load_target(file: &Path, cli_sets: &[String]) -> Result<Target, SpecError
             }
         }
     }
-    let mut points = Vec::new();
-    let n = super::limits::sweep_points(&axes).map_err(|m| SpecError::new(file, "sweep", m))?;
-    for i in 0..n {
-        let mut doc = base.clone();
-        let mut labels = BTreeMap::new();
-        let mut rem = i;
-        let mut picks = vec![0; axes.len()];
-        for (a, (_, vals)) in axes.iter().enumerate().rev() {
-            picks[a] = rem % vals.len();
-            rem /= vals.len();
-        }
-        for (a, (p, vals)) in axes.iter().enumerate() {
-            let val = &vals[picks[a]];
-            if p.starts_with("aggregate.") {
-                return Err(SpecError::new(
-                    file,
-                    format!("sweep.{p}"),
-                    "aggregate stages cannot be swept",
-                ));
-            }
-            apply_override(&mut doc, p, val.clone(), true)
-                .map_err(|m| SpecError::new(file, format!("sweep.{p}"), m))?;
-            labels.insert(
-                p.clone(),
-                yaml_to_json(val).map_err(|m| SpecError::new(file, format!("sweep.{p}"), m))?,
-            );
-        }
-        for (p, val) in &cli {
-            if !p.starts_with("aggregate.") {
-                apply_override(&mut doc, p, val.clone(), true)
-                    .map_err(|m| SpecError::new(file, format!("--set {p}"), m))?;
-            }
-        }
-        points.push(SweepPoint {
-            labels,
-            pipeline: pipeline_from_doc(&pfile, &doc)?,
-        });
+    Ok(axes)
+}
+
+/// Point `i` of the cartesian product of the axes (first axis slowest), with `--set` last.
+fn sweep_point(
+    file: &Path,
+    pfile: &Path,
+    base: &Yaml,
+    axes: &[(String, Vec<Yaml>)],
+    i: usize,
+    cli: &[(String, Yaml)],
+) -> Result<SweepPoint, SpecError> {
+    let mut doc = base.clone();
+    let mut labels = BTreeMap::new();
+    let mut rem = i;
+    let mut picks = vec![0; axes.len()];
+    for (a, (_, vals)) in axes.iter().enumerate().rev() {
+        picks[a] = rem % vals.len();
+        rem /= vals.len();
     }
-    let aggregates = match aggs.get("stages") {
-        Some(Yaml::Mapping(m)) => {
-            let mut out = Vec::new();
-            for (k, sv) in m {
-                let name = key_str(k).map_err(|m| SpecError::new(file, "aggregate", m))?;
-                out.push(stage_from_yaml(file, "aggregate", &name, sv)?);
-            }
-            out
+    for (a, (p, vals)) in axes.iter().enumerate() {
+        let val = &vals[picks[a]];
+        if p.starts_with("aggregate.") {
+            return Err(SpecError::new(
+                file,
+                format!("sweep.{p}"),
+                "aggregate stages cannot be swept",
+            ));
         }
-        _ => Vec::new(),
-    };
-    let names: BTreeSet<&str> = points[0]
-        .pipeline
-        .stages
-        .iter()
-        .map(|s| s.name.as_str())
-        .collect();
-    for a in &aggregates {
+        apply_override(&mut doc, p, val.clone(), true)
+            .map_err(|m| SpecError::new(file, format!("sweep.{p}"), m))?;
+        labels.insert(
+            p.clone(),
+            yaml_to_json(val).map_err(|m| SpecError::new(file, format!("sweep.{p}"), m))?,
+        );
+    }
+    for (p, val) in cli {
+        if !p.starts_with("aggregate.") {
+            apply_override(&mut doc, p, val.clone(), true)
+                .map_err(|m| SpecError::new(file, format!("--set {p}"), m))?;
+        }
+    }
+    Ok(SweepPoint {
+        labels,
+        pipeline: pipeline_from_doc(pfile, &doc)?,
+    })
+}
+
+/// The aggregate stages; their names must not clash with the pipeline's, and their inputs
+/// must name pipeline stages.
+fn aggregate_stages(
+    file: &Path,
+    aggs: &Yaml,
+    pipeline: &PipelineSpec,
+) -> Result<Vec<StageSpec>, SpecError> {
+    let mut out = Vec::new();
+    if let Some(Yaml::Mapping(m)) = aggs.get("stages") {
+        for (k, sv) in m {
+            let name = key_str(k).map_err(|m| SpecError::new(file, "aggregate", m))?;
+            out.push(stage_from_yaml(file, "aggregate", &name, sv)?);
+        }
+    }
+    let names: BTreeSet<&str> = pipeline.stages.iter().map(|s| s.name.as_str()).collect();
+    for a in &out {
         if names.contains(a.name.as_str()) {
             return Err(SpecError::new(
                 file,
@@ -387,14 +429,7 @@ pub fn load_target(file: &Path, cli_sets: &[String]) -> Result<Target, SpecError
             }
         }
     }
-    Ok(Target {
-        pipeline_file: pfile,
-        experiment_file: Some(file.to_path_buf()),
-        overrides,
-        base_seed,
-        points,
-        aggregates,
-    })
+    Ok(out)
 }
 
 fn key_str(k: &Yaml) -> Result<String, String> {
