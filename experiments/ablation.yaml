@@ -1,15 +1,15 @@
 # Ablation of the authors' model in the evaluation (SPEC sec. 9, one option at a time): on
 # the paper pipeline's BO map (SPEC's model), the 5000 scenarios are evaluated under SPEC's
 # model with each option flipped alone to the authors' choice, and under the authors'
-# evaluation model (`authors-sim`) with each option flipped back alone. Two seeds (the BO,
+# evaluation model (`authors-sim`) with each option flipped back alone. Three seeds (the BO,
 # map and scenarios of each seed are cached after pipelines/paper.yaml and seeds.yaml, or
-# computed once; add seeds to the sweep for more); `ablation` gives every variant's
+# computed once); `ablation` gives every variant's
 # headline metrics across them. Options
 # that the BO stage also reads (perception, root, accounting, MPC rows) change only the
 # evaluation here; experiments/authors-model.yaml changes the BO's model as well.
 pipeline: ../pipelines/paper.yaml
 sweep:
-  seed: [2024, 1]
+  seed: [2024, 1, 2]
   stages.evaluation.params.sim.model:
     - spec
     - {hdv_perception: hdv_conflict}

@@ -24,7 +24,9 @@ use super::store::{
     self, claim_path, inspect_entry, unit_dir, unit_state, EntryState, Manifest, StageRecord,
     Store, StoreError, UnitIdentity, UnitState, STORE_SCHEMA,
 };
+use super::table::{TableSpec, Tables};
 use super::time::now_rfc3339;
+use arrow_array::RecordBatch;
 
 /// Execution settings.
 #[derive(Clone, Debug)]
@@ -631,6 +633,69 @@ fn finalize(
     obs: &Arc<dyn Observer>,
     out: &mut StageOutcome,
 ) -> Result<Option<Manifest>, ExecError> {
+    let Some((tables, units_s)) = read_units(dir, ps, ctx, n, obs, out)? else {
+        return Ok(None);
+    };
+    let tf = Instant::now();
+    let (result, metrics) = ps
+        .stage
+        .finalize(ctx, tables)
+        .map_err(|e| stage_err(ps, format!("finalize: {e}")))?;
+    let specs = ps.stage.tables();
+    for name in result.names() {
+        if !specs.iter().any(|s| s.name == name) {
+            return Err(stage_err(
+                ps,
+                format!("finalize produced undeclared table `{name}`"),
+            ));
+        }
+    }
+    let mut infos = BTreeMap::new();
+    let base = provenance(ps);
+    for spec in &specs {
+        let batch = result.get(spec.name).ok_or_else(|| {
+            stage_err(
+                ps,
+                format!("finalize did not produce table `{}`", spec.name),
+            )
+        })?;
+        let info = write_table(dir, ps, spec, batch, &base)?;
+        infos.insert(spec.name.to_string(), info);
+    }
+    let m = Manifest {
+        schema: STORE_SCHEMA,
+        key: ps.key.clone(),
+        stage: ps.name.clone(),
+        kind: ps.material.kind.clone(),
+        version: ps.material.version,
+        params: ps.material.params.clone(),
+        inputs: ps.material.inputs.clone(),
+        seed: ps.material.seed,
+        tool_version: current().version.into(),
+        created: now_rfc3339(),
+        num_units: n,
+        durations: store::Durations {
+            wall_s: t0.elapsed().as_secs_f64(),
+            units_s,
+            finalize_s: tf.elapsed().as_secs_f64(),
+        },
+        tables: infos,
+        metrics,
+    };
+    store::write_json_checked(&dir.join("manifest.json"), &m)?;
+    Ok(Some(m))
+}
+
+/// The tables of every stored unit and their summed compute time, or `None` if a unit is
+/// missing or corrupt (a corrupt one is removed, to be recomputed).
+fn read_units(
+    dir: &Path,
+    ps: &PlannedStage,
+    ctx: &StageCtx,
+    n: usize,
+    obs: &Arc<dyn Observer>,
+    out: &mut StageOutcome,
+) -> Result<Option<(Vec<Tables>, f64)>, ExecError> {
     let mut tables = Vec::with_capacity(n);
     let mut units_s = 0.0;
     let mut bad = false;
@@ -657,91 +722,53 @@ fn finalize(
             _ => bad = true,
         }
     }
-    if bad {
-        return Ok(None);
-    }
-    let tf = Instant::now();
-    let (result, metrics) = ps
-        .stage
-        .finalize(ctx, tables)
-        .map_err(|e| stage_err(ps, format!("finalize: {e}")))?;
-    let specs = ps.stage.tables();
-    for name in result.names() {
-        if !specs.iter().any(|s| s.name == name) {
+    Ok((!bad).then_some((tables, units_s)))
+}
+
+/// Checks one merged table (its key columns exist and identify a row) and writes it with
+/// the entry's provenance.
+fn write_table(
+    dir: &Path,
+    ps: &PlannedStage,
+    spec: &TableSpec,
+    batch: &RecordBatch,
+    base: &BTreeMap<String, String>,
+) -> Result<store::TableInfo, ExecError> {
+    let mut kv = base.clone();
+    kv.insert(current().meta("table"), spec.name.into());
+    kv.insert(
+        current().meta("key_columns"),
+        serde_json::to_string(spec.key_columns).expect("json"),
+    );
+    for c in spec.key_columns {
+        if batch.column_by_name(c).is_none() {
             return Err(stage_err(
                 ps,
-                format!("finalize produced undeclared table `{name}`"),
+                format!("table `{}` lacks its key column `{c}`", spec.name),
             ));
         }
     }
-    let mut infos = BTreeMap::new();
-    let base = provenance(ps);
-    for spec in &specs {
-        let batch = result.get(spec.name).ok_or_else(|| {
-            stage_err(
-                ps,
-                format!("finalize did not produce table `{}`", spec.name),
-            )
-        })?;
-        let mut kv = base.clone();
-        kv.insert(current().meta("table"), spec.name.into());
-        kv.insert(
-            current().meta("key_columns"),
-            serde_json::to_string(spec.key_columns).expect("json"),
-        );
-        for c in spec.key_columns {
-            if batch.column_by_name(c).is_none() {
-                return Err(stage_err(
-                    ps,
-                    format!("table `{}` lacks its key column `{c}`", spec.name),
-                ));
-            }
-        }
-        if let Some(d) = super::table::first_duplicate_key(batch, spec.key_columns)
-            .map_err(|e| stage_err(ps, format!("table `{}`: {e}", spec.name)))?
-        {
-            return Err(stage_err(
-                ps,
-                format!(
-                    "merged table `{}` has rows {} and {} with the same key ({}); its key columns [{}] must identify a row",
-                    spec.name,
-                    d.first,
-                    d.second,
-                    d.key,
-                    spec.key_columns.join(", ")
-                ),
-            ));
-        }
-        let info = store::write_parquet(
-            &dir.join(format!("{}.parquet", spec.name)),
-            batch,
-            &kv,
-            spec.key_columns,
-        )?;
-        infos.insert(spec.name.to_string(), info);
+    if let Some(d) = super::table::first_duplicate_key(batch, spec.key_columns)
+        .map_err(|e| stage_err(ps, format!("table `{}`: {e}", spec.name)))?
+    {
+        return Err(stage_err(
+            ps,
+            format!(
+                "merged table `{}` has rows {} and {} with the same key ({}); its key columns [{}] must identify a row",
+                spec.name,
+                d.first,
+                d.second,
+                d.key,
+                spec.key_columns.join(", ")
+            ),
+        ));
     }
-    let m = Manifest {
-        schema: STORE_SCHEMA,
-        key: ps.key.clone(),
-        stage: ps.name.clone(),
-        kind: ps.material.kind.clone(),
-        version: ps.material.version,
-        params: ps.material.params.clone(),
-        inputs: ps.material.inputs.clone(),
-        seed: ps.material.seed,
-        tool_version: current().version.into(),
-        created: now_rfc3339(),
-        num_units: n,
-        durations: store::Durations {
-            wall_s: t0.elapsed().as_secs_f64(),
-            units_s,
-            finalize_s: tf.elapsed().as_secs_f64(),
-        },
-        tables: infos,
-        metrics,
-    };
-    store::write_json_checked(&dir.join("manifest.json"), &m)?;
-    Ok(Some(m))
+    Ok(store::write_parquet(
+        &dir.join(format!("{}.parquet", spec.name)),
+        batch,
+        &kv,
+        spec.key_columns,
+    )?)
 }
 
 /// Computes units `units` of the stage with key `key` that an earlier `run` planned into

@@ -698,57 +698,17 @@ fn run_inner(
             break;
         }
         if submissions > o.retries as usize {
-            let detail = if last_failed.is_empty() {
-                String::new()
-            } else {
-                let tasks: Vec<String> = last_failed
-                    .iter()
-                    .map(|(job, t)| {
-                        let err = first_error(&slurm_dir, job, t.task)
-                            .map_or(String::new(), |e| format!(": {e}"));
-                        format!("{job}_{} {}{err}", t.task, t.state)
-                    })
-                    .collect();
-                format!("; tasks that did not complete: {}", tasks.join("; "))
-            };
-            return Err(SlurmError::Incomplete {
-                missing: missing.len(),
+            return Err(incomplete(
+                &slurm_dir,
+                missing.len(),
                 submissions,
-                jobs: res.jobs.join(", "),
-                detail: format!("{detail}; logs in {}", slurm_dir.join("logs").display()),
-            });
+                &res.jobs,
+                &last_failed,
+            ));
         }
         let attempt = attempt0 + submissions as u32;
-        let per = units_per_task(o.units_per_task, missing.len());
-        let tasks = task_slices(&missing, per);
-        let script = slurm_dir.join(if attempt == 0 {
-            "array.sh".to_string()
-        } else {
-            format!("array-{attempt}.sh")
-        });
-        let text = array_script(&ScriptSpec {
-            stage: &ps.name,
-            kind: &ps.material.kind,
-            key: ps.key.as_str(),
-            store: &root,
-            slurm_dir: &slurm_dir,
-            exe: &o.exe,
-            tasks: &tasks,
-            max_tasks: o.max_tasks,
-            partition: o.partition.as_deref(),
-        });
-        store::write_atomic(&script, text.as_bytes())?;
-        let (job, command) = submit(o, &script)?;
-        let sub = Submission {
-            attempt,
-            job_id: job.clone(),
-            tasks: tasks.iter().map(|t| format_ranges(t)).collect(),
-            units: missing.len(),
-            script: script.clone(),
-            command,
-            submitted: now_rfc3339(),
-        };
-        append_submission(&slurm_dir, &sub)?;
+        let sub = submit_array(o, ps, &root, &slurm_dir, attempt, &missing)?;
+        let job = sub.job_id.clone();
         ev.submitted(&ps.name, &sub);
         res.jobs.push(job.clone());
         submissions += 1;
@@ -771,6 +731,79 @@ fn run_inner(
     out.units_computed = (n - stored0) + local.units_computed;
     out.units_reused = n - out.units_computed.min(n);
     Ok(())
+}
+
+/// The error after the last allowed submission left units missing: the failed tasks of the
+/// last job, each with the first error line of its log.
+fn incomplete(
+    slurm_dir: &Path,
+    missing: usize,
+    submissions: usize,
+    jobs: &[String],
+    last_failed: &[(String, TaskEnd)],
+) -> SlurmError {
+    let detail = if last_failed.is_empty() {
+        String::new()
+    } else {
+        let tasks: Vec<String> = last_failed
+            .iter()
+            .map(|(job, t)| {
+                let err =
+                    first_error(slurm_dir, job, t.task).map_or(String::new(), |e| format!(": {e}"));
+                format!("{job}_{} {}{err}", t.task, t.state)
+            })
+            .collect();
+        format!("; tasks that did not complete: {}", tasks.join("; "))
+    };
+    SlurmError::Incomplete {
+        missing,
+        submissions,
+        jobs: jobs.join(", "),
+        detail: format!("{detail}; logs in {}", slurm_dir.join("logs").display()),
+    }
+}
+
+/// Writes the array script for the `missing` units (`array.sh`, then `array-N.sh` for
+/// resubmission N), submits it and records the submission.
+fn submit_array(
+    o: &SlurmOptions,
+    ps: &PlannedStage,
+    root: &Path,
+    slurm_dir: &Path,
+    attempt: u32,
+    missing: &[usize],
+) -> Result<Submission, SlurmError> {
+    let per = units_per_task(o.units_per_task, missing.len());
+    let tasks = task_slices(missing, per);
+    let script = slurm_dir.join(if attempt == 0 {
+        "array.sh".to_string()
+    } else {
+        format!("array-{attempt}.sh")
+    });
+    let text = array_script(&ScriptSpec {
+        stage: &ps.name,
+        kind: &ps.material.kind,
+        key: ps.key.as_str(),
+        store: root,
+        slurm_dir,
+        exe: &o.exe,
+        tasks: &tasks,
+        max_tasks: o.max_tasks,
+        partition: o.partition.as_deref(),
+    });
+    store::write_atomic(&script, text.as_bytes())?;
+    let (job, command) = submit(o, &script)?;
+    let sub = Submission {
+        attempt,
+        job_id: job,
+        tasks: tasks.iter().map(|t| format_ranges(t)).collect(),
+        units: missing.len(),
+        script,
+        command,
+        submitted: now_rfc3339(),
+    };
+    append_submission(slurm_dir, &sub)?;
+    Ok(sub)
 }
 
 #[cfg(test)]
