@@ -213,10 +213,11 @@ fn plan(args: &Args) -> anyhow::Result<Invocation> {
     let path = resolve_target_path(&args.target);
     let target = spec::load_target(&path, &args.set).map_err(user)?;
     let mut inv = Invocation::plan(target, &crate::stages::registry()).map_err(user)?;
+    // `--force` may name any stage of the target, also one that `--until` leaves out.
+    inv.check_stages("--force", &args.force).map_err(user)?;
     if let Some(u) = &args.until {
         inv.until(u).map_err(user)?;
     }
-    inv.check_stages("--force", &args.force).map_err(user)?;
     Ok(inv)
 }
 

@@ -8,7 +8,7 @@
 //! - [`hash`]: canonical JSON, keys, per-unit seeds;
 //! - [`identity`]: the application's name in metadata, seeds and job names;
 //! - [`stage`]: the [`Stage`] trait, its context and the registry;
-//! - [`reference`]: each param's default and what its validation allows, probed;
+//! - [`reference`](mod@reference): each param's default and what its validation allows, probed;
 //! - [`table`]: named Arrow tables and builders;
 //! - [`store`]: the on-disk store (atomic writes, checksums, manifests, units);
 //! - [`claim`]: unit claims between processes;
