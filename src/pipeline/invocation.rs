@@ -81,7 +81,7 @@ pub struct Part {
     pub aggregate: bool,
 }
 
-/// A stage name given on the command line that the target does not have.
+/// Why an invocation cannot be planned.
 #[derive(Debug, thiserror::Error)]
 pub enum InvocationError {
     /// Planning failed (bad params, unknown kind, cycle, ...).
