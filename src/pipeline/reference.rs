@@ -2,7 +2,7 @@
 //! leaf of the default params is set to probe values (extreme numbers, an unknown string)
 //! and what the error says is allowed is kept. The reference therefore cannot drift from the
 //! checks: there is no second table of ranges to keep in step.
-use serde_json::{Map, Value};
+use serde_json::Value;
 
 use super::stage::{KindInfo, ParamError};
 
@@ -119,19 +119,16 @@ fn probes(default: &Value) -> Vec<Value> {
     }
 }
 
+/// `defaults` with the leaf at `path` (one of its own leaves) replaced.
 fn with_leaf(defaults: &Value, path: &[String], leaf: Value) -> Value {
     let mut v = defaults.clone();
-    let mut at = &mut v;
-    for k in path {
-        if !at.is_object() {
-            *at = Value::Object(Map::new());
-        }
-        at = at
-            .as_object_mut()
-            .map(|m| m.entry(k.clone()).or_insert(Value::Null))
-            .expect("an object");
+    let pointer: String = path
+        .iter()
+        .map(|k| format!("/{}", k.replace('~', "~0").replace('/', "~1")))
+        .collect();
+    if let Some(at) = v.pointer_mut(&pointer) {
+        *at = leaf;
     }
-    *at = leaf;
     v
 }
 

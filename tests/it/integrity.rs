@@ -71,6 +71,13 @@ fn code(o: &Output) -> Option<i32> {
     o.status.code()
 }
 
+/// Exit code `code`, and stderr names `needle`.
+fn fails_with(o: &Output, code: i32, needle: &str) {
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(code), "{err}");
+    assert!(err.contains(needle), "{err}");
+}
+
 /// No panic: not exit 101, no panic message.
 fn no_panic(o: &Output, what: &str) {
     let err = text(&o.stderr);
@@ -216,12 +223,7 @@ fn report_and_plot_refuse_a_flipped_table_and_never_panic() {
     flip(&pred, 300, 0x01);
     let o = p.run(&["plot", "--out", "figs"]);
     no_panic(&o, "plot");
-    assert_eq!(code(&o), Some(1));
-    assert!(
-        text(&o.stderr).contains("prediction.parquet"),
-        "{}",
-        text(&o.stderr)
-    );
+    fails_with(&o, 1, "prediction.parquet");
 }
 
 // ---- 4. `gc --keep-last N` counts each sweep point as a run; leftovers never cleaned ----
@@ -277,8 +279,7 @@ fn an_output_that_is_the_input_is_refused() {
     let line = r#"{"d1":-20,"v1":5,"d2":-30,"v2":6,"a_u":1,"a_v":1,"h_u":1,"h_v":1}"#;
     let f = p.write("s.jsonl", &format!("{line}\n"));
     let o = p.run(&["solve-mpc", "--input", "s.jsonl", "--output", "./s.jsonl"]);
-    assert_eq!(code(&o), Some(2), "{}", text(&o.stderr));
-    assert!(text(&o.stderr).contains("is the input file"));
+    fails_with(&o, 2, "is the input file");
     assert_eq!(fs::read_to_string(&f).unwrap(), format!("{line}\n"));
     let b = r#"{"strategy":"svo","p1":0,"v1":10,"p2":-5,"v2":9,"omega2":[1,0.1]}"#;
     p.write("b.jsonl", &format!("{b}\n"));
@@ -345,12 +346,7 @@ fn a_full_stdout_is_an_error_and_a_closed_one_still_finishes_the_run() {
     let full = || fs::File::options().write(true).open("/dev/full").unwrap();
     let o = p.cmd(&["run", "p.yaml"]).stdout(full()).output().unwrap();
     no_panic(&o, "run > /dev/full");
-    assert_eq!(code(&o), Some(1));
-    assert!(
-        text(&o.stderr).contains("writing to stdout"),
-        "{}",
-        text(&o.stderr)
-    );
+    fails_with(&o, 1, "writing to stdout");
     // The work itself was done: a rerun finds everything cached.
     let plan = p.ok(&["run", "p.yaml", "--dry-run"]);
     assert_eq!(plan.matches(": cached").count(), 2, "{plan}");
@@ -525,12 +521,7 @@ fn batches_process_every_line_and_bad_lines_get_numbered_errors() {
         "--omega2",
         "1,0.1",
     ]);
-    assert_eq!(code(&o), Some(2));
-    assert!(
-        text(&o.stderr).contains("allowed: -60 ..= 50"),
-        "{}",
-        text(&o.stderr)
-    );
+    fails_with(&o, 2, "allowed: -60 ..= 50");
 }
 
 // ---- 9. Validation that comes late, or never ----
@@ -576,18 +567,14 @@ fn bad_pipelines_are_refused_before_the_store_is_touched() {
         ),
     );
     let o = p.run(&["run", "big"]);
-    assert_eq!(code(&o), Some(2));
-    assert!(
-        text(&o.stderr).contains(
-            "sweep: 1000000 points (seed: 1000 x description: 1000); allowed: at most 10000"
-        ),
-        "{}",
-        text(&o.stderr)
+    fails_with(
+        &o,
+        2,
+        "sweep: 1000000 points (seed: 1000 x description: 1000); allowed: at most 10000",
     );
     let t0 = Instant::now();
     let o = p.run(&["run", "/dev/zero"]);
-    assert_eq!(code(&o), Some(2));
-    assert!(text(&o.stderr).contains("allowed: at most 1024 KiB"));
+    fails_with(&o, 2, "allowed: at most 1024 KiB");
     assert!(t0.elapsed() < Duration::from_secs(10));
     assert!(
         !p.path().join("artifacts").exists(),
