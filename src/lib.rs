@@ -5,7 +5,9 @@
 //! pure numerics (`model`, `mpc`, `hdv`, `estimate`, `sim`, `gp`, `bo`, `stats`; no IO)
 //! <- generic pipeline engine (`pipeline`; knows nothing of vehicles)
 //! <- stage kinds (`stages`) and read-only analysis (`analysis`, `plot`) <- `cli`.
-#![forbid(unsafe_code)]
+// one audited exception: `mpc::dispatch` calls a function compiled for a wider instruction
+// set after checking that the CPU has it
+#![deny(unsafe_code)]
 #![warn(missing_debug_implementations)]
 
 pub mod analysis;

@@ -1,6 +1,9 @@
 //! `mpcbo bench <what>`: benchmarks that are commands. `bench bo` runs the BO benchmark
 //! (5 + 25 evaluations per run by default) on six standard 2-D functions, seeds in parallel,
 //! and prints simple-regret quartiles per function and the wall time per run.
+//! `bench closed-loop` times the one-loop and the lane path of the closed loop side by side
+//! (`sim::throughput`) and prints loops/s on one core, their ratio and whether the outcomes
+//! are identical.
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -9,6 +12,8 @@ use anyhow::Context;
 use super::UserError;
 use crate::bo::benchmark::{self, target_regret, TestFunction};
 use crate::bo::BoSettings;
+use crate::mpc::MpcSettings;
+use crate::sim::throughput;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -22,6 +27,23 @@ enum What {
     /// and noisy Branin: simple regret (min over evaluated points of the true f minus the
     /// optimum) per function, over seeds 0..N.
     Bo(BoArgs),
+    /// Closed loops per second on one core: the one-loop path against the lane path (MPC
+    /// solves across SIMD lanes), interleaved, on the BO's and the evaluation's loops under
+    /// SPEC's and the authors' models; exits 1 if any outcome differs between the paths.
+    ClosedLoop(ClosedLoopArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct ClosedLoopArgs {
+    /// Loops per batch (1..=100000).
+    #[arg(long, default_value_t = 300)]
+    loops: usize,
+    /// Timed repeats of each path (the median is reported; 1..=100).
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    /// Seed of the batches' draws.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -47,7 +69,57 @@ struct BoArgs {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     match args.what {
         What::Bo(a) => run_bo(a),
+        What::ClosedLoop(a) => run_closed_loop(a),
     }
+}
+
+fn run_closed_loop(a: ClosedLoopArgs) -> anyhow::Result<ExitCode> {
+    if !(1..=100_000).contains(&a.loops) {
+        return Err(UserError(format!("--loops {}: allowed 1..=100000", a.loops)).into());
+    }
+    if !(1..=100).contains(&a.repeats) {
+        return Err(UserError(format!("--repeats {}: allowed 1..=100", a.repeats)).into());
+    }
+    outln!(
+        "closed loops on one core, {} loops per batch, median of {} interleaved repeats (seed {})",
+        a.loops,
+        a.repeats,
+        a.seed
+    );
+    outln!(
+        "{:<20} {:>10} {:>10} {:>14} {:>14} {:>7} {:>10}",
+        "batch",
+        "steps/loop",
+        "iters/step",
+        "one-loop /s",
+        "lanes /s",
+        "ratio",
+        "outcomes"
+    );
+    let mut all_same = true;
+    for batch in throughput::batches(a.seed, a.loops) {
+        let t = throughput::measure(&batch, &MpcSettings::default(), a.repeats);
+        let (one, lanes) = (
+            throughput::median(&t.one_loop_s),
+            throughput::median(&t.lanes_s),
+        );
+        all_same &= t.identical;
+        outln!(
+            "{:<20} {:>10.1} {:>10.2} {:>14.1} {:>14.1} {:>7.2} {:>10}",
+            t.name,
+            t.steps_per_loop,
+            t.iterations_per_step,
+            t.loops as f64 / one,
+            t.loops as f64 / lanes,
+            one / lanes,
+            if t.identical { "identical" } else { "DIFFER" }
+        );
+    }
+    Ok(if all_same {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn run_bo(a: BoArgs) -> anyhow::Result<ExitCode> {

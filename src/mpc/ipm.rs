@@ -1,5 +1,6 @@
 //! Dense primal-dual interior-point method for the condensed MPC (SPEC sec. 2), written for
-//! this size: 20 variables in a box, 40 general rows (speed and safety), all on the stack.
+//! this size: 20 variables in a box, 40 general rows (speed and safety), all on the stack,
+//! for one problem or for one problem per SIMD lane ([`Lane`]).
 //!
 //! It always solves the *elastic* problem
 //! `min f(u) + rho sum e  s.t.  c(u) + e - s = 0,  s, e >= 0,  a_min <= u <= a_max`,
@@ -10,7 +11,7 @@
 //! Per iteration: the Newton system is condensed to 20x20,
 //! `W = Hess_L + J^T Sigma J + Sigma_box` with `Sigma_i = 1 / (s_i / y_i + e_i / w_i)`
 //! (`w` is the multiplier of `e >= 0`, `y + w = rho`; structured O(H^2) assembly in
-//! `Problem::condensed_matrix`), factored by a row-major Cholesky with inertia correction
+//! `Kernel::condensed_matrix_into`), factored by a row-major Cholesky with inertia correction
 //! `W + delta I` (the Lagrangian is nonconvex). The barrier parameter follows Mehrotra's
 //! probing rule (`sigma = (mu_aff / mu)^3`); the direction is affine in `mu`, so the affine,
 //! centred and second-order-corrected directions come from three back-solves of one
@@ -20,13 +21,20 @@
 //! Warm start: previous primal and dual solution shifted by one step (see `Mpc::step`), small
 //! barrier parameter, duals floored.
 //!
+//! Lanes: every lane runs its own iteration, in lockstep with the others. Where the scalar
+//! method branches, a lane takes its branch through masks; a lane that has finished keeps
+//! its result and is no longer read; the rare inertia correction runs lane by lane on the
+//! one-problem code. A lane's result is therefore bit for bit the one-problem result.
+//!
 //! Speed (it is ~95 % of a closed loop): no allocation and no array copies in the loop
 //! (workspaces, swapped iterate and evaluation buffers), reciprocals once per iteration,
-//! reductions over the rows in 4 lanes. Changing the arithmetic here changes closed-loop
-//! outcomes at rounding level: bump `sim::CLOSED_LOOP_VERSION`.
+//! reductions over the rows in 4 partial sums. Changing the arithmetic here changes
+//! closed-loop outcomes at rounding level: bump `sim::CLOSED_LOOP_VERSION`.
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
-use super::problem::{clip, Eval, Mat20, Multipliers, Problem, Vec20, NC};
+use super::kernel::{Eval, Kernel, Mat};
+use super::lane::{Lane, Mask};
+use super::problem::{clip, Multipliers, Problem, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
 
@@ -46,95 +54,29 @@ pub(crate) struct IpmResult {
     pub outcome: IpmOutcome,
 }
 
+impl IpmResult {
+    fn failed(lo: f64, iterations: u32) -> Self {
+        IpmResult {
+            u: [lo; NU],
+            mult: Multipliers::default(),
+            iterations,
+            outcome: IpmOutcome::NumericalError,
+        }
+    }
+}
+
 const KAPPA_SIGMA: f64 = 1e10;
 const ARMIJO: f64 = 1e-4;
 
-/// `max` without NaN handling (NaN is caught by the finiteness checks of the sums).
-#[inline(always)]
-fn fmax(a: f64, b: f64) -> f64 {
-    if b > a {
-        b
-    } else {
-        a
-    }
+/// The box the barrier works on: relaxed by a relative 1e-12 (as Ipopt's
+/// bound_relax_factor): near a bound `x - a_min` would otherwise fall below the rounding of
+/// `x` and the barrier terms would divide by zero; the answer is clipped to the true box.
+fn relaxed_box(a_min: f64, a_max: f64) -> (f64, f64) {
+    let relax = 1e-12 * a_min.abs().max(a_max.abs()).max(1.0);
+    (a_min - relax, a_max + relax)
 }
 
-/// `v[0] op v[1] op ...` reduced in 4 independent lanes (a running reduction is a serial
-/// dependency chain): lanes start at `identity` (0 for `+` and for `max` over non-negative
-/// values, 1 for `*`) and are combined as `(l0 op l1) op (l2 op l3)`, then the remainder in
-/// order.
-#[inline(always)]
-fn reduce4(v: &[f64], identity: f64, op: impl Fn(f64, f64) -> f64) -> f64 {
-    let mut acc = [identity; 4];
-    let mut c = v.chunks_exact(4);
-    for x in &mut c {
-        for k in 0..4 {
-            acc[k] = op(acc[k], x[k]);
-        }
-    }
-    let mut m = op(op(acc[0], acc[1]), op(acc[2], acc[3]));
-    for &x in c.remainder() {
-        m = op(m, x);
-    }
-    m
-}
-
-/// Sum in 4 lanes.
-#[inline]
-fn sum4(v: &[f64]) -> f64 {
-    reduce4(v, 0.0, |a, b| a + b)
-}
-
-/// Maximum of non-negative values (0 for none), in 4 lanes.
-#[inline]
-fn max4(v: &[f64]) -> f64 {
-    reduce4(v, 0.0, fmax)
-}
-
-/// `max(0, max_i(-dv_i / v_i))` from the reciprocals `inv_v = 1 / v` (with `NEG`, of `+dv_i`:
-/// the upper box distance moves by `-dx`). Multiplications only (the reciprocals are computed
-/// once per iteration) and branch-free over 4 lanes so that it vectorises.
-#[inline]
-fn max_ratio<const NEG: bool>(inv_v: &[f64], dv: &[f64]) -> f64 {
-    let ratio = |d: f64, x: f64| if NEG { d * x } else { -d * x };
-    let mut acc = [0.0f64; 4];
-    let mut vc = inv_v.chunks_exact(4);
-    let mut dc = dv.chunks_exact(4);
-    for (x, d) in (&mut vc).zip(&mut dc) {
-        for k in 0..4 {
-            acc[k] = fmax(acc[k], ratio(d[k], x[k]));
-        }
-    }
-    let mut m = fmax(fmax(acc[0], acc[1]), fmax(acc[2], acc[3]));
-    for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
-        m = fmax(m, ratio(*d, *x));
-    }
-    m
-}
-
-/// Largest step in (0, 1] keeping every component at least `(1 - tau)` of its value, from the
-/// largest ratio `m` of [`max_ratio`]. One division for all the variables of a kind:
-/// `tau / max_i m_i = min_i tau / m_i` exactly, as correctly rounded division is monotone.
-#[inline]
-fn step_from_ratio(m: f64, tau: f64) -> f64 {
-    1.0f64.min(tau / m)
-}
-
-/// Primal-dual iterate (scaled problem).
-#[derive(Debug, Clone, Copy)]
-struct Iterate {
-    x: Vec20,
-    s: [f64; NC],
-    e: [f64; NC],
-    y: [f64; NC],
-    /// Multiplier of `e >= 0`, `w = rho - y` up to the residual `r_w = rho - y - w`. Kept as
-    /// its own variable: when a row is violated, `y -> rho` and `rho - y` would lose all digits.
-    w: [f64; NC],
-    zl: [f64; NU],
-    zu: [f64; NU],
-}
-
-/// Solves the elastic problem from primal start `u0` (projected into the box interior) and,
+/// Solves one elastic problem from primal start `u0` (projected into the box interior) and,
 /// when given, a dual warm start.
 pub(crate) fn solve(
     p: &Problem,
@@ -142,48 +84,176 @@ pub(crate) fn solve(
     u0: &[f64; NU],
     warm: Option<&Multipliers>,
 ) -> IpmResult {
+    let start = Start {
+        u0: *u0,
+        warm: warm.is_some(),
+        mult: warm.copied().unwrap_or_default(),
+    };
+    let mut solver = Solver::<f64>::new(set);
+    solver.load(0, p, &start);
+    while solver.running() {
+        solver.iterate();
+    }
+    let (lo, _) = relaxed_box(p.a_min, p.a_max);
+    solver.take(0).unwrap_or(IpmResult::failed(lo, 0))
+}
+
+/// The start of one solve: primal point and, when `warm`, the multipliers.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Start {
+    pub u0: [f64; NU],
+    pub warm: bool,
+    pub mult: Multipliers,
+}
+
+/// Most lanes a [`Solver`] has.
+const MAX_LANES: usize = 4;
+
+/// Interior-point solves, one per lane, that advance together one iteration at a time. A
+/// lane is loaded with a problem, iterates until its solve ends, and is then free for the
+/// next problem while the other lanes go on: lanes stay busy however many iterations each
+/// solve takes. The problems of the live lanes must share scenario constants and
+/// constraint rows (what `Kernel` holds once); the settings are the solver's.
+pub(crate) struct Solver<L: Lane> {
+    set: MpcSettings,
+    k: Kernel<L>,
+    lo: f64,
+    hi: f64,
+    /// The iterate and the next one (the line search's trial point, then the new duals), and
+    /// the current point's evaluation and the trial one: buffers whose roles swap (`cur_*`)
+    /// instead of copying them.
+    its: [Iterate<L>; 2],
+    evs: [Eval<L>; 2],
+    cur_it: usize,
+    cur_ev: usize,
+    /// Merit penalty on the slack equations, last inertia correction, consecutive failed
+    /// line searches, iterations so far (counts as floats, exact).
+    nu: L,
+    delta_last: L,
+    ls_fail: L,
+    iter: L,
+    ended: Ended<L>,
+    ws: Workspace<L>,
+}
+
+impl<L: Lane> std::fmt::Debug for Solver<L> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Solver")
+            .field("lanes", &L::N)
+            .field("busy", &(0..L::N).map(|l| self.busy(l)).collect::<Vec<_>>())
+            .finish_non_exhaustive()
+    }
+}
+
+/// Per lane: whether a solve is running, and the result of one that ended.
+struct Ended<L: Lane> {
+    live: L::M,
+    out: [Option<IpmResult>; MAX_LANES],
+    a_min: f64,
+    a_max: f64,
+    lo: f64,
+}
+
+impl<L: Lane> Ended<L> {
+    /// Ends the live lanes of `when` with the point `x` and multipliers, after `iter + extra`
+    /// iterations.
+    #[inline(always)]
+    fn finish(
+        &mut self,
+        when: L::M,
+        x: &[L; NU],
+        duals: (&[L; NC], &[L; NU], &[L; NU]),
+        (iter, extra): (L, u32),
+        outcome: IpmOutcome,
+    ) {
+        let m = when & self.live;
+        if !m.any() {
+            return;
+        }
+        let (y, zl, zu) = duals;
+        for l in 0..L::N {
+            if m.test(l) {
+                self.out[l] = Some(IpmResult {
+                    u: std::array::from_fn(|i| clip(x[i].get(l), self.a_min, self.a_max)),
+                    mult: Multipliers {
+                        rows: std::array::from_fn(|i| y[i].get(l)),
+                        lower: std::array::from_fn(|i| zl[i].get(l)),
+                        upper: std::array::from_fn(|i| zu[i].get(l)),
+                    },
+                    iterations: iter.get(l) as u32 + extra,
+                    outcome,
+                });
+            }
+        }
+        self.live = self.live & !m;
+    }
+
+    /// Ends the live lanes of `when` with a numerical error after `iter` iterations.
+    #[inline(always)]
+    fn fail(&mut self, when: L::M, iter: L) {
+        let m = when & self.live;
+        if !m.any() {
+            return;
+        }
+        for l in 0..L::N {
+            if m.test(l) {
+                self.out[l] = Some(IpmResult::failed(self.lo, iter.get(l) as u32));
+            }
+        }
+        self.live = self.live & !m;
+    }
+}
+
+/// Scratch of one iteration: every entry is rewritten before it is read.
+struct Workspace<L> {
+    wmat: Mat<L>,
+    chol: Chol<L>,
+    nw: Newton<L>,
+    dirs: [Direction<L>; 4],
+    corr: Corrector<L>,
+    /// Per-row terms of the sums and maxima over the rows (added by `sum4`, `max4`).
+    row_err: [L; NC + NU],
+    row_sum: [L; NC + NU],
+    rp: [L; NC],
+    v0: [L; NC],
+    v1: [L; NC],
+    v2: [L; NC],
+    rd: [L; NU],
+    jty: [L; NU],
+    rhs0: [L; NU],
+    rhs1: [L; NU],
+    rhs2: [L; NU],
+    sbox: [L; NU],
+}
+
+/// The start of a solve (scaled problem), or `None` when no finite start exists.
+fn initial_point(
+    k: &Kernel<f64>,
+    set: &MpcSettings,
+    (lo, hi): (f64, f64),
+    start: &Start,
+) -> Option<(Iterate<f64>, Eval<f64>)> {
     let rho = set.elastic_penalty;
-    // the barrier works on the box relaxed by a relative 1e-12 (as Ipopt's bound_relax_factor):
-    // near a bound `x - a_min` would otherwise fall below the rounding of `x` and the barrier
-    // terms would divide by zero; the answer is clipped to the true box at the end
-    let (lo, hi) = (p.a_min, p.a_max);
-    let relax = 1e-12 * lo.abs().max(hi.abs()).max(1.0);
-    let (lo, hi) = (lo - relax, hi + relax);
     let push = set.bound_push * (hi - lo);
+    let warm = start.warm.then_some(&start.mult);
     let mu0 = if warm.is_some() {
         set.mu_warm
     } else {
         set.mu_init
     };
-    let fail = |iterations| IpmResult {
-        u: [lo; NU],
-        mult: Multipliers::default(),
-        iterations,
-        outcome: IpmOutcome::NumericalError,
-    };
-    if !(hi - lo).is_finite() || hi - lo <= 0.0 || !p.inputs_finite() {
-        return fail(0);
-    }
-
-    // ---- initial point ----
-    let mut x = Vec20::from_fn(|i, _| {
-        let v = if u0[i].is_finite() { u0[i] } else { 0.0 };
-        clip(v, lo + push, hi - push)
+    let mut x: [f64; NU] = std::array::from_fn(|i| {
+        let v = start.u0[i];
+        clip(if v.is_finite() { v } else { 0.0 }, lo + push, hi - push)
     });
-    let mut ev = p.eval(&x);
-    if !eval_finite(&ev) {
+    let mut ev = k.eval(&x);
+    if !ev.finite() {
         // D = 0 somewhere along the start: braking changes the timing of both vehicles
-        x = Vec20::from_element(lo + push);
-        ev = p.eval(&x);
-        if !eval_finite(&ev) {
-            return fail(0);
+        x = [lo + push; NU];
+        ev = k.eval(&x);
+        if !ev.finite() {
+            return None;
         }
     }
-    // the current point's evaluation and the line search's trial one: two buffers whose
-    // references are swapped when a trial is accepted
-    let mut ev_bufs = [ev, ev];
-    let [ev_cur, ev_trial] = &mut ev_bufs;
-    let (mut ev, mut evt) = (ev_cur, ev_trial);
     let mut it = Iterate {
         x,
         s: [0.0; NC],
@@ -223,122 +293,429 @@ pub(crate) fn solve(
             }
         }
     }
+    Some((it, ev))
+}
 
-    let n_comp = (2 * NC + 2 * NU) as f64;
-    let mu_min = set.tol / 10.0;
-    let mut nu: f64 = 1.0; // merit penalty on the slack equations
-    let mut delta_last: f64 = 0.0;
-    let mut ls_fail = 0;
-    // workspaces of the condensed matrix and its factor, reused by every iteration (no
-    // zeroing or copying of 20x20 arrays in the loop)
-    let mut wmat = Mat20::zeros();
-    let mut chol = Chol20::zeroed();
-    let mut nw = Newton::zeroed();
-    let mut dirs = [Direction::zeroed(); 3];
-    let mut corr = Corrector {
-        cs: [0.0; NC],
-        ce: [0.0; NC],
-        cl: [0.0; NU],
-        cu: [0.0; NU],
-        dx: Vec20::zeros(),
-        jdx: [0.0; NC],
-    };
-    // per-row scratch, every entry rewritten before use (`row_sum` holds the terms of each
-    // sum over the rows, added in 4 lanes by `sum4`)
-    let mut row_err = [0.0; NC + NU];
-    let mut row_sum = [0.0; NC + NU];
-    let (mut rp, mut v0, mut v1, mut v2) = ([0.0; NC], [0.0; NC], [0.0; NC], [0.0; NC]);
-    // the iterate and the next one (the line search's trial point, then the new duals): two
-    // buffers whose references are swapped on every step instead of copying ~1.7 KB
-    let mut it_bufs = [it, it];
-    let [it_cur, it_next] = &mut it_bufs;
-    let (mut it, mut nxt) = (it_cur, it_next);
+/// Lane `l` of `dst` set to the values of `src`.
+#[inline(always)]
+fn set_lane<L: Lane, const N: usize>(dst: &mut [L; N], l: usize, src: &[f64; N]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        d.set(l, *s);
+    }
+}
 
-    for iter in 0..set.max_iter {
+impl<L: Lane> Solver<L> {
+    pub(crate) fn new(set: &MpcSettings) -> Self {
+        let z = L::splat(0.0);
+        let it = Iterate {
+            x: [z; NU],
+            s: [z; NC],
+            e: [z; NC],
+            y: [z; NC],
+            w: [z; NC],
+            zl: [z; NU],
+            zu: [z; NU],
+        };
+        let ev = Eval::zeroed();
+        Solver {
+            set: set.clone(),
+            k: Kernel::zeroed(),
+            lo: 0.0,
+            hi: 0.0,
+            its: [it, it],
+            evs: [ev, ev],
+            cur_it: 0,
+            cur_ev: 0,
+            nu: z,
+            delta_last: z,
+            ls_fail: z,
+            iter: z,
+            ended: Ended {
+                live: L::M::splat(false),
+                out: [None; MAX_LANES],
+                a_min: 0.0,
+                a_max: 0.0,
+                lo: 0.0,
+            },
+            ws: Workspace {
+                wmat: [[z; NU]; NU],
+                chol: Chol::zeroed(),
+                nw: Newton::zeroed(),
+                dirs: [Direction::zeroed(); 4],
+                corr: Corrector {
+                    cs: [z; NC],
+                    ce: [z; NC],
+                    cl: [z; NU],
+                    cu: [z; NU],
+                    dx: [z; NU],
+                    jdx: [z; NC],
+                },
+                row_err: [z; NC + NU],
+                row_sum: [z; NC + NU],
+                rp: [z; NC],
+                v0: [z; NC],
+                v1: [z; NC],
+                v2: [z; NC],
+                rd: [z; NU],
+                jty: [z; NU],
+                rhs0: [z; NU],
+                rhs1: [z; NU],
+                rhs2: [z; NU],
+                sbox: [z; NU],
+            },
+        }
+    }
+
+    /// Whether any lane is solving.
+    pub(crate) fn running(&self) -> bool {
+        self.ended.live.any()
+    }
+
+    /// Whether lane `l` is solving.
+    pub(crate) fn busy(&self, l: usize) -> bool {
+        self.ended.live.test(l)
+    }
+
+    /// The result of lane `l`'s solve once it has ended (then the lane is free).
+    pub(crate) fn take(&mut self, l: usize) -> Option<IpmResult> {
+        self.ended.out[l].take()
+    }
+
+    /// Starts solving `p` from `start` in the free lane `l`. `p` must share the scenario
+    /// constants and constraint rows of the other live lanes' problems. A problem without a
+    /// usable box, with non-finite inputs or without a finite start ends at once with a
+    /// numerical error; with `max_iter = 0`, at the start.
+    pub(crate) fn load(&mut self, l: usize, p: &Problem, start: &Start) {
+        debug_assert!(!self.busy(l) && l < L::N);
+        let (lo, hi) = relaxed_box(p.a_min, p.a_max);
+        (self.lo, self.hi) = (lo, hi);
+        (self.ended.a_min, self.ended.a_max, self.ended.lo) = (p.a_min, p.a_max, lo);
+        if !(hi - lo).is_finite() || hi - lo <= 0.0 || !p.inputs_finite() {
+            self.ended.out[l] = Some(IpmResult::failed(lo, 0));
+            return;
+        }
+        let k = Kernel::of(p);
+        let Some((it, ev)) = initial_point(&k, &self.set, (lo, hi), start) else {
+            self.ended.out[l] = Some(IpmResult::failed(lo, 0));
+            return;
+        };
+        self.k.set_lane(l, &k);
+        let dst = &mut self.its[self.cur_it];
+        set_lane(&mut dst.x, l, &it.x);
+        set_lane(&mut dst.s, l, &it.s);
+        set_lane(&mut dst.e, l, &it.e);
+        set_lane(&mut dst.y, l, &it.y);
+        set_lane(&mut dst.w, l, &it.w);
+        set_lane(&mut dst.zl, l, &it.zl);
+        set_lane(&mut dst.zu, l, &it.zu);
+        let dst = &mut self.evs[self.cur_ev];
+        set_lane(&mut dst.traj.v1, l, &ev.traj.v1);
+        set_lane(&mut dst.traj.d1, l, &ev.traj.d1);
+        set_lane(&mut dst.traj.v2, l, &ev.traj.v2);
+        set_lane(&mut dst.traj.d2, l, &ev.traj.d2);
+        set_lane(&mut dst.q, l, &ev.q);
+        dst.f.set(l, ev.f);
+        set_lane(&mut dst.grad, l, &ev.grad);
+        set_lane(&mut dst.c, l, &ev.c);
+        self.nu.set(l, 1.0);
+        self.delta_last.set(l, 0.0);
+        self.ls_fail.set(l, 0.0);
+        self.iter.set(l, 0.0);
+        self.ended.live = self.ended.live.set_lane(l, true);
+        if self.set.max_iter == 0 {
+            self.ended.finish(
+                L::M::splat(false).set_lane(l, true),
+                &self.its[self.cur_it].x,
+                {
+                    let it = &self.its[self.cur_it];
+                    (&it.y, &it.zl, &it.zu)
+                },
+                (self.iter, 0),
+                IpmOutcome::MaxIterations,
+            );
+        }
+    }
+}
+
+/// `v[0] op v[1] op ...` reduced in 4 independent partial results (a running reduction is a
+/// serial dependency chain): they start at `identity` (0 for `+` and for `max` over
+/// non-negative values, 1 for `*`) and are combined as `(l0 op l1) op (l2 op l3)`, then the
+/// remainder in order.
+#[inline(always)]
+fn reduce4<L: Lane>(v: &[L], identity: L, op: impl Fn(L, L) -> L) -> L {
+    let mut acc = [identity; 4];
+    let mut c = v.chunks_exact(4);
+    for x in &mut c {
+        for k in 0..4 {
+            acc[k] = op(acc[k], x[k]);
+        }
+    }
+    let mut m = op(op(acc[0], acc[1]), op(acc[2], acc[3]));
+    for &x in c.remainder() {
+        m = op(m, x);
+    }
+    m
+}
+
+/// Sum in 4 partial sums.
+#[inline(always)]
+fn sum4<L: Lane>(v: &[L]) -> L {
+    reduce4(v, L::splat(0.0), |a, b| a + b)
+}
+
+/// Maximum of non-negative values (0 for none), in 4 partial maxima.
+#[inline(always)]
+fn max4<L: Lane>(v: &[L]) -> L {
+    reduce4(v, L::splat(0.0), L::fmax)
+}
+
+/// `max(0, max_i(-dv_i / v_i))` from the reciprocals `inv_v = 1 / v` (with `NEG`, of `+dv_i`:
+/// the upper box distance moves by `-dx`). Multiplications only (the reciprocals are computed
+/// once per iteration) and branch-free over 4 partial maxima.
+#[inline(always)]
+fn max_ratio<const NEG: bool, L: Lane>(inv_v: &[L], dv: &[L]) -> L {
+    let ratio = |d: L, x: L| if NEG { d * x } else { -d * x };
+    let mut acc = [L::splat(0.0); 4];
+    let mut vc = inv_v.chunks_exact(4);
+    let mut dc = dv.chunks_exact(4);
+    for (x, d) in (&mut vc).zip(&mut dc) {
+        for k in 0..4 {
+            acc[k] = acc[k].fmax(ratio(d[k], x[k]));
+        }
+    }
+    let mut m = acc[0].fmax(acc[1]).fmax(acc[2].fmax(acc[3]));
+    for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
+        m = m.fmax(ratio(*d, *x));
+    }
+    m
+}
+
+/// Largest step in (0, 1] keeping every component at least `(1 - tau)` of its value, from the
+/// largest ratio `m` of [`max_ratio`]. One division for all the variables of a kind:
+/// `tau / max_i m_i = min_i tau / m_i` exactly, as correctly rounded division is monotone.
+#[inline(always)]
+fn step_from_ratio<L: Lane>(m: L, tau: L) -> L {
+    L::splat(1.0).min(tau / m)
+}
+
+/// `max_i |v_i|`, as nalgebra's `amax` computes it (`if m >= a { m } else { a }` in order,
+/// so a NaN entry is kept unless it is the first).
+#[inline(always)]
+fn amax<L: Lane>(v: &[L; NU]) -> L {
+    let mut m = v[0].abs();
+    for x in &v[1..] {
+        let a = x.abs();
+        m = L::select(m.ge(a), m, a);
+    }
+    m
+}
+
+/// `a . b` in nalgebra's order for a 20-vector (8 partial sums over the first 16 entries,
+/// combined pairwise, then the last 4 in order), so that the one-problem bits are those of
+/// the code that used nalgebra.
+#[inline(always)]
+fn dot<L: Lane>(a: &[L; NU], b: &[L; NU]) -> L {
+    let z = L::splat(0.0);
+    let mut acc = [z; 8];
+    for blk in 0..2 {
+        for k in 0..8 {
+            acc[k] += a[8 * blk + k] * b[8 * blk + k];
+        }
+    }
+    let mut res = z;
+    res += acc[0] + acc[4];
+    res += acc[1] + acc[5];
+    res += acc[2] + acc[6];
+    res += acc[3] + acc[7];
+    for k in 16..NU {
+        res += a[k] * b[k];
+    }
+    res
+}
+
+/// `m x` in nalgebra's order (column by column).
+#[inline(always)]
+fn mat_vec<L: Lane>(m: &Mat<L>, x: &[L; NU]) -> [L; NU] {
+    std::array::from_fn(|i| {
+        let mut y = m[i][0] * x[0];
+        for j in 1..NU {
+            y = m[i][j] * x[j] + y;
+        }
+        y
+    })
+}
+
+/// Primal-dual iterate (scaled problem).
+#[derive(Debug, Clone, Copy)]
+struct Iterate<L> {
+    x: [L; NU],
+    s: [L; NC],
+    e: [L; NC],
+    y: [L; NC],
+    /// Multiplier of `e >= 0`, `w = rho - y` up to the residual `r_w = rho - y - w`. Kept as
+    /// its own variable: when a row is violated, `y -> rho` and `rho - y` would lose all digits.
+    w: [L; NC],
+    zl: [L; NU],
+    zu: [L; NU],
+}
+
+/// `a` in the lanes of `m`, else `b`, for every entry.
+#[inline(always)]
+fn select_all<L: Lane, const N: usize>(m: L::M, a: &[L; N], b: &[L; N]) -> [L; N] {
+    std::array::from_fn(|i| L::select(m, a[i], b[i]))
+}
+
+impl<L: Lane> Solver<L> {
+    /// One interior-point iteration of every live lane (see the module docs); a lane whose
+    /// solve ends keeps its result for [`Solver::take`].
+    #[inline(always)]
+    pub(crate) fn iterate(&mut self) {
+        let Solver {
+            set,
+            k: p,
+            lo,
+            hi,
+            its,
+            evs,
+            cur_it,
+            cur_ev,
+            nu,
+            delta_last,
+            ls_fail,
+            iter,
+            ended: res,
+            ws,
+        } = self;
+        let (set, p, lo, hi) = (&*set, &*p, *lo, *hi);
+        let Workspace {
+            wmat,
+            chol,
+            nw,
+            dirs,
+            corr,
+            row_err,
+            row_sum,
+            rp,
+            v0,
+            v1,
+            v2,
+            rd,
+            jty,
+            rhs0,
+            rhs1,
+            rhs2,
+            sbox,
+        } = ws;
+        let rho = set.elastic_penalty;
+        let n_comp = (2 * NC + 2 * NU) as f64;
+        let mu_min = set.tol / 10.0;
+        let z = L::splat(0.0);
+        let (it0, it1) = its.split_at_mut(1);
+        let (mut it, mut nxt) = if *cur_it == 0 {
+            (&mut it0[0], &mut it1[0])
+        } else {
+            (&mut it1[0], &mut it0[0])
+        };
+        let (ev0, ev1) = evs.split_at_mut(1);
+        let (mut ev, mut evt) = if *cur_ev == 0 {
+            (&mut ev0[0], &mut ev1[0])
+        } else {
+            (&mut ev1[0], &mut ev0[0])
+        };
+        let iter = &mut *iter;
+        let it_at = *iter;
         // ---- residuals and convergence ----
-        let jty = p.jt_mul(&ev.traj, &it.y);
-        let rd =
-            ev.grad - jty - Vec20::from_column_slice(&it.zl) + Vec20::from_column_slice(&it.zu);
-        // the KKT error and the complementarity are reduced over per-row values in 4 lanes:
-        // one running max and one running sum over the rows were serial dependency chains
-        // (the running max alone cost ~5 % of a closed loop)
+        p.jt_mul_into(&ev.traj, &it.y, jty);
+        for i in 0..NU {
+            rd[i] = ev.grad[i] - jty[i] - it.zl[i] + it.zu[i];
+        }
+        // the KKT error and the complementarity are reduced over per-row values in 4 partial
+        // results: one running max and one running sum over the rows were serial dependency
+        // chains (the running max alone cost ~5 % of a closed loop)
         let rw = &mut nw.rw;
         for i in 0..NC {
             rp[i] = ev.c[i] + it.e[i] - it.s[i];
-            rw[i] = rho - it.y[i] - it.w[i];
+            rw[i] = L::splat(rho) - it.y[i] - it.w[i];
             let (c1, c2) = (it.s[i] * it.y[i], it.e[i] * it.w[i]);
             row_sum[i] = c1 + c2;
-            row_err[i] = fmax(fmax(rp[i].abs(), rw[i].abs()), fmax(c1, c2));
+            row_err[i] = rp[i].abs().fmax(rw[i].abs()).fmax(c1.fmax(c2));
         }
         let (dl, du) = (&mut nw.dl, &mut nw.du);
         for i in 0..NU {
             dl[i] = it.x[i] - lo;
-            du[i] = hi - it.x[i];
+            du[i] = L::splat(hi) - it.x[i];
             let (c1, c2) = (dl[i] * it.zl[i], du[i] * it.zu[i]);
             row_sum[NC + i] = c1 + c2;
-            row_err[NC + i] = fmax(c1, c2);
+            row_err[NC + i] = c1.fmax(c2);
         }
-        let err = fmax(rd.amax(), max4(&row_err));
-        let comp_sum = sum4(&row_sum);
-        let (dl, du) = (&nw.dl, &nw.du);
-        if !err.is_finite() || !comp_sum.is_finite() {
-            return fail(iter);
-        }
-        if err <= set.tol {
-            return finish(p, it, iter, IpmOutcome::Converged);
+        let err = amax(rd).fmax(max4(&row_err[..]));
+        let comp_sum = sum4(&row_sum[..]);
+        res.fail(!(err.is_finite() & comp_sum.is_finite()), it_at);
+        res.finish(
+            err.le(L::splat(set.tol)),
+            &it.x,
+            (&it.y, &it.zl, &it.zu),
+            (it_at, 0),
+            IpmOutcome::Converged,
+        );
+        if !res.live.any() {
+            return;
         }
         let mu_avg = comp_sum / n_comp;
 
         // ---- condensed Newton matrix with inertia correction ----
         for i in 0..NC {
-            nw.inv_s[i] = 1.0 / it.s[i];
-            nw.inv_e[i] = 1.0 / it.e[i];
-            nw.inv_y[i] = 1.0 / it.y[i];
-            nw.inv_w[i] = 1.0 / it.w[i];
+            nw.inv_s[i] = L::splat(1.0) / it.s[i];
+            nw.inv_e[i] = L::splat(1.0) / it.e[i];
+            nw.inv_y[i] = L::splat(1.0) / it.y[i];
+            nw.inv_w[i] = L::splat(1.0) / it.w[i];
             nw.s_y[i] = it.s[i] * nw.inv_y[i];
             nw.e_w[i] = it.e[i] * nw.inv_w[i];
             nw.erw_w[i] = it.e[i] * nw.rw[i] * nw.inv_w[i];
-            nw.sigma[i] = 1.0 / (nw.s_y[i] + nw.e_w[i]);
+            nw.sigma[i] = L::splat(1.0) / (nw.s_y[i] + nw.e_w[i]);
         }
-        let mut sbox = [0.0; NU];
         for i in 0..NU {
-            nw.inv_dl[i] = 1.0 / dl[i];
-            nw.inv_du[i] = 1.0 / du[i];
-            nw.inv_zl[i] = 1.0 / it.zl[i];
-            nw.inv_zu[i] = 1.0 / it.zu[i];
+            nw.inv_dl[i] = L::splat(1.0) / nw.dl[i];
+            nw.inv_du[i] = L::splat(1.0) / nw.du[i];
+            nw.inv_zl[i] = L::splat(1.0) / it.zl[i];
+            nw.inv_zu[i] = L::splat(1.0) / it.zu[i];
             nw.zl_dl[i] = it.zl[i] * nw.inv_dl[i];
             nw.zu_du[i] = it.zu[i] * nw.inv_du[i];
             sbox[i] = nw.zl_dl[i] + nw.zu_du[i];
         }
-        let sigma = &nw.sigma;
-        p.condensed_matrix_into(ev, &it.y, sigma, &sbox, &mut wmat);
-        let Some(delta) = factor(&mut wmat, &mut chol, delta_last) else {
-            return fail(iter);
-        };
-        if delta > 0.0 {
-            delta_last = delta;
+        p.condensed_matrix_into(ev, &it.y, &nw.sigma, sbox, wmat);
+        let (ok, delta) = factor(wmat, chol, *delta_last, res.live);
+        res.fail(!ok, it_at);
+        if !res.live.any() {
+            return;
         }
+        *delta_last = L::select(delta.gt(z), delta, *delta_last);
 
         // ---- directions, affine in mu: dx = dx0 + mu dx1 ----
+        let sigma = &nw.sigma;
         for i in 0..NC {
             v0[i] = it.y[i] + sigma[i] * (nw.erw_w[i] - ev.c[i]);
             v1[i] = sigma[i] * (nw.inv_y[i] - nw.inv_w[i]);
         }
-        let rhs0 = -ev.grad + p.jt_mul(&ev.traj, &v0);
-        let mut rhs1 = p.jt_mul(&ev.traj, &v1);
+        p.jt_mul_into(&ev.traj, v0, jty);
+        for i in 0..NU {
+            rhs0[i] = -ev.grad[i] + jty[i];
+        }
+        p.jt_mul_into(&ev.traj, v1, rhs1);
         for i in 0..NU {
             rhs1[i] += nw.inv_dl[i] - nw.inv_du[i];
         }
-        chol.solve2_into(&rhs0, &rhs1, &mut nw.dx0, &mut nw.dx1);
+        chol.solve2_into(rhs0, rhs1, &mut nw.dx0, &mut nw.dx1);
         p.j_mul_into(&ev.traj, &nw.dx0, &mut nw.jdx0);
         p.j_mul_into(&ev.traj, &nw.dx1, &mut nw.jdx1);
-        let nw = &nw;
+        let nw = &*nw;
         let sigma = &nw.sigma;
+        let (dl, du) = (&nw.dl, &nw.du);
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
-        let [aff, dc, dplain] = &mut dirs;
-        direction(aff, it, ev, nw, 0.0, None);
-        let (ap, ad) = step_lengths(nw, aff, 1.0);
+        let [aff, dc, dplain, dmix] = dirs;
+        direction(aff, it, ev, nw, z, None);
+        let (ap, ad) = step_lengths(nw, aff, L::splat(1.0));
         for i in 0..NC {
             row_sum[i] = (it.s[i] + ap * aff.ds[i]) * (it.y[i] + ad * aff.dy[i])
                 + (it.e[i] + ap * aff.de[i]) * (it.w[i] + ad * aff.dw[i]);
@@ -347,10 +724,12 @@ pub(crate) fn solve(
             row_sum[NC + i] = (dl[i] + ap * aff.dx[i]) * (it.zl[i] + ad * aff.dzl[i])
                 + (du[i] - ap * aff.dx[i]) * (it.zu[i] + ad * aff.dzu[i]);
         }
-        let comp_aff = sum4(&row_sum);
-        let mu_aff = (comp_aff / n_comp).max(0.0);
-        let sigma_c = (mu_aff / mu_avg).powi(3).min(10.0);
-        let mu = (sigma_c * mu_avg).max(mu_min).min(1e3);
+        let comp_aff = sum4(&row_sum[..]);
+        let mu_aff = (comp_aff / n_comp).max(z);
+        let ratio = mu_aff / mu_avg;
+        // `powi(3)` as the compiler expands it: x (x x)
+        let sigma_c = (ratio * (ratio * ratio)).min(L::splat(10.0));
+        let mu = (sigma_c * mu_avg).max(L::splat(mu_min)).min(L::splat(1e3));
 
         // Mehrotra corrector: targets mu - (affine products); its part of dx is one more solve
         for i in 0..NC {
@@ -358,40 +737,44 @@ pub(crate) fn solve(
             corr.ce[i] = aff.de[i] * aff.dw[i];
             v2[i] = sigma[i] * (-corr.cs[i] * nw.inv_y[i] + corr.ce[i] * nw.inv_w[i]);
         }
-        let mut rhs2 = p.jt_mul(&ev.traj, &v2);
+        p.jt_mul_into(&ev.traj, v2, rhs2);
         for i in 0..NU {
             corr.cl[i] = aff.dx[i] * aff.dzl[i];
             corr.cu[i] = -aff.dx[i] * aff.dzu[i];
             rhs2[i] += -corr.cl[i] * nw.inv_dl[i] + corr.cu[i] * nw.inv_du[i];
         }
-        chol.solve_into(&rhs2, &mut corr.dx);
+        chol.solve_into(rhs2, &mut corr.dx);
         p.j_mul_into(&ev.traj, &corr.dx, &mut corr.jdx);
         // fraction to the boundary: tends to 1 only as the iterate converges (with the
         // barrier parameter alone, a tiny probed mu far from the solution drives box distances
         // below rounding)
-        let tau = (1.0 - mu.max(err)).max(0.99);
-        let plain_dir = |plain: &mut Direction| {
-            direction(plain, it, ev, nw, mu, None);
-            step_lengths(nw, plain, tau)
-        };
+        let tau = (L::splat(1.0) - mu.max(err)).max(L::splat(0.99));
         // keep the corrected direction only when it does not shorten the step (safeguard for
         // the nonconvex case); the plain step is never longer than 1, so a corrected step of
         // at least 0.9 passes that test without computing the plain direction
         let (d, ap_max, ad_max) = if set.mehrotra_corrector {
-            direction(dc, it, ev, nw, mu, Some(&corr));
+            direction(dc, it, ev, nw, mu, Some(&*corr));
             let (apc, adc) = step_lengths(nw, dc, tau);
-            if apc.min(adc) >= 0.9 {
+            let mut keep = apc.min(adc).ge(L::splat(0.9));
+            if (keep | !res.live).all() {
                 (&*dc, apc, adc)
             } else {
-                let (ap_plain, ad_plain) = plain_dir(dplain);
-                if apc.min(adc) >= 0.9 * ap_plain.min(ad_plain) {
+                direction(dplain, it, ev, nw, mu, None);
+                let (ap_plain, ad_plain) = step_lengths(nw, dplain, tau);
+                keep = keep | apc.min(adc).ge(ap_plain.min(ad_plain) * 0.9);
+                if (keep | !res.live).all() {
                     (&*dc, apc, adc)
-                } else {
+                } else if !(keep & res.live).any() {
                     (&*dplain, ap_plain, ad_plain)
+                } else {
+                    dmix.select_from(keep, dc, dplain);
+                    let ap = L::select(keep, apc, ap_plain);
+                    (&*dmix, ap, L::select(keep, adc, ad_plain))
                 }
             }
         } else {
-            let (ap, ad) = plain_dir(dplain);
+            direction(dplain, it, ev, nw, mu, None);
+            let (ap, ad) = step_lengths(nw, dplain, tau);
             (&*dplain, ap, ad)
         };
 
@@ -401,31 +784,35 @@ pub(crate) fn solve(
         }
         let rp1 = sum4(&row_sum[..NC]);
         for i in 0..NC {
-            row_sum[i] = rho * d.de[i] - mu * (d.ds[i] * nw.inv_s[i] + d.de[i] * nw.inv_e[i]);
+            row_sum[i] = d.de[i] * rho - mu * (d.ds[i] * nw.inv_s[i] + d.de[i] * nw.inv_e[i]);
         }
         for i in 0..NU {
             row_sum[NC + i] = -mu * (d.dx[i] * nw.inv_dl[i] - d.dx[i] * nw.inv_du[i]);
         }
-        let dphi_b = ev.grad.dot(&d.dx) + sum4(&row_sum);
+        let dphi_b = dot(&ev.grad, &d.dx) + sum4(&row_sum[..]);
         // raise the penalty only while the slack equations are violated by more than rounding
         // noise: with rp1 ~ 1e-9 the rule asked for nu ~ 1e6-1e7, after which the curvature
         // of the safety rows times nu allowed only steps ~1e-5 and the solve stalled until
         // max_iter (then went to the Clarabel fallback)
-        if rp1 > 1e-6 {
-            let curv = 0.5 * d.dx.dot(&(wmat * d.dx)).max(0.0);
-            let need = (dphi_b + curv) / (0.9 * rp1);
-            if nu < need {
-                nu = need + 1.0;
-            }
+        let raise = rp1.gt(L::splat(1e-6)) & res.live;
+        if raise.any() {
+            let curv = dot(&d.dx, &mat_vec(wmat, &d.dx)).max(z) * 0.5;
+            let need = (dphi_b + curv) / (rp1 * 0.9);
+            *nu = L::select(raise & nu.lt(need), need + 1.0, *nu);
         }
-        let dphi = dphi_b - nu * rp1;
-        // merit change phi(alpha) - phi(0), with the barrier logs as logs of products of ratios
-        let mut accepted = false;
+        let dphi = dphi_b - *nu * rp1;
+        // merit change phi(alpha) - phi(0), with the barrier logs as logs of products of
+        // ratios. A lane that accepted its step keeps its alpha: its later trials recompute
+        // the same point, bit for bit.
+        let mut accepted = L::M::splat(false);
+        let mut searching = res.live;
         let mut alpha = ap_max;
-        let mut de_sum = 0.0;
+        let mut de_sum = z;
         for v in d.de.iter() {
-            de_sum += v;
+            de_sum += *v;
         }
+        let dphi_neg = dphi.min(z);
+        let dphi_nonneg = dphi.ge(z);
         for _ in 0..40 {
             nxt.step_primal(it, d, alpha);
             let (st, et) = (&nxt.s, &nxt.e);
@@ -436,32 +823,43 @@ pub(crate) fn solve(
             }
             let rpt1 = sum4(&row_sum[..NC]);
             dphi_t +=
-                rho * alpha * de_sum + nu * (rpt1 - rp1) - mu * barrier_log_change(nw, d, alpha);
-            if dphi_t.is_finite()
-                && (dphi_t <= ARMIJO * alpha * dphi.min(0.0) || dphi >= 0.0 && dphi_t <= 0.0)
-            {
-                accepted = true;
-                std::mem::swap(&mut ev, &mut evt);
+                alpha * rho * de_sum + *nu * (rpt1 - rp1) - mu * barrier_log_change(nw, d, alpha);
+            let ok = dphi_t.is_finite()
+                & (dphi_t.le(alpha * ARMIJO * dphi_neg) | (dphi_nonneg & dphi_t.le(z)));
+            accepted = accepted | (searching & ok);
+            searching = searching & !ok;
+            if !searching.any() {
                 break;
             }
-            alpha *= 0.5;
+            alpha = L::select(searching, alpha * 0.5, alpha);
         }
-        if accepted {
-            ls_fail = 0;
-        } else {
-            // no sufficient decrease: take a short step anyway to escape, give up if it repeats
-            ls_fail += 1;
-            if ls_fail > 3 {
-                return finish(p, it, iter + 1, IpmOutcome::NumericalError);
-            }
-            alpha = ap_max.min(1e-2);
+        // no sufficient decrease: take a short step anyway to escape, give up if it repeats
+        let missed = res.live & !accepted;
+        *ls_fail = L::select(accepted, z, *ls_fail + 1.0);
+        res.finish(
+            missed & ls_fail.gt(L::splat(3.0)),
+            &it.x,
+            (&it.y, &it.zl, &it.zu),
+            (it_at, 1),
+            IpmOutcome::NumericalError,
+        );
+        let retry = missed & res.live;
+        if retry.any() {
+            alpha = L::select(retry, ap_max.min(L::splat(1e-2)), alpha);
             nxt.step_primal(it, d, alpha);
             p.eval_value_into(&nxt.x, evt);
-            if !evt.f.is_finite() {
-                return finish(p, it, iter + 1, IpmOutcome::NumericalError);
-            }
-            std::mem::swap(&mut ev, &mut evt);
+            res.finish(
+                retry & !evt.f.is_finite(),
+                &it.x,
+                (&it.y, &it.zl, &it.zu),
+                (it_at, 1),
+                IpmOutcome::NumericalError,
+            );
         }
+        if !res.live.any() {
+            return;
+        }
+        std::mem::swap(&mut ev, &mut evt);
         // the new iterate: the accepted primal point (already in `nxt`) and the dual step
         for i in 0..NC {
             nxt.y[i] = it.y[i] + ad_max * d.dy[i];
@@ -473,98 +871,93 @@ pub(crate) fn solve(
         }
         std::mem::swap(&mut it, &mut nxt);
         p.gradient_into(&it.x, &ev.traj, &ev.q, &mut ev.grad);
-        if !eval_finite(ev) {
-            // the accepted primal point with the duals it was reached with
-            (it.y, it.w, it.zl, it.zu) = (nxt.y, nxt.w, nxt.zl, nxt.zu);
-            return finish(p, it, iter + 1, IpmOutcome::NumericalError);
+        // a non-finite gradient: the accepted primal point with the duals it was reached with
+        res.finish(
+            !ev.finite(),
+            &it.x,
+            (&nxt.y, &nxt.zl, &nxt.zu),
+            (it_at, 1),
+            IpmOutcome::NumericalError,
+        );
+        if !res.live.any() {
+            return;
         }
         // keep the duals within a factor KAPPA_SIGMA of the primal-dual central values
         // (products first: the divisions are only needed when a bound is active, which is rare)
         let (klo, khi) = (mu / KAPPA_SIGMA, mu * KAPPA_SIGMA);
+        let outside = |v: L| !(v.ge(klo) & v.le(khi));
         for i in 0..NC {
             let (s, e, y, w) = (it.s[i], it.e[i], it.y[i], it.w[i]);
-            if !(y * s >= klo && y * s <= khi) {
-                it.y[i] = clip(y, klo / s, khi / s);
+            let m = outside(y * s);
+            if m.any() {
+                it.y[i] = L::select(m, y.clip(klo / s, khi / s), y);
             }
-            if !(w * e >= klo && w * e <= khi) {
-                it.w[i] = clip(w, klo / e, khi / e);
+            let m = outside(w * e);
+            if m.any() {
+                it.w[i] = L::select(m, w.clip(klo / e, khi / e), w);
             }
         }
         for i in 0..NU {
-            let (a, b) = (it.x[i] - lo, hi - it.x[i]);
-            let (pl, pu) = (it.zl[i] * a, it.zu[i] * b);
-            if !(pl >= klo && pl <= khi) {
-                it.zl[i] = clip(it.zl[i], klo / a, khi / a);
+            let (a, b) = (it.x[i] - lo, L::splat(hi) - it.x[i]);
+            let m = outside(it.zl[i] * a);
+            if m.any() {
+                it.zl[i] = L::select(m, it.zl[i].clip(klo / a, khi / a), it.zl[i]);
             }
-            if !(pu >= klo && pu <= khi) {
-                it.zu[i] = clip(it.zu[i], klo / b, khi / b);
+            let m = outside(it.zu[i] * b);
+            if m.any() {
+                it.zu[i] = L::select(m, it.zu[i].clip(klo / b, khi / b), it.zu[i]);
             }
         }
+        *cur_it ^= 1;
+        *cur_ev ^= 1;
+        *iter = L::select(res.live, *iter + 1.0, *iter);
+        res.finish(
+            res.live & iter.ge(L::splat(set.max_iter as f64)),
+            &it.x,
+            (&it.y, &it.zl, &it.zu),
+            (*iter, 0),
+            IpmOutcome::MaxIterations,
+        );
     }
-    finish(p, it, set.max_iter, IpmOutcome::MaxIterations)
-}
-
-fn finish(p: &Problem, it: &Iterate, iterations: u32, outcome: IpmOutcome) -> IpmResult {
-    let mut u = [0.0; NU];
-    for (ui, xi) in u.iter_mut().zip(it.x.iter()) {
-        *ui = clip(*xi, p.a_min, p.a_max);
-    }
-    IpmResult {
-        u,
-        mult: Multipliers {
-            rows: it.y,
-            lower: it.zl,
-            upper: it.zu,
-        },
-        iterations,
-        outcome,
-    }
-}
-
-fn eval_finite(ev: &Eval) -> bool {
-    ev.f.is_finite() && ev.grad.iter().all(|g| g.is_finite())
 }
 
 /// Cholesky factor `L L^T` of a 20x20 symmetric matrix, row-major lower triangle, with the
-/// reciprocal diagonal. (A column-oriented variant whose updates vectorise was measured
-/// ~10 % slower per closed loop on SSE2 code: the loads and stores of the updated column cost
-/// more than the sequential inner products.)
+/// reciprocal diagonal, per lane. (A column-oriented variant whose updates vectorise was
+/// measured ~10 % slower per closed loop on SSE2 code: the loads and stores of the updated
+/// column cost more than the sequential inner products.)
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct Chol20 {
-    l: [[f64; NU]; NU],
-    inv_diag: [f64; NU],
+pub(crate) struct Chol<L> {
+    l: Mat<L>,
+    inv_diag: [L; NU],
 }
 
-impl Chol20 {
+impl<L: Lane> Chol<L> {
     pub(crate) fn zeroed() -> Self {
-        Chol20 {
-            l: [[0.0; NU]; NU],
-            inv_diag: [0.0; NU],
+        Chol {
+            l: [[L::splat(0.0); NU]; NU],
+            inv_diag: [L::splat(0.0); NU],
         }
     }
 
-    /// `None` unless the matrix is (numerically) positive definite.
-    #[cfg(test)]
-    pub(crate) fn new(a: &Mat20) -> Option<Self> {
-        let mut c = Self::zeroed();
-        c.factor(a).then_some(c)
-    }
-
     /// Factors `a` in place of the previous factor (only the lower triangle is written and
-    /// read); `false` unless `a` is (numerically) positive definite.
-    pub(crate) fn factor(&mut self, a: &Mat20) -> bool {
-        let Chol20 { l, inv_diag } = self;
+    /// read); per lane, whether `a` is (numerically) positive definite. A lane that is not
+    /// keeps a meaningless factor.
+    #[inline(always)]
+    pub(crate) fn factor(&mut self, a: &Mat<L>) -> L::M {
+        let Chol { l, inv_diag } = self;
+        let mut ok = L::M::splat(true);
         for j in 0..NU {
-            let mut d = a[(j, j)];
+            let mut d = a[j][j];
             for k in 0..j {
                 d -= l[j][k] * l[j][k];
             }
-            if !d.is_finite() || d <= 0.0 {
-                return false;
+            ok = ok & d.is_finite() & d.gt(L::splat(0.0));
+            if !ok.any() {
+                return ok;
             }
             let ljj = d.sqrt();
             l[j][j] = ljj;
-            let inv = 1.0 / ljj;
+            let inv = L::splat(1.0) / ljj;
             inv_diag[j] = inv;
             let (top, bottom) = l.split_at_mut(j + 1);
             let rj = &top[j];
@@ -574,7 +967,7 @@ impl Chol20 {
             for pair in &mut pairs {
                 let (ra, rb) = pair.split_at_mut(1);
                 let (ra, rb) = (&mut ra[0], &mut rb[0]);
-                let (mut va, mut vb) = (a[(i, j)], a[(i + 1, j)]);
+                let (mut va, mut vb) = (a[i][j], a[i + 1][j]);
                 for k in 0..j {
                     va -= ra[k] * rj[k];
                     vb -= rb[k] * rj[k];
@@ -584,22 +977,29 @@ impl Chol20 {
                 i += 2;
             }
             for ri in pairs.into_remainder() {
-                let mut v = a[(i, j)];
+                let mut v = a[i][j];
                 for k in 0..j {
                     v -= ri[k] * rj[k];
                 }
                 ri[j] = v * inv;
             }
         }
-        true
+        ok
     }
 
     /// Solves `L L^T x = b` for two right-hand sides at once into `x0`, `x1`: the same
     /// operations as two `solve_into` calls (bit-identical), interleaved so that their
     /// dependency chains overlap.
-    pub(crate) fn solve2_into(&self, b0: &Vec20, b1: &Vec20, x0: &mut Vec20, x1: &mut Vec20) {
-        let mut y0 = [0.0; NU];
-        let mut y1 = [0.0; NU];
+    #[inline(always)]
+    pub(crate) fn solve2_into(
+        &self,
+        b0: &[L; NU],
+        b1: &[L; NU],
+        x0: &mut [L; NU],
+        x1: &mut [L; NU],
+    ) {
+        let mut y0 = [L::splat(0.0); NU];
+        let mut y1 = [L::splat(0.0); NU];
         for i in 0..NU {
             let (mut v0, mut v1) = (b0[i], b1[i]);
             let ri = &self.l[i];
@@ -622,17 +1022,10 @@ impl Chol20 {
         }
     }
 
-    /// Solves `L L^T x = b`.
-    #[cfg(test)]
-    pub(crate) fn solve(&self, b: &Vec20) -> Vec20 {
-        let mut x = Vec20::zeros();
-        self.solve_into(b, &mut x);
-        x
-    }
-
     /// Solves `L L^T x = b` into `x`.
-    pub(crate) fn solve_into(&self, b: &Vec20, x: &mut Vec20) {
-        let mut y = [0.0; NU];
+    #[inline(always)]
+    pub(crate) fn solve_into(&self, b: &[L; NU], x: &mut [L; NU]) {
+        let mut y = [L::splat(0.0); NU];
         for i in 0..NU {
             let mut v = b[i];
             let ri = &self.l[i];
@@ -650,17 +1043,78 @@ impl Chol20 {
             }
         }
     }
+
+    fn lane(&self, l: usize) -> Chol<f64> {
+        Chol {
+            l: self.l.map(|r| r.map(|v| v.get(l))),
+            inv_diag: self.inv_diag.map(|v| v.get(l)),
+        }
+    }
+
+    fn set_lane(&mut self, l: usize, c: &Chol<f64>) {
+        for i in 0..NU {
+            for j in 0..NU {
+                self.l[i][j].set(l, c.l[i][j]);
+            }
+            self.inv_diag[i].set(l, c.inv_diag[i]);
+        }
+    }
 }
 
-/// Cholesky of `W + delta I` into `chol`, increasing `delta` until it succeeds (inertia
-/// correction: the condensed matrix must be positive definite for a descent direction).
-/// On success `w` holds `W + delta I` and `delta` is returned.
-fn factor(w: &mut Mat20, chol: &mut Chol20, delta_last: f64) -> Option<f64> {
-    if chol.factor(w) {
-        return Some(0.0);
+#[cfg(test)]
+impl Chol<f64> {
+    /// `None` unless the matrix is (numerically) positive definite.
+    pub(crate) fn new(a: &Mat<f64>) -> Option<Self> {
+        let mut c = Self::zeroed();
+        c.factor(a).then_some(c)
     }
-    let diag: [f64; NU] = std::array::from_fn(|i| w[(i, i)]);
-    let scale = (w.trace().abs() / NU as f64).max(1e-8);
+
+    pub(crate) fn solve(&self, b: &[f64; NU]) -> [f64; NU] {
+        let mut x = [0.0; NU];
+        self.solve_into(b, &mut x);
+        x
+    }
+}
+
+/// Cholesky of `W + delta I` into `chol`, per lane, increasing `delta` until it succeeds
+/// (inertia correction: the condensed matrix must be positive definite for a descent
+/// direction). Returns per lane whether it succeeded and the `delta` used (0 without
+/// correction); on success `w` holds `W + delta I`. Only the `live` lanes are corrected, one
+/// at a time (it is rare), by the one-problem code.
+#[inline(always)]
+fn factor<L: Lane>(w: &mut Mat<L>, chol: &mut Chol<L>, delta_last: L, live: L::M) -> (L::M, L) {
+    let mut ok = chol.factor(w);
+    let mut delta = L::splat(0.0);
+    let need = live & !ok;
+    if need.any() {
+        for l in 0..L::N {
+            if !need.test(l) {
+                continue;
+            }
+            let mut wl = w.map(|r| r.map(|v| v.get(l)));
+            let mut cl = chol.lane(l);
+            if let Some(dl) = inertia_correction(&mut wl, &mut cl, delta_last.get(l)) {
+                ok = ok.set_lane(l, true);
+                delta.set(l, dl);
+                chol.set_lane(l, &cl);
+                for i in 0..NU {
+                    w[i][i].set(l, wl[i][i]);
+                }
+            }
+        }
+    }
+    (ok, delta)
+}
+
+/// The correction loop of [`factor`] for one problem whose `w` failed to factor.
+fn inertia_correction(w: &mut Mat<f64>, chol: &mut Chol<f64>, delta_last: f64) -> Option<f64> {
+    let diag: [f64; NU] = std::array::from_fn(|i| w[i][i]);
+    // the trace as nalgebra sums it (from zero, in order)
+    let mut trace = 0.0;
+    for d in &diag {
+        trace += d;
+    }
+    let scale = (trace.abs() / NU as f64).max(1e-8);
     let mut delta = if delta_last > 0.0 {
         (delta_last / 3.0).max(1e-12 * scale)
     } else {
@@ -668,7 +1122,7 @@ fn factor(w: &mut Mat20, chol: &mut Chol20, delta_last: f64) -> Option<f64> {
     };
     for _ in 0..40 {
         for i in 0..NU {
-            w[(i, i)] = diag[i] + delta;
+            w[i][i] = diag[i] + delta;
         }
         if chol.factor(w) {
             return Some(delta);
@@ -684,44 +1138,58 @@ fn factor(w: &mut Mat20, chol: &mut Chol20, delta_last: f64) -> Option<f64> {
 /// Mehrotra's second-order correction: the products of the affine-scaling step's components
 /// (`ds dy`, `de dw`, `dx dz_l`, `-dx dz_u`) and the part of the direction they induce.
 #[derive(Debug, Clone, Copy)]
-struct Corrector {
-    cs: [f64; NC],
-    ce: [f64; NC],
-    cl: [f64; NU],
-    cu: [f64; NU],
-    dx: Vec20,
-    jdx: [f64; NC],
+struct Corrector<L> {
+    cs: [L; NC],
+    ce: [L; NC],
+    cl: [L; NU],
+    cu: [L; NU],
+    dx: [L; NU],
+    jdx: [L; NC],
 }
 
 /// Full primal-dual direction for barrier parameter `mu`.
 #[derive(Debug, Clone, Copy)]
-struct Direction {
-    dx: Vec20,
-    ds: [f64; NC],
-    de: [f64; NC],
-    dy: [f64; NC],
-    dw: [f64; NC],
-    dzl: [f64; NU],
-    dzu: [f64; NU],
+struct Direction<L> {
+    dx: [L; NU],
+    ds: [L; NC],
+    de: [L; NC],
+    dy: [L; NC],
+    dw: [L; NC],
+    dzl: [L; NU],
+    dzu: [L; NU],
 }
 
-impl Direction {
+impl<L: Lane> Direction<L> {
     fn zeroed() -> Self {
+        let z = L::splat(0.0);
         Direction {
-            dx: Vec20::zeros(),
-            ds: [0.0; NC],
-            de: [0.0; NC],
-            dy: [0.0; NC],
-            dw: [0.0; NC],
-            dzl: [0.0; NU],
-            dzu: [0.0; NU],
+            dx: [z; NU],
+            ds: [z; NC],
+            de: [z; NC],
+            dy: [z; NC],
+            dw: [z; NC],
+            dzl: [z; NU],
+            dzu: [z; NU],
         }
+    }
+
+    /// `a` in the lanes of `m`, else `b`.
+    #[inline(always)]
+    fn select_from(&mut self, m: L::M, a: &Self, b: &Self) {
+        self.dx = select_all(m, &a.dx, &b.dx);
+        self.ds = select_all(m, &a.ds, &b.ds);
+        self.de = select_all(m, &a.de, &b.de);
+        self.dy = select_all(m, &a.dy, &b.dy);
+        self.dw = select_all(m, &a.dw, &b.dw);
+        self.dzl = select_all(m, &a.dzl, &b.dzl);
+        self.dzu = select_all(m, &a.dzu, &b.dzu);
     }
 }
 
-impl Iterate {
+impl<L: Lane> Iterate<L> {
     /// Sets the primal part to the line search's trial point `(x, s, e) + alpha d` of `it`.
-    fn step_primal(&mut self, it: &Iterate, d: &Direction, alpha: f64) {
+    #[inline(always)]
+    fn step_primal(&mut self, it: &Iterate<L>, d: &Direction<L>, alpha: L) {
         for i in 0..NU {
             self.x[i] = it.x[i] + d.dx[i] * alpha;
         }
@@ -735,74 +1203,80 @@ impl Iterate {
 /// What the directions of one iteration share: the condensed scalings, the ratios that the
 /// Newton elimination uses (computed once, not per direction), and the two solves of the
 /// direction affine in `mu` (`dx = dx0 + mu dx1`, `J dx0`, `J dx1`).
-struct Newton {
-    sigma: [f64; NC],
+struct Newton<L> {
+    sigma: [L; NC],
     /// `s / y`, `e / w`, `e r_w / w`.
-    s_y: [f64; NC],
-    e_w: [f64; NC],
-    erw_w: [f64; NC],
+    s_y: [L; NC],
+    e_w: [L; NC],
+    erw_w: [L; NC],
     /// Reciprocals of the iterate's positive variables: every other division of the
     /// iteration (directions, step lengths, merit) becomes a multiplication.
-    inv_s: [f64; NC],
-    inv_e: [f64; NC],
-    inv_y: [f64; NC],
-    inv_w: [f64; NC],
-    inv_dl: [f64; NU],
-    inv_du: [f64; NU],
-    inv_zl: [f64; NU],
-    inv_zu: [f64; NU],
+    inv_s: [L; NC],
+    inv_e: [L; NC],
+    inv_y: [L; NC],
+    inv_w: [L; NC],
+    inv_dl: [L; NU],
+    inv_du: [L; NU],
+    inv_zl: [L; NU],
+    inv_zu: [L; NU],
     /// `z_l / (x - lo)`, `z_u / (hi - x)`.
-    zl_dl: [f64; NU],
-    zu_du: [f64; NU],
-    dl: [f64; NU],
-    du: [f64; NU],
-    rw: [f64; NC],
-    dx0: Vec20,
-    dx1: Vec20,
-    jdx0: [f64; NC],
-    jdx1: [f64; NC],
+    zl_dl: [L; NU],
+    zu_du: [L; NU],
+    dl: [L; NU],
+    du: [L; NU],
+    rw: [L; NC],
+    dx0: [L; NU],
+    dx1: [L; NU],
+    jdx0: [L; NC],
+    jdx1: [L; NC],
 }
 
-impl Newton {
+impl<L: Lane> Newton<L> {
     fn zeroed() -> Self {
+        let (c, u) = ([L::splat(0.0); NC], [L::splat(0.0); NU]);
         Newton {
-            sigma: [0.0; NC],
-            s_y: [0.0; NC],
-            e_w: [0.0; NC],
-            erw_w: [0.0; NC],
-            inv_s: [0.0; NC],
-            inv_e: [0.0; NC],
-            inv_y: [0.0; NC],
-            inv_w: [0.0; NC],
-            inv_dl: [0.0; NU],
-            inv_du: [0.0; NU],
-            inv_zl: [0.0; NU],
-            inv_zu: [0.0; NU],
-            zl_dl: [0.0; NU],
-            zu_du: [0.0; NU],
-            dl: [0.0; NU],
-            du: [0.0; NU],
-            rw: [0.0; NC],
-            dx0: Vec20::zeros(),
-            dx1: Vec20::zeros(),
-            jdx0: [0.0; NC],
-            jdx1: [0.0; NC],
+            sigma: c,
+            s_y: c,
+            e_w: c,
+            erw_w: c,
+            inv_s: c,
+            inv_e: c,
+            inv_y: c,
+            inv_w: c,
+            inv_dl: u,
+            inv_du: u,
+            inv_zl: u,
+            inv_zu: u,
+            zl_dl: u,
+            zu_du: u,
+            dl: u,
+            du: u,
+            rw: c,
+            dx0: u,
+            dx1: u,
+            jdx0: c,
+            jdx1: c,
         }
     }
 }
 
 /// Full primal-dual direction for barrier parameter `mu`, written into `d`.
-fn direction(
-    d: &mut Direction,
-    it: &Iterate,
-    ev: &Eval,
-    nw: &Newton,
-    mu: f64,
-    corr: Option<&Corrector>,
+#[inline(always)]
+fn direction<L: Lane>(
+    d: &mut Direction<L>,
+    it: &Iterate<L>,
+    ev: &Eval<L>,
+    nw: &Newton<L>,
+    mu: L,
+    corr: Option<&Corrector<L>>,
 ) {
-    d.dx = nw.dx0 + nw.dx1 * mu;
+    for i in 0..NU {
+        d.dx[i] = nw.dx0[i] + nw.dx1[i] * mu;
+    }
     if let Some(c) = corr {
-        d.dx += c.dx;
+        for i in 0..NU {
+            d.dx[i] += c.dx[i];
+        }
     }
     let dx = &d.dx;
     for i in 0..NC {
@@ -836,49 +1310,42 @@ fn direction(
 }
 
 /// Fraction-to-boundary step lengths (primal: s, e, box distances; dual: y, w, z).
-fn step_lengths(nw: &Newton, d: &Direction, tau: f64) -> (f64, f64) {
-    let dxs: &[f64] = d.dx.as_slice();
-    let mp = fmax(
-        fmax(
-            max_ratio::<false>(&nw.inv_s, &d.ds),
-            max_ratio::<false>(&nw.inv_e, &d.de),
-        ),
-        fmax(
-            max_ratio::<false>(&nw.inv_dl, dxs),
-            max_ratio::<true>(&nw.inv_du, dxs),
-        ),
-    );
-    let md = fmax(
-        fmax(
-            max_ratio::<false>(&nw.inv_y, &d.dy),
-            max_ratio::<false>(&nw.inv_w, &d.dw),
-        ),
-        fmax(
-            max_ratio::<false>(&nw.inv_zl, &d.dzl),
-            max_ratio::<false>(&nw.inv_zu, &d.dzu),
-        ),
-    );
+#[inline(always)]
+fn step_lengths<L: Lane>(nw: &Newton<L>, d: &Direction<L>, tau: L) -> (L, L) {
+    let dxs: &[L] = &d.dx;
+    let mp = max_ratio::<false, L>(&nw.inv_s, &d.ds)
+        .fmax(max_ratio::<false, L>(&nw.inv_e, &d.de))
+        .fmax(max_ratio::<false, L>(&nw.inv_dl, dxs).fmax(max_ratio::<true, L>(&nw.inv_du, dxs)));
+    let md = max_ratio::<false, L>(&nw.inv_y, &d.dy)
+        .fmax(max_ratio::<false, L>(&nw.inv_w, &d.dw))
+        .fmax(
+            max_ratio::<false, L>(&nw.inv_zl, &d.dzl)
+                .fmax(max_ratio::<false, L>(&nw.inv_zu, &d.dzu)),
+        );
     (step_from_ratio(mp, tau), step_from_ratio(md, tau))
 }
 
 /// `sum ln(1 + alpha d_i / v_i)` over all barrier terms (slacks s, e and box distances), as
-/// 8 logarithms of products of 16 ratios, each product taken in 4 lanes ([`reduce4`]). Each
-/// ratio is at least `1 - tau >= ~1e-9` after the fraction-to-boundary rule, so a product
-/// stays above 1e-144; one that overflowed (16 ratios above 1e19) would make the merit change non-finite
-/// and the line search would halve the step, which is the right answer to such a step.
-fn barrier_log_change(nw: &Newton, d: &Direction, alpha: f64) -> f64 {
-    let mut r = [1.0; 2 * NC + 2 * NU + 8];
+/// 8 logarithms of products of 16 ratios, each product taken in 4 partial products
+/// ([`reduce4`]). Each ratio is at least `1 - tau >= ~1e-9` after the fraction-to-boundary
+/// rule, so a product stays above 1e-144; one that overflowed (16 ratios above 1e19) would
+/// make the merit change non-finite and the line search would halve the step, which is the
+/// right answer to such a step.
+#[inline(always)]
+fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L {
+    let one = L::splat(1.0);
+    let mut r = [one; 2 * NC + 2 * NU + 8];
     for i in 0..NC {
-        r[2 * i] = 1.0 + alpha * d.ds[i] * nw.inv_s[i];
-        r[2 * i + 1] = 1.0 + alpha * d.de[i] * nw.inv_e[i];
+        r[2 * i] = one + alpha * d.ds[i] * nw.inv_s[i];
+        r[2 * i + 1] = one + alpha * d.de[i] * nw.inv_e[i];
     }
     for i in 0..NU {
-        r[2 * NC + 2 * i] = 1.0 + alpha * d.dx[i] * nw.inv_dl[i];
-        r[2 * NC + 2 * i + 1] = 1.0 - alpha * d.dx[i] * nw.inv_du[i];
+        r[2 * NC + 2 * i] = one + alpha * d.dx[i] * nw.inv_dl[i];
+        r[2 * NC + 2 * i + 1] = one - alpha * d.dx[i] * nw.inv_du[i];
     }
-    let mut total = 0.0;
+    let mut total = L::splat(0.0);
     for c in r.chunks_exact(16) {
-        total += reduce4(c, 1.0, |a, b| a * b).ln();
+        total += reduce4(c, one, |a, b| a * b).ln();
     }
     total
 }
@@ -886,6 +1353,7 @@ fn barrier_log_change(nw: &Newton, d: &Direction, alpha: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mpc::problem::{Mat20, Vec20};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -917,12 +1385,12 @@ mod tests {
             }
             let want = a.min(tau * m);
             let inv: Vec<f64> = v.iter().map(|x| 1.0 / x).collect();
-            let got = a.min(step_from_ratio(max_ratio::<false>(&inv, &dv), tau));
+            let got = a.min(step_from_ratio(max_ratio::<false, f64>(&inv, &dv), tau));
             // the negated form is the same ratio of -dv
             let ndv: Vec<f64> = dv.iter().map(|d| -d).collect();
             assert_eq!(
-                max_ratio::<true>(&inv, &ndv).to_bits(),
-                max_ratio::<false>(&inv, &dv).to_bits()
+                max_ratio::<true, f64>(&inv, &ndv).to_bits(),
+                max_ratio::<false, f64>(&inv, &dv).to_bits()
             );
             assert!(
                 (got - want).abs() <= 4.0 * f64::EPSILON * want,
@@ -942,8 +1410,8 @@ mod tests {
     fn barrier_log_change_is_the_sum_of_the_logs() {
         // against one ln per ratio, on directions whose ratios span 1 - tau (~1e-9) to 1e6
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let mut nw = Newton::zeroed();
-        let mut d = Direction::zeroed();
+        let mut nw = Newton::<f64>::zeroed();
+        let mut d = Direction::<f64>::zeroed();
         for case in 0..2000 {
             let pos = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-12.0..2.0));
             for i in 0..NC {
@@ -978,7 +1446,7 @@ mod tests {
                 want += (alpha * d.dx[i] * nw.inv_dl[i]).ln_1p();
                 want += (-alpha * d.dx[i] * nw.inv_du[i]).ln_1p();
             }
-            let got = barrier_log_change(&nw, &d, alpha);
+            let got = barrier_log_change(&nw, &d, 1.0 * alpha);
             // each ratio 1 + r carries one rounding of its own, relative to the ratio
             assert!(
                 (got - want).abs() <= 1e-12 * (1.0 + want.abs()),
@@ -1003,24 +1471,189 @@ mod tests {
     }
 
     #[test]
-    fn chol20_solves_like_nalgebra_and_rejects_indefinite() {
+    fn chol_solves_like_nalgebra_and_rejects_indefinite() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for _ in 0..50 {
             let m = Mat20::from_fn(|_, _| rng.random_range(-1.0..1.0));
             let a = m * m.transpose() + Mat20::identity() * 0.1;
-            let b = Vec20::from_fn(|_, _| rng.random_range(-1.0..1.0));
-            let c = Chol20::new(&a).unwrap();
+            let arr: Mat<f64> = std::array::from_fn(|i| std::array::from_fn(|j| a[(i, j)]));
+            let b: [f64; NU] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let c = Chol::new(&arr).unwrap();
             let x = c.solve(&b);
-            let b1 = b * 2.0 - Vec20::from_element(0.3);
-            let (mut x0, mut x1) = (Vec20::zeros(), Vec20::zeros());
+            let b1: [f64; NU] = std::array::from_fn(|i| b[i] * 2.0 - 0.3);
+            let (mut x0, mut x1) = ([0.0; NU], [0.0; NU]);
             c.solve2_into(&b, &b1, &mut x0, &mut x1);
             assert_eq!((x0, x1), (x, c.solve(&b1)), "solve2 is two solves");
-            let xr = a.cholesky().unwrap().solve(&b);
-            assert!((x - xr).amax() < 1e-9 * (1.0 + xr.amax()));
-            assert!((a * x - b).amax() < 1e-9);
-            let mut ind = a;
-            ind[(7, 7)] = -1.0;
-            assert!(Chol20::new(&(ind - Mat20::identity() * 50.0)).is_none());
+            let xr = a.cholesky().unwrap().solve(&Vec20::from_column_slice(&b));
+            let xv = Vec20::from_column_slice(&x);
+            assert!((xv - xr).amax() < 1e-9 * (1.0 + xr.amax()));
+            assert!((a * xv - Vec20::from_column_slice(&b)).amax() < 1e-9);
+            let mut ind = arr;
+            for (i, row) in ind.iter_mut().enumerate() {
+                row[i] -= 50.0;
+            }
+            ind[7][7] = -1.0;
+            assert!(Chol::new(&ind).is_none());
         }
+    }
+
+    #[test]
+    fn nalgebra_reductions_are_reproduced_bit_for_bit() {
+        // the one-problem code used nalgebra's dot, matrix-vector product, amax and trace:
+        // their replacements must give the same bits, NaN and signed zeros included
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        for case in 0..20_000 {
+            let val = |rng: &mut ChaCha8Rng| match rng.random_range(0..40) {
+                0 => f64::NAN,
+                1 => -0.0,
+                2 => 0.0,
+                _ => rng.random_range(-1.0..1.0) * 10f64.powf(rng.random_range(-8.0..8.0)),
+            };
+            let a: [f64; NU] = std::array::from_fn(|_| val(&mut rng));
+            let b: [f64; NU] = std::array::from_fn(|_| val(&mut rng));
+            let (va, vb) = (Vec20::from_column_slice(&a), Vec20::from_column_slice(&b));
+            assert_eq!(
+                dot(&a, &b).to_bits(),
+                va.dot(&vb).to_bits(),
+                "dot, case {case}"
+            );
+            assert_eq!(amax(&a).to_bits(), va.amax().to_bits(), "amax, case {case}");
+            if case % 20 == 0 {
+                let m: Mat<f64> = std::array::from_fn(|_| std::array::from_fn(|_| val(&mut rng)));
+                let mm = Mat20::from_fn(|i, j| m[i][j]);
+                let got = mat_vec(&m, &a);
+                let want = mm * va;
+                for i in 0..NU {
+                    assert_eq!(got[i].to_bits(), want[i].to_bits(), "m x, case {case}");
+                }
+                let mut trace = 0.0;
+                for i in 0..NU {
+                    trace += m[i][i];
+                }
+                assert_eq!(trace.to_bits(), mm.trace().to_bits(), "trace, case {case}");
+            }
+        }
+    }
+
+    /// Random problems of every constraint variant, with cold and warm starts.
+    fn random_starts(rng: &mut ChaCha8Rng, n: usize) -> Vec<(Problem, Start)> {
+        use crate::mpc::problem::tests::random_instance;
+        let variants = [
+            crate::mpc::Constraints::default(),
+            crate::mpc::Constraints {
+                hdv_speed_ceiling: true,
+                safety_margin: Some(1e-3),
+                ..Default::default()
+            },
+        ];
+        (0..n)
+            .map(|i| {
+                let (p, u) = random_instance(rng);
+                let p = p.with_constraints(&variants[(i / 4) % 2]);
+                let warm = rng.random_range(0..2) == 0;
+                let mult = Multipliers {
+                    rows: std::array::from_fn(|_| 10f64.powf(rng.random_range(-6.0..1.0))),
+                    lower: std::array::from_fn(|_| 10f64.powf(rng.random_range(-6.0..0.0))),
+                    upper: std::array::from_fn(|_| 10f64.powf(rng.random_range(-6.0..0.0))),
+                };
+                (p, Start { u0: u, warm, mult })
+            })
+            .collect()
+    }
+
+    fn same_result(a: &IpmResult, b: &IpmResult) -> bool {
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        a.outcome == b.outcome
+            && a.iterations == b.iterations
+            && bits(&a.u) == bits(&b.u)
+            && bits(&a.mult.rows) == bits(&b.mult.rows)
+            && bits(&a.mult.lower) == bits(&b.mult.lower)
+            && bits(&a.mult.upper) == bits(&b.mult.upper)
+    }
+
+    /// Solves `problems` on a four-lane solver whose lanes take the next problem as soon as
+    /// their solve ends, one iteration at a time through `step`.
+    fn solve_staggered(
+        problems: &[(Problem, Start)],
+        set: &MpcSettings,
+        step: impl Fn(&mut Solver<crate::mpc::lane::F4>),
+    ) -> Vec<IpmResult> {
+        let mut solver = Solver::new(set);
+        let mut out: Vec<Option<IpmResult>> = vec![None; problems.len()];
+        let mut lane_job = [None; 4];
+        let mut next = 0;
+        loop {
+            for l in 0..4 {
+                if solver.busy(l) {
+                    continue;
+                }
+                if let Some(j) = lane_job[l].take() {
+                    out[j] = solver.take(l);
+                }
+                if next < problems.len() {
+                    let (p, st) = &problems[next];
+                    solver.load(l, p, st);
+                    lane_job[l] = Some(next);
+                    next += 1;
+                }
+            }
+            if !solver.running() && lane_job.iter().all(Option::is_none) {
+                break;
+            }
+            if solver.running() {
+                step(&mut solver);
+            }
+        }
+        out.into_iter()
+            .map(|r| r.expect("every problem solved"))
+            .collect()
+    }
+
+    struct Step<'a>(&'a mut Solver<crate::mpc::lane::F4>);
+    impl crate::mpc::dispatch::Wide for Step<'_> {
+        type Output = ();
+        #[inline(always)]
+        fn run(self) {
+            self.0.iterate()
+        }
+    }
+
+    #[test]
+    fn four_lanes_give_the_one_problem_bits_on_every_path() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let spec = MpcSettings::default();
+        let plain = MpcSettings {
+            mehrotra_corrector: false,
+            max_iter: 7,
+            ..MpcSettings::default()
+        };
+        let all = random_starts(&mut rng, 2400);
+        let mut outcomes = std::collections::HashMap::new();
+        for set in [&spec, &plain] {
+            // lanes must share their rows: one run per constraint variant
+            for variant in [false, true] {
+                let probs: Vec<(Problem, Start)> = all
+                    .iter()
+                    .filter(|(p, _)| p.v2_two_sided == variant)
+                    .copied()
+                    .collect();
+                let want: Vec<IpmResult> = probs
+                    .iter()
+                    .map(|(p, s)| solve(p, set, &s.u0, s.warm.then_some(&s.mult)))
+                    .collect();
+                // the widest path the CPU has, and the baseline one
+                let wide =
+                    solve_staggered(&probs, set, |s| crate::mpc::dispatch::with_widest(Step(s)));
+                let base =
+                    solve_staggered(&probs, set, |s| crate::mpc::dispatch::baseline(Step(s)));
+                for (j, w) in want.iter().enumerate() {
+                    assert!(same_result(&wide[j], w), "problem {j} (dispatched)");
+                    assert!(same_result(&base[j], w), "problem {j} (baseline)");
+                    *outcomes.entry(format!("{:?}", w.outcome)).or_insert(0) += 1;
+                }
+            }
+        }
+        // the problems cover the converged and the iteration-limit exits
+        assert!(outcomes.len() >= 2, "{outcomes:?}");
     }
 }

@@ -7,8 +7,12 @@
 //! - `sqp_clarabel`: SQP with Clarabel QPs (cross-check and fallback).
 //! - `elastic`: what "elastic" means and how the status of a solve is decided.
 //! - [`Mpc`]: the facade with warm starts along a closed loop.
+mod dispatch;
 pub mod elastic;
 mod ipm;
+mod kernel;
+mod lane;
+mod lanes;
 pub mod problem;
 pub mod settings;
 mod sqp_clarabel;
@@ -16,6 +20,7 @@ mod sqp_clarabel;
 mod tests;
 pub mod types;
 
+pub use lanes::MpcLanes;
 pub use problem::{KktResidual, Multipliers, Problem};
 pub use settings::{MpcConfigError, MpcSettings};
 pub use types::*;
@@ -98,13 +103,8 @@ impl Mpc {
     /// Closed-loop use: warm start from the previous solution shifted by one step (primal +
     /// dual, last input 0); cold (zeros) on the first call or after reset.
     pub fn step(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
-        match self.previous {
-            Some((u, m)) => {
-                let (u0, m0) = shift(&u, &m);
-                self.solve_internal(x, w, &u0, Some(&m0))
-            }
-            None => self.solve_internal(x, w, &[0.0; NU], None),
-        }
+        let (u0, warm) = self.next_start();
+        self.solve_internal(x, w, &u0, warm.as_ref())
     }
 
     /// Forget the warm-start memory.
@@ -112,7 +112,28 @@ impl Mpc {
         self.previous = None;
     }
 
-    fn solve_internal(
+    /// The start of the next `step`: the previous solution shifted, or cold.
+    pub(crate) fn next_start(&self) -> ([f64; NU], Option<Multipliers>) {
+        match self.previous {
+            Some((u, m)) => {
+                let (u0, m0) = shift(&u, &m);
+                (u0, Some(m0))
+            }
+            None => ([0.0; NU], None),
+        }
+    }
+
+    /// The safe answer to a problem no solver can take (wrong horizon, non-finite inputs).
+    pub(crate) fn unsolvable(&mut self, p: &Problem) -> Option<MpcSolution> {
+        if self.scenario.horizon != H || !p.inputs_finite() {
+            self.previous = None;
+            self.last_multipliers = Multipliers::default();
+            return Some(elastic::fallback_solution(p));
+        }
+        None
+    }
+
+    pub(crate) fn solve_internal(
         &mut self,
         x: &MpcState,
         w: &MpcWeights,
@@ -120,25 +141,37 @@ impl Mpc {
         warm: Option<&Multipliers>,
     ) -> MpcSolution {
         let p = self.problem(x, w);
-        if self.scenario.horizon != H || !p.inputs_finite() {
-            self.previous = None;
-            self.last_multipliers = Multipliers::default();
-            return elastic::fallback_solution(&p);
+        if let Some(sol) = self.unsolvable(&p) {
+            return sol;
         }
-        let set = &self.settings;
-        let mut res: IpmResult = match set.solver {
-            SolverKind::Dense => ipm::solve(&p, set, u0, warm),
-            SolverKind::ClarabelSqp => sqp_clarabel::solve(&mut self.qp, &p, set, u0, warm),
+        let res = match self.settings.solver {
+            SolverKind::Dense => ipm::solve(&p, &self.settings, u0, warm),
+            SolverKind::ClarabelSqp => {
+                sqp_clarabel::solve(&mut self.qp, &p, &self.settings, u0, warm)
+            }
         };
+        self.conclude(&p, u0, warm, res)
+    }
+
+    /// The solution from the solver's result: the Clarabel fallback when the dense solver
+    /// ended without one, the status, and the warm-start memory for the next step.
+    pub(crate) fn conclude(
+        &mut self,
+        p: &Problem,
+        u0: &[f64; NU],
+        warm: Option<&Multipliers>,
+        mut res: IpmResult,
+    ) -> MpcSolution {
+        let set = &self.settings;
         if res.outcome != IpmOutcome::Converged && set.fallback && set.solver == SolverKind::Dense {
             let first = res.iterations;
-            let alt = sqp_clarabel::solve(&mut self.qp, &p, set, u0, warm);
+            let alt = sqp_clarabel::solve(&mut self.qp, p, set, u0, warm);
             if alt.outcome == IpmOutcome::Converged || res.outcome == IpmOutcome::NumericalError {
                 res = alt;
             }
             res.iterations += first;
         }
-        let sol = elastic::classify(&p, set, &res);
+        let sol = elastic::classify(p, set, &res);
         if sol.status == MpcStatus::NumericalError {
             self.previous = None;
             self.last_multipliers = Multipliers::default();

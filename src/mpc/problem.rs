@@ -9,8 +9,9 @@
 //! Two views of the same problem live here:
 //! - dense, straightforward evaluations (`gradient`, `hessian`, `constraint_jacobian`, ...)
 //!   that tests and the Clarabel SQP use;
-//! - structured O(H) / O(H^2) kernels (`Eval`, `jt_mul`, `j_mul`, `condensed_matrix`) that the
-//!   dense interior-point method uses in its hot path. Tests check the second against the first.
+//! - structured O(H) / O(H^2) kernels (`kernel::Kernel`: `eval`, `jt_mul_into`, `j_mul_into`,
+//!   `condensed_matrix_into`) that the dense interior-point method uses in its hot path, for one
+//!   problem per lane. Tests check the second against the first.
 //!
 //! Scaling (what the solvers see): the objective is multiplied by `obj_scale = 1 / max(weights)`;
 //! constraint rows are dimensionless: speed rows divided by `v_max`, safety rows
@@ -68,18 +69,16 @@ impl RowKind {
     }
 }
 
-const V1MIN: usize = 0;
-const V1MAX: usize = H;
-const V2MIN: usize = 2 * H;
-const SAFE: usize = 3 * H;
+use super::kernel::{Kernel, SAFE, V1MAX, V1MIN, V2MIN};
 
 /// Lagrange multipliers of the scaled problem: `rows` for `c_i >= 0` (nonnegative, at most the
 /// elastic penalty), `lower`/`upper` for the acceleration box.
+/// (Of one problem, or of one problem per lane.)
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Multipliers {
-    pub rows: [f64; NC],
-    pub lower: [f64; NU],
-    pub upper: [f64; NU],
+pub struct Multipliers<L = f64> {
+    pub rows: [L; NC],
+    pub lower: [L; NU],
+    pub upper: [L; NU],
 }
 
 impl Default for Multipliers {
@@ -116,27 +115,13 @@ impl KktResidual {
     }
 }
 
-/// Predicted states at steps 1..=H.
+/// Predicted states at steps 1..=H (of one problem, or of one problem per lane).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Trajectory {
-    pub v1: [f64; H],
-    pub d1: [f64; H],
-    pub v2: [f64; H],
-    pub d2: [f64; H],
-}
-
-/// Everything the interior-point method needs at one point, computed in O(H).
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Eval {
-    pub traj: Trajectory,
-    /// `d1^2 + d2^2` at steps 1..=H.
-    pub q: [f64; H],
-    /// Scaled objective.
-    pub f: f64,
-    /// Gradient of the scaled objective.
-    pub grad: Vec20,
-    /// Scaled constraint rows.
-    pub c: [f64; NC],
+pub struct Trajectory<L = f64> {
+    pub v1: [L; H],
+    pub d1: [L; H],
+    pub v2: [L; H],
+    pub d2: [L; H],
 }
 
 /// One MPC instance: scenario constants, measured state and weights.
@@ -244,26 +229,7 @@ impl Problem {
 
     /// Predicted speeds and distances to the conflict, by the dynamics recursion.
     pub fn trajectory(&self, u: &[f64; NU]) -> Trajectory {
-        let t = self.dt;
-        let (mut d1, mut v1, mut d2, mut v2) =
-            (self.state.d1, self.state.v1, self.state.d2, self.state.v2);
-        let mut tr = Trajectory {
-            v1: [0.0; H],
-            d1: [0.0; H],
-            v2: [0.0; H],
-            d2: [0.0; H],
-        };
-        for k in 0..H {
-            d1 += t * v1 + 0.5 * t * t * u[k];
-            v1 += t * u[k];
-            d2 += t * v2 + 0.5 * t * t * u[H + k];
-            v2 += t * u[H + k];
-            tr.v1[k] = v1;
-            tr.d1[k] = d1;
-            tr.v2[k] = v2;
-            tr.d2[k] = d2;
-        }
-        tr
+        Kernel::of(self).trajectory(u)
     }
 
     /// Objective J of SPEC sec. 2 (unscaled).
@@ -342,19 +308,7 @@ impl Problem {
     }
 
     fn constraints_of(&self, tr: &Trajectory) -> [f64; NC] {
-        let mut c = [0.0; NC];
-        let r2 = self.r * self.r;
-        for k in 0..H {
-            c[V1MIN + k] = tr.v1[k] / self.v_max;
-            c[V1MAX + k] = (self.v_max - tr.v1[k]) / self.v_max;
-            c[V2MIN + k] = if self.v2_two_sided {
-                (tr.v2[k] - self.v2_floor) * (self.v_max - tr.v2[k]) / (self.v_max * self.v_max)
-            } else {
-                (tr.v2[k] - self.v2_floor) / self.v_max
-            };
-            c[SAFE + k] = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k] - self.safety_r2) / r2;
-        }
-        c
+        Kernel::of(self).constraints_of(tr)
     }
 
     /// `v_max dc/dv2` of HDV speed row `k` at the HDV's predicted speed `v2`: 1 for the
@@ -486,245 +440,6 @@ impl Problem {
             box_violation: nan_to_inf(boxv.max(0.0)),
             complementarity: nan_to_inf(comp),
             dual_sign: nan_to_inf(sign.max(0.0)),
-        }
-    }
-
-    // ---- structured kernels for the interior-point method (hot path) ----
-
-    /// Scaled objective, its gradient and the scaled rows at `u`, in O(H).
-    pub(crate) fn eval(&self, u: &Vec20) -> Eval {
-        let mut ev = Eval {
-            traj: Trajectory {
-                v1: [0.0; H],
-                d1: [0.0; H],
-                v2: [0.0; H],
-                d2: [0.0; H],
-            },
-            q: [0.0; H],
-            f: 0.0,
-            grad: Vec20::zeros(),
-            c: [0.0; NC],
-        };
-        self.eval_value_into(u, &mut ev);
-        self.gradient_into(u, &ev.traj, &ev.q, &mut ev.grad);
-        ev
-    }
-
-    /// Like [`Problem::eval`] without the gradient (line searches), into `out` (its `grad` is
-    /// left as it was): the line search evaluates into a second buffer and swaps references on
-    /// acceptance instead of copying ~900 bytes. The log terms are summed as one logarithm of
-    /// the product (the product of 10 values of `gamma q` stays well inside the floating-point
-    /// range).
-    pub(crate) fn eval_value_into(&self, u: &Vec20, out: &mut Eval) {
-        let mut ua = [0.0; NU];
-        ua.copy_from_slice(u.as_slice());
-        let uu = &ua;
-        let traj = self.trajectory(uu);
-        let w = &self.weights;
-        let mut q = [0.0; H];
-        let mut f = 0.0;
-        let mut prod = 1.0;
-        for k in 0..H {
-            q[k] = traj.d1[k] * traj.d1[k] + traj.d2[k] * traj.d2[k];
-            f += w.a_u * uu[k] * uu[k]
-                + w.h_u * uu[H + k] * uu[H + k]
-                + w.a_v * (traj.v1[k] - self.v_max).powi(2)
-                + w.h_v * (traj.v2[k] - self.v_max).powi(2);
-            prod *= self.gamma * q[k];
-        }
-        f -= w.s * prod.ln();
-        out.c = self.constraints_of(&traj);
-        out.traj = traj;
-        out.q = q;
-        out.f = self.obj_scale * f;
-    }
-
-    /// Gradient of the scaled objective by suffix sums:
-    /// `sum_{k>=j} g_k (k - j + 1/2) = S1_j - (j - 1/2) S0_j`.
-    ///
-    /// Written into `grad` (every entry is overwritten): the interior-point loop keeps its
-    /// vectors in place instead of copying returned arrays.
-    pub(crate) fn gradient_into(
-        &self,
-        u: &Vec20,
-        traj: &Trajectory,
-        q: &[f64; H],
-        grad: &mut Vec20,
-    ) {
-        let w = &self.weights;
-        let sc = self.obj_scale;
-        let t = self.dt;
-        let t2 = t * t;
-        let (mut sv1, mut sv2) = (0.0, 0.0);
-        let (mut s01, mut s11, mut s02, mut s12) = (0.0, 0.0, 0.0, 0.0);
-        for j in (0..H).rev() {
-            sv1 += traj.v1[j] - self.v_max;
-            sv2 += traj.v2[j] - self.v_max;
-            let iq = 1.0 / q[j];
-            let g1 = -2.0 * w.s * traj.d1[j] * iq;
-            let g2 = -2.0 * w.s * traj.d2[j] * iq;
-            let kj = j as f64;
-            s01 += g1;
-            s11 += g1 * kj;
-            s02 += g2;
-            s12 += g2 * kj;
-            let off = kj - 0.5;
-            grad[j] = sc * (2.0 * w.a_u * u[j] + 2.0 * w.a_v * t * sv1 + t2 * (s11 - off * s01));
-            grad[H + j] =
-                sc * (2.0 * w.h_u * u[H + j] + 2.0 * w.h_v * t * sv2 + t2 * (s12 - off * s02));
-        }
-    }
-
-    /// `J^T v` for the scaled rows, in O(H).
-    pub(crate) fn jt_mul(&self, tr: &Trajectory, v: &[f64; NC]) -> Vec20 {
-        let t = self.dt;
-        let tv = t / self.v_max;
-        let ks = 2.0 * t * t / (self.r * self.r);
-        let mut out = Vec20::zeros();
-        let (mut a1, mut a2) = (0.0, 0.0);
-        let (mut s01, mut s11, mut s02, mut s12) = (0.0, 0.0, 0.0, 0.0);
-        for j in (0..H).rev() {
-            a1 += v[V1MIN + j] - v[V1MAX + j];
-            a2 += if self.v2_two_sided {
-                v[V2MIN + j] * self.v2_slope(tr.v2[j])
-            } else {
-                v[V2MIN + j]
-            };
-            let g1 = v[SAFE + j] * tr.d1[j];
-            let g2 = v[SAFE + j] * tr.d2[j];
-            let kj = j as f64;
-            s01 += g1;
-            s11 += g1 * kj;
-            s02 += g2;
-            s12 += g2 * kj;
-            let off = kj - 0.5;
-            out[j] = tv * a1 + ks * (s11 - off * s01);
-            out[H + j] = tv * a2 + ks * (s12 - off * s02);
-        }
-        out
-    }
-
-    /// `J dx` for the scaled rows, in O(H), into `out` (every entry is overwritten).
-    pub(crate) fn j_mul_into(&self, tr: &Trajectory, dx: &Vec20, out: &mut [f64; NC]) {
-        let t = self.dt;
-        let r2 = self.r * self.r;
-        let (mut dv1, mut dd1, mut dv2, mut dd2) = (0.0, 0.0, 0.0, 0.0);
-        for k in 0..H {
-            dd1 += t * dv1 + 0.5 * t * t * dx[k];
-            dv1 += t * dx[k];
-            dd2 += t * dv2 + 0.5 * t * t * dx[H + k];
-            dv2 += t * dx[H + k];
-            out[V1MIN + k] = dv1 / self.v_max;
-            out[V1MAX + k] = -dv1 / self.v_max;
-            out[V2MIN + k] = if self.v2_two_sided {
-                dv2 / self.v_max * self.v2_slope(tr.v2[k])
-            } else {
-                dv2 / self.v_max
-            };
-            out[SAFE + k] = 2.0 * (tr.d1[k] * dd1 + tr.d2[k] * dd2) / r2;
-        }
-    }
-
-    /// The condensed Newton matrix `W = Hess_L(u, y) + J^T diag(sigma) J + diag(sigma_box)`,
-    /// assembled in O(H^2) from suffix sums (every block is a sum of `B_k B_k^T` terms of the
-    /// Toeplitz maps above, see module docs).
-    #[cfg(test)]
-    pub(crate) fn condensed_matrix(
-        &self,
-        ev: &Eval,
-        y: &[f64; NC],
-        sigma: &[f64; NC],
-        sigma_box: &[f64; NU],
-    ) -> Mat20 {
-        let mut wm = Mat20::zeros();
-        self.condensed_matrix_into(ev, y, sigma, sigma_box, &mut wm);
-        wm
-    }
-
-    /// `condensed_matrix` written into `wm` (every entry is overwritten).
-    pub(crate) fn condensed_matrix_into(
-        &self,
-        ev: &Eval,
-        y: &[f64; NC],
-        sigma: &[f64; NC],
-        sigma_box: &[f64; NU],
-        wm: &mut Mat20,
-    ) {
-        let w = &self.weights;
-        let sc = self.obj_scale;
-        let t2 = self.dt * self.dt;
-        let t4 = t2 * t2;
-        let r2 = self.r * self.r;
-        let vm2 = self.v_max * self.v_max;
-        // per-step coefficients of B_k B_k^T (alpha) and of 1 1^T (beta)
-        let mut a11 = [0.0; H];
-        let mut a12 = [0.0; H];
-        let mut a22 = [0.0; H];
-        let mut b1 = [0.0; H];
-        let mut b2 = [0.0; H];
-        for k in 0..H {
-            let (d1, d2, q) = (ev.traj.d1[k], ev.traj.d2[k], ev.q[k]);
-            let iq = 1.0 / q;
-            let iq2 = iq * iq;
-            let ys = 2.0 * y[SAFE + k] / r2;
-            let sg = sigma[SAFE + k] * 4.0 / (r2 * r2);
-            a11[k] = sc * w.s * (-2.0 * iq + 4.0 * d1 * d1 * iq2) - ys + sg * d1 * d1;
-            a22[k] = sc * w.s * (-2.0 * iq + 4.0 * d2 * d2 * iq2) - ys + sg * d2 * d2;
-            a12[k] = sc * w.s * 4.0 * d1 * d2 * iq2 + sg * d1 * d2;
-            b1[k] = 2.0 * sc * w.a_v + (sigma[V1MIN + k] + sigma[V1MAX + k]) / vm2;
-            b2[k] = if self.v2_two_sided {
-                let g = self.v2_slope(ev.traj.v2[k]);
-                2.0 * sc * w.h_v + sigma[V2MIN + k] * g * g / vm2 + 2.0 * y[V2MIN + k] / vm2
-            } else {
-                2.0 * sc * w.h_v + sigma[V2MIN + k] / vm2
-            };
-        }
-        // suffix sums S_p[m] = sum_{k>=m} alpha_k k^p
-        let suffix = |a: &[f64; H]| {
-            let mut s0 = [0.0; H];
-            let mut s1 = [0.0; H];
-            let mut s2 = [0.0; H];
-            let (mut x0, mut x1, mut x2) = (0.0, 0.0, 0.0);
-            for k in (0..H).rev() {
-                let kf = k as f64;
-                x0 += a[k];
-                x1 += a[k] * kf;
-                x2 += a[k] * kf * kf;
-                s0[k] = x0;
-                s1[k] = x1;
-                s2[k] = x2;
-            }
-            (s0, s1, s2)
-        };
-        let (p0, p1, p2) = suffix(&a11);
-        let (m0, m1, m2) = suffix(&a12);
-        let (n0, n1, n2) = suffix(&a22);
-        let (bb1, _, _) = suffix(&b1);
-        let (bb2, _, _) = suffix(&b2);
-        // every entry depends on (i, j) only through max(i, j), i + j and (i - 1/2)(j - 1/2):
-        // each block is symmetric, so compute i >= j and mirror
-        for j in 0..H {
-            for i in j..H {
-                let m = i;
-                let (fi, fj) = (i as f64, j as f64);
-                let lin = fi + fj - 1.0;
-                let cst = (fi - 0.5) * (fj - 0.5);
-                let d1 = t4 * (p2[m] - lin * p1[m] + cst * p0[m]) + t2 * bb1[m];
-                let d2 = t4 * (n2[m] - lin * n1[m] + cst * n0[m]) + t2 * bb2[m];
-                let off = t4 * (m2[m] - lin * m1[m] + cst * m0[m]);
-                wm[(i, j)] = d1;
-                wm[(j, i)] = d1;
-                wm[(H + i, H + j)] = d2;
-                wm[(H + j, H + i)] = d2;
-                wm[(i, H + j)] = off;
-                wm[(H + j, i)] = off;
-                wm[(j, H + i)] = off;
-                wm[(H + i, j)] = off;
-            }
-        }
-        for i in 0..H {
-            wm[(i, i)] += 2.0 * sc * w.a_u + sigma_box[i];
-            wm[(H + i, H + i)] += 2.0 * sc * w.h_u + sigma_box[H + i];
         }
     }
 }
@@ -903,8 +618,8 @@ pub(crate) mod tests {
         for n in 0..200 {
             let (p, u) = random_instance(&mut rng);
             let p = p.with_constraints(&constraint_variants()[n % 4]);
-            let uv = Vec20::from_column_slice(&u);
-            let ev = p.eval(&uv);
+            let kn = Kernel::of(&p);
+            let ev = kn.eval(&u);
             assert!(rel_err(ev.f, p.obj_scale * p.objective(&u)) < 1e-12);
             let g = p.gradient(&u);
             for i in 0..NU {
@@ -926,17 +641,21 @@ pub(crate) mod tests {
             for s in sbox.iter_mut() {
                 *s = rng.random_range(0.0..5.0);
             }
-            let jtv = p.jt_mul(&ev.traj, &v);
+            let mut jtv = [0.0; NU];
+            kn.jt_mul_into(&ev.traj, &v, &mut jtv);
+            let jtv = Vec20::from_column_slice(&jtv);
             let jtv_dense = jm.transpose() * SVector::<f64, NC>::from_column_slice(&v);
             assert!((jtv - jtv_dense).amax() < 1e-12 * (1.0 + jtv_dense.amax()));
-            let dx = Vec20::from_fn(|i, _| (i as f64 * 0.37).sin());
+            let dx: [f64; NU] = std::array::from_fn(|i| (i as f64 * 0.37).sin());
             let mut jdx = [0.0; NC];
-            p.j_mul_into(&ev.traj, &dx, &mut jdx);
-            let jdx_dense = jm * dx;
+            kn.j_mul_into(&ev.traj, &dx, &mut jdx);
+            let jdx_dense = jm * Vec20::from_column_slice(&dx);
             for r in 0..NC {
                 assert!((jdx[r] - jdx_dense[r]).abs() < 1e-12 * (1.0 + jdx_dense.amax()));
             }
-            let wm = p.condensed_matrix(&ev, &y, &sigma, &sbox);
+            let mut wa = [[0.0; NU]; NU];
+            kn.condensed_matrix_into(&ev, &y, &sigma, &sbox, &mut wa);
+            let wm = Mat20::from_fn(|i, j| wa[i][j]);
             let sig = SMatrix::<f64, NC, NC>::from_diagonal(
                 &SVector::<f64, NC>::from_column_slice(&sigma),
             );

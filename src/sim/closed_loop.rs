@@ -1,4 +1,6 @@
-//! The closed loop of SPEC sec. 6 over a strategy and a planner.
+//! The closed loop of SPEC sec. 6 over a strategy and a planner: [`simulate`] drives one
+//! [`ClosedLoop`] with one planner (the reference path), [`simulate_many`] drives a batch
+//! in lockstep lanes, so that a planner with a batched solver plans several loops at once.
 //!
 //! Per step `k` (state `x_k` at `t = k T`): update the estimator once `min_transitions`
 //! transitions have been seen (until the CAV has left), pick the strategy's weights, plan,
@@ -6,19 +8,19 @@
 //! weights) to the HDV, advance both, record the transition. Fuel is integrated exactly over
 //! the step just taken, the exit step up to the interpolated exit time
 //! `t_f = (k+1) T - (p1' - length1) / v1'`; D_min runs over the states up to the exit.
+//! The stepping itself is [`super::stepping`].
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use rayon::prelude::*;
 
 use super::map::WeightMap;
-use super::outcome::{First, Outcome, Trajectory, TrajectoryRow};
-use super::planner::Planner;
+use super::outcome::Outcome;
+use super::planner::{LanePlanners, Planner};
 use super::settings::{InitialState, SimSettings};
-use super::strategy::{self, Estimator, Strategy};
-use crate::estimate::{Transition, Window};
-use crate::hdv::{self, HumanWeights};
+pub use super::stepping::ClosedLoop;
+use super::strategy::Strategy;
 use crate::model::cost::RangeError;
-use crate::model::options::{Accounting, Perception, WarmUp};
-use crate::model::{fuel, Scenario, Vehicle};
-use crate::mpc::MpcStatus;
+use crate::model::Scenario;
 
 /// A run that cannot start.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -33,31 +35,7 @@ pub enum SimError {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Run {
     pub outcome: Outcome,
-    pub trajectory: Option<Trajectory>,
-}
-
-/// Time inside a step of length `dt` at which a coordinate that moves from `z0 < z*` to
-/// `z1 >= z*` with end speed `v1` reaches `z*`: the backward interpolation `dt - (z1 - z*)/v1`
-/// of SPEC sec. 6, or, where that leaves the step (end speed ~ 0), the exact root of
-/// `z0 + v0 t + a t^2/2 = z*`.
-fn crossing_time(dt: f64, z0: f64, v0: f64, a: f64, z1: f64, v1: f64, target: f64) -> f64 {
-    let tau = dt - (z1 - target) / v1;
-    if tau.is_finite() && (0.0..=dt).contains(&tau) {
-        return tau;
-    }
-    // Exact: smallest root in [0, dt] of a/2 t^2 + v0 t + (z0 - target) = 0.
-    let c = z0 - target;
-    let tau = if a.abs() < 1e-12 {
-        -c / v0
-    } else {
-        let disc = (v0 * v0 - 2.0 * a * c).max(0.0);
-        (-v0 + disc.sqrt()) / a
-    };
-    if tau.is_finite() {
-        tau.clamp(0.0, dt)
-    } else {
-        dt
-    }
+    pub trajectory: Option<super::outcome::Trajectory>,
 }
 
 /// Runs one closed loop (SPEC sec. 6). `omega2_true` are the human's true `(h_u, h_v)` (its
@@ -72,233 +50,14 @@ pub fn simulate<P: Planner + ?Sized>(
     omega2_true: [f64; 2],
     settings: &SimSettings,
 ) -> Result<Run, SimError> {
-    settings.validate()?;
-    x0.validate()?;
-    strategy.validate()?;
-    RangeError::check_positive("omega2[0]", omega2_true[0])?;
-    RangeError::check_positive("omega2[1]", omega2_true[1])?;
-    if strategy.needs_map() && map.is_none() {
-        return Err(SimError::MissingMap(strategy.name()));
-    }
+    let mut lp = ClosedLoop::start(sc, strategy, map, x0, omega2_true, settings)?;
     planner.reset();
     planner.configure(&settings.model);
-    let model = &settings.model;
-    let authors = model.accounting == Accounting::Authors;
-
-    let truth = HumanWeights {
-        h_u: omega2_true[0],
-        h_v: omega2_true[1],
-        s: sc.s,
-    };
-    let dt = sc.dt;
-    let mut pair = x0.pair();
-    let mut window = Window::new(settings.window);
-    let mut est = Estimator::for_strategy(sc, strategy, settings);
-    let mut trajectory = settings.record_trajectory.then(Trajectory::default);
-
-    // The authors' accounting: D_min over the post-step states only; fuel starts with one
-    // step at u = 0 from the initial speed.
-    let mut d_min = if authors {
-        f64::INFINITY
-    } else {
-        pair.separation(sc)
-    };
-    let mut energy = if authors {
-        fuel::right_riemann(pair.cav.v, 0.0, dt)
-    } else {
-        0.0
-    };
-    let mut t_f = None;
-    let mut steps = 0;
-    let (mut elastic, mut failed, mut solver_iters, mut est_iters) = (0u32, 0u32, 0u64, 0u64);
-    // Time at which each vehicle reached its conflict point.
-    let x = pair.relative(sc);
-    let mut reach1 = (x.d1 >= 0.0).then_some(0.0);
-    let mut reach2 = (x.d2 >= 0.0).then_some(0.0);
-    let mut last_w = strategy::weights(sc, strategy, &est, map, omega2_true, settings);
-    if model.warm_up == WarmUp::TrueWeights {
-        let w = strategy::warm_up_weights(sc, strategy, &est, map, omega2_true, settings);
-        let _ = planner.plan(&pair.relative(sc), &w);
+    while let Some(r) = lp.request() {
+        let sol = planner.plan(&r.x, &r.w);
+        lp.deliver(sol);
     }
-
-    for k in 0..settings.steps_max {
-        let settled = t_f.is_some();
-        if !settled && window.len() >= settings.min_transitions {
-            est_iters += u64::from(est.update(sc, &window));
-        }
-        let w = strategy::weights(sc, strategy, &est, map, omega2_true, settings);
-        let x = pair.relative(sc);
-        let sol = planner.plan(&x, &w);
-        let a1 = pair.cav.clamp_accel(sc, sol.u[0]);
-        let seen = match model.hdv_perception {
-            Perception::OwnConflict => x,
-            // The CAV's distance from the HDV's conflict point (the authors' code).
-            Perception::HdvConflict => crate::mpc::MpcState {
-                d1: pair.cav.p - sc.conflict2,
-                ..x
-            },
-        };
-        let a2 = hdv::respond_with(sc, &seen, &truth, model.hdv_root);
-        let next = crate::model::Pair {
-            cav: pair.cav.advance(sc, a1),
-            hdv: pair.hdv.advance(sc, a2),
-        };
-        let xn = next.relative(sc);
-        let t0 = k as f64 * dt;
-
-        if !settled {
-            last_w = w;
-            match sol.status {
-                MpcStatus::Solved => {}
-                MpcStatus::Elastic => elastic += 1,
-                MpcStatus::MaxIterations | MpcStatus::NumericalError => failed += 1,
-            }
-            solver_iters += u64::from(sol.iterations);
-            window.push(Transition {
-                x,
-                u2: a2,
-                next: xn,
-            });
-            if !authors {
-                d_min = d_min.min(xn.d1.hypot(xn.d2));
-            }
-            if reach1.is_none() && xn.d1 >= 0.0 {
-                reach1 = Some(t0 + crossing_time(dt, x.d1, x.v1, a1, xn.d1, xn.v1, 0.0));
-            }
-            if reach2.is_none() && xn.d2 >= 0.0 {
-                reach2 = Some(t0 + crossing_time(dt, x.d2, x.v2, a2, xn.d2, xn.v2, 0.0));
-            }
-            steps = k + 1;
-            if next.cav_exited(sc) {
-                let c = pair.cav;
-                if authors {
-                    t_f = Some(t0 + dt - (next.cav.p - sc.length1) / next.cav.v);
-                } else {
-                    let tau = crossing_time(dt, c.p, c.v, a1, next.cav.p, next.cav.v, sc.length1);
-                    energy += fuel::integral(c.v, a1, tau);
-                    t_f = Some(t0 + tau);
-                }
-            } else if !authors {
-                energy += fuel::integral(pair.cav.v, a1, dt);
-            }
-        }
-        if authors {
-            // Fuel from the post-step speed forward, D_min and the run go on until both left.
-            energy += fuel::right_riemann(next.cav.v, a1, dt);
-            d_min = d_min.min(xn.d1.hypot(xn.d2));
-            steps = k + 1;
-        }
-        if let Some(tr) = trajectory.as_mut() {
-            tr.rows.push(row(
-                k,
-                t0,
-                &pair,
-                a1,
-                a2,
-                sc,
-                &w,
-                est.phi(),
-                Some(sol.status),
-                sol.iterations,
-            ));
-        }
-        pair = next;
-        let done = if authors {
-            pair.cav_exited(sc) && pair.hdv_exited(sc)
-        } else {
-            t_f.is_some()
-                && (trajectory.is_none()
-                    || !settings.trajectory_until_hdv_exits
-                    || pair.hdv_exited(sc))
-        };
-        if done {
-            break;
-        }
-    }
-    if let Some(tr) = trajectory.as_mut() {
-        let k = tr.rows.len();
-        tr.rows.push(row(
-            k,
-            k as f64 * dt,
-            &pair,
-            f64::NAN,
-            f64::NAN,
-            sc,
-            &last_w,
-            est.phi(),
-            None,
-            0,
-        ));
-    }
-
-    let exited = t_f.is_some();
-    let t_f = t_f.unwrap_or(dt * settings.steps_max as f64);
-    let first = match (reach1, reach2) {
-        (Some(a), Some(b)) if a <= b => First::Cav,
-        (Some(_), Some(_)) => First::Hdv,
-        (Some(_), None) => First::Cav,
-        (None, Some(_)) => First::Hdv,
-        (None, None) => First::None,
-    };
-    let outcome = Outcome {
-        t_f,
-        energy,
-        d_min,
-        safe: d_min >= sc.r,
-        cost: settings.cost.evaluation(t_f, energy, d_min, sc.r),
-        cost_bo: settings.cost.bo(t_f, energy, d_min, sc.r),
-        steps,
-        exited,
-        first,
-        elastic_solves: elastic,
-        failed_solves: failed,
-        solver_iterations: solver_iters,
-        estimator_iterations: est_iters,
-        a_u: last_w.a_u,
-        a_v: last_w.a_v,
-        h_u: last_w.h_u,
-        h_v: last_w.h_v,
-        phi: est.phi(),
-    };
-    Ok(Run {
-        outcome,
-        trajectory,
-    })
-}
-
-#[allow(clippy::too_many_arguments)]
-fn row(
-    step: usize,
-    t: f64,
-    pair: &crate::model::Pair,
-    a1: f64,
-    a2: f64,
-    sc: &Scenario,
-    w: &crate::mpc::MpcWeights,
-    phi: Option<f64>,
-    status: Option<MpcStatus>,
-    iterations: u32,
-) -> TrajectoryRow {
-    let Vehicle { p: p1, v: v1 } = pair.cav;
-    let Vehicle { p: p2, v: v2 } = pair.hdv;
-    TrajectoryRow {
-        step,
-        t,
-        p1,
-        v1,
-        a1,
-        p2,
-        v2,
-        a2,
-        separation: pair.separation(sc),
-        a_u: w.a_u,
-        a_v: w.a_v,
-        h_u: w.h_u,
-        h_v: w.h_v,
-        phi: phi.unwrap_or(f64::NAN),
-        status,
-        solver_iterations: iterations,
-    }
+    Ok(lp.finish())
 }
 
 /// One run of a batch.
@@ -310,38 +69,160 @@ pub struct Job {
     pub settings: SimSettings,
 }
 
-/// Runs a batch in parallel on the current rayon pool, one planner clone per worker; the
-/// result order is the input order and, as every run resets its planner, no result depends
-/// on the thread count or on which worker ran it.
+/// Lanes of [`simulate_many`]'s lockstep driver: loops planned together in one
+/// [`Planner::plan_lanes`] call.
+pub const LANES: usize = 4;
+
+/// Runs a batch in parallel on the current rayon pool: one lockstep driver per thread, each
+/// with [`LANES`] lanes and a planner clone per lane, takes jobs from one shared queue (so
+/// that lanes stay full until the batch runs out). The result order is the input order and,
+/// as every run resets its planner, no result depends on the thread count or on which lane
+/// ran it: each equals [`simulate`]'s.
 pub fn simulate_many<P: Planner + Clone + Send + Sync>(
     sc: &Scenario,
     planner: &P,
     map: Option<&dyn WeightMap>,
     jobs: &[Job],
 ) -> Vec<Result<Run, SimError>> {
-    jobs.par_iter()
-        .map_init(
-            || planner.clone(),
-            |p, job| {
-                simulate(
-                    sc,
-                    p,
-                    &job.strategy,
-                    map,
-                    &job.x0,
-                    job.omega2_true,
-                    &job.settings,
-                )
-            },
-        )
+    let queue = AtomicUsize::new(0);
+    let drivers = rayon::current_num_threads()
+        .min(jobs.len().div_ceil(LANES))
+        .max(1);
+    let parts: Vec<Vec<(usize, Result<Run, SimError>)>> = (0..drivers)
+        .into_par_iter()
+        .map(|_| run_lanes(sc, planner, map, jobs, &queue))
+        .collect();
+    let mut results: Vec<Option<Result<Run, SimError>>> = vec![None; jobs.len()];
+    for (i, r) in parts.into_iter().flatten() {
+        results[i] = Some(r);
+    }
+    results
+        .into_iter()
+        .map(|r| r.expect("the queue hands out every job once"))
         .collect()
+}
+
+/// Runs jobs from `queue` on the lanes of `proto`'s [`Planner::lanes`], one live loop per
+/// lane, until the queue is empty. A lane submits its loop's request; a plan that is not
+/// ready at once comes from a later `advance`, which advances every lane's pending plan
+/// together. A lane whose loop ended stores its run and takes the next job.
+fn run_lanes<P: Planner + Clone>(
+    sc: &Scenario,
+    proto: &P,
+    map: Option<&dyn WeightMap>,
+    jobs: &[Job],
+    queue: &AtomicUsize,
+) -> Vec<(usize, Result<Run, SimError>)> {
+    let mut planners = proto.lanes();
+    let mut results = Vec::new();
+    let mut lanes: Vec<Option<(usize, ClosedLoop<'_>)>> =
+        (0..planners.lanes()).map(|_| None).collect();
+    let mut ready = Vec::with_capacity(lanes.len());
+    for l in 0..lanes.len() {
+        lanes[l] = admit(sc, map, jobs, queue, &mut results, planners.as_mut(), l);
+        drive(
+            sc,
+            map,
+            jobs,
+            queue,
+            &mut results,
+            planners.as_mut(),
+            &mut lanes,
+            l,
+        );
+    }
+    while lanes.iter().any(Option::is_some) {
+        ready.clear();
+        planners.advance(&mut ready);
+        for &(l, sol) in &ready {
+            if let Some((_, lp)) = lanes[l].as_mut() {
+                lp.deliver(sol);
+            }
+            drive(
+                sc,
+                map,
+                jobs,
+                queue,
+                &mut results,
+                planners.as_mut(),
+                &mut lanes,
+                l,
+            );
+        }
+    }
+    results
+}
+
+/// Moves lane `l` on until its plan is pending: submits its loop's request and delivers
+/// plans that are ready at once; a loop that ended stores its run and the lane takes the
+/// next job (the lane is empty once the queue is).
+#[allow(clippy::too_many_arguments)]
+fn drive<'a>(
+    sc: &'a Scenario,
+    map: Option<&'a dyn WeightMap>,
+    jobs: &[Job],
+    queue: &AtomicUsize,
+    results: &mut Vec<(usize, Result<Run, SimError>)>,
+    planners: &mut dyn LanePlanners,
+    lanes: &mut [Option<(usize, ClosedLoop<'a>)>],
+    l: usize,
+) {
+    while let Some((i, lp)) = lanes[l].as_mut() {
+        match lp.request() {
+            Some(req) => match planners.submit(l, &req) {
+                Some(sol) => lp.deliver(sol),
+                None => return,
+            },
+            None => {
+                let i = *i;
+                if let Some((_, lp)) = lanes[l].take() {
+                    results.push((i, Ok(lp.finish())));
+                }
+                lanes[l] = admit(sc, map, jobs, queue, results, planners, l);
+            }
+        }
+    }
+}
+
+/// Starts the next job from `queue` on lane `l`, with its planner reset and configured for
+/// it, as [`simulate`] does; jobs that cannot start store their error.
+fn admit<'a>(
+    sc: &'a Scenario,
+    map: Option<&'a dyn WeightMap>,
+    jobs: &[Job],
+    queue: &AtomicUsize,
+    results: &mut Vec<(usize, Result<Run, SimError>)>,
+    planners: &mut dyn LanePlanners,
+    l: usize,
+) -> Option<(usize, ClosedLoop<'a>)> {
+    loop {
+        let i = queue.fetch_add(1, Ordering::Relaxed);
+        let job = jobs.get(i)?;
+        match ClosedLoop::start(
+            sc,
+            &job.strategy,
+            map,
+            &job.x0,
+            job.omega2_true,
+            &job.settings,
+        ) {
+            Err(e) => results.push((i, Err(e))),
+            Ok(lp) => {
+                planners.start_run(l, &job.settings.model);
+                return Some((i, lp));
+            }
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mpc::{MpcSolution, MpcState, MpcWeights, NU};
+    use crate::hdv::{self, HumanWeights};
+    use crate::mpc::{MpcSolution, MpcState, MpcStatus, MpcWeights, NU};
+    use crate::sim::outcome::First;
     use crate::sim::planner::CruisePlanner;
+    use crate::sim::PlanRequest;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -941,5 +822,741 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("window"), "{e}");
+    }
+
+    /// `random_job` over every strategy, both accountings (alone or in the authors' presets,
+    /// with and without the warm-up solve), lengths from 1 to 300 steps, trajectories or not,
+    /// and now and then a job that cannot start.
+    fn random_job_any(rng: &mut ChaCha8Rng, i: usize) -> Job {
+        use crate::model::options::{Accounting, WarmUp};
+        use crate::model::Preset;
+        use crate::sim::{HdvBelief, MapInput};
+        let mut job = random_job(rng, i);
+        let lw = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-2.0..2.0));
+        let input = |b: bool| {
+            if b {
+                MapInput::Truth
+            } else {
+                MapInput::Estimate
+            }
+        };
+        match i % 8 {
+            4 => {
+                job.strategy = Strategy::Fixed {
+                    omega1: [lw(rng), lw(rng)],
+                    hdv: HdvBelief::True,
+                }
+            }
+            5..=7 => {
+                job.strategy = Strategy::MapAt {
+                    a_u: input(i % 8 != 6),
+                    a_v: input(i % 8 != 5),
+                }
+            }
+            _ => {}
+        }
+        let s = &mut job.settings;
+        s.model = match rng.random_range(0..4) {
+            0 => Preset::AuthorsBo.options(),
+            1 => Preset::AuthorsSim.options(),
+            _ => Default::default(),
+        };
+        if rng.random_bool(0.3) {
+            s.model.accounting = Accounting::Authors;
+        }
+        if rng.random_bool(0.3) {
+            s.model.warm_up = WarmUp::TrueWeights;
+        }
+        s.steps_max = [1, 2, 7, 40, 120, 300][rng.random_range(0..6)];
+        s.record_trajectory = rng.random_bool(0.3);
+        s.trajectory_until_hdv_exits = rng.random_bool(0.5);
+        match i % 41 {
+            40 => job.omega2_true[1] = -1.0,
+            20 => s.window = 0,
+            _ => {}
+        }
+        job
+    }
+
+    /// Every bit of a run: each f64 of its outcome and trajectory by `to_bits`.
+    fn run_bits(r: &Run) -> Vec<u64> {
+        let o = &r.outcome;
+        let mut b = vec![
+            o.t_f.to_bits(),
+            o.energy.to_bits(),
+            o.d_min.to_bits(),
+            o.cost.to_bits(),
+            o.cost_bo.to_bits(),
+            o.a_u.to_bits(),
+            o.a_v.to_bits(),
+            o.h_u.to_bits(),
+            o.h_v.to_bits(),
+            o.phi.map_or(u64::MAX, f64::to_bits),
+            u64::from(o.phi.is_some()),
+            o.steps as u64,
+            u64::from(o.safe),
+            u64::from(o.exited),
+            o.first as u64,
+            u64::from(o.elastic_solves),
+            u64::from(o.failed_solves),
+            o.solver_iterations,
+            o.estimator_iterations,
+        ];
+        for row in r.trajectory.iter().flat_map(|t| &t.rows) {
+            b.extend(
+                [
+                    row.t,
+                    row.p1,
+                    row.v1,
+                    row.a1,
+                    row.p2,
+                    row.v2,
+                    row.a2,
+                    row.separation,
+                    row.a_u,
+                    row.a_v,
+                    row.h_u,
+                    row.h_v,
+                    row.phi,
+                ]
+                .map(f64::to_bits),
+            );
+            b.extend([
+                row.step as u64,
+                row.status.map_or(u64::MAX, |s| s as u64),
+                u64::from(row.solver_iterations),
+            ]);
+        }
+        b
+    }
+
+    /// The two results are the same, bit for bit.
+    fn assert_same(a: &Result<Run, SimError>, b: &Result<Run, SimError>, i: usize) {
+        match (a, b) {
+            (Ok(a), Ok(b)) => {
+                assert_eq!(run_bits(a), run_bits(b), "job {i}");
+                assert_eq!(a.outcome, b.outcome, "job {i}");
+                // Debug text, as trajectories hold NaN (last inputs, phi).
+                assert_eq!(format!("{a:?}"), format!("{b:?}"), "job {i}");
+            }
+            _ => assert_eq!(a, b, "job {i}"),
+        }
+    }
+
+    fn one_by_one<P: Planner>(
+        sc: &Scenario,
+        p: &mut P,
+        map: Option<&dyn WeightMap>,
+        jobs: &[Job],
+    ) -> Vec<Result<Run, SimError>> {
+        jobs.iter()
+            .map(|j| simulate(sc, p, &j.strategy, map, &j.x0, j.omega2_true, &j.settings))
+            .collect()
+    }
+
+    #[test]
+    fn lockstep_lanes_equal_one_loop_runs_bit_for_bit() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let jobs: Vec<Job> = (0..320).map(|i| random_job_any(&mut rng, i)).collect();
+        let map = linear_map;
+        let planner = CruisePlanner::new(sc);
+        let single = one_by_one(&sc, &mut planner.clone(), Some(&map), &jobs);
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let many = pool.install(|| simulate_many(&sc, &planner, Some(&map), &jobs));
+            assert_eq!(many.len(), jobs.len());
+            for (i, (a, b)) in many.iter().zip(&single).enumerate() {
+                assert_same(a, b, i);
+            }
+        }
+        // The sample covers what it should: errors, both accountings and run lengths.
+        let ok: Vec<&Run> = single.iter().filter_map(|r| r.as_ref().ok()).collect();
+        assert!(ok.len() < jobs.len() && ok.len() > 300);
+        let authors = jobs
+            .iter()
+            .filter(|j| j.settings.model.accounting == crate::model::options::Accounting::Authors);
+        assert!(authors.count() > 80);
+        assert!(ok.iter().any(|r| r.outcome.steps == 1));
+        assert!(ok.iter().any(|r| r.outcome.exited));
+        assert!(ok.iter().any(|r| r.outcome.steps > 100));
+    }
+
+    /// The same with the MPC through its SIMD lanes ([`crate::mpc::MpcLanes`]): solves that
+    /// end after different numbers of iterations, the three models' constraint rows mixed in
+    /// one batch (a lane whose rows differ from the running solves' plans at once), every
+    /// strategy, warm-up solves and warm starts along each run.
+    #[test]
+    fn lockstep_lanes_equal_one_loop_runs_with_the_mpc() {
+        use crate::model::options::WarmUp;
+        use crate::model::Preset;
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        // The models come in blocks, in turn, of 1 to 4 jobs and of 8 to 40: lanes mostly
+        // share their rows and meet other rows at the blocks' ends; each model has blocks
+        // long enough for every strategy.
+        let mut block = (0, 0);
+        let jobs: Vec<(Preset, Job)> = (0..MPC_JOBS)
+            .map(|i| {
+                let mut j = random_job_any(&mut rng, i);
+                if block.1 == 0 {
+                    block.0 += 1;
+                    block.1 = if block.0 % 2 == 0 {
+                        rng.random_range(1..=4)
+                    } else {
+                        rng.random_range(8..=40)
+                    };
+                }
+                block.1 -= 1;
+                let preset = Preset::ALL[block.0 % 3];
+                j.settings.model = preset.options();
+                if rng.random_bool(0.3) {
+                    j.settings.model.warm_up = WarmUp::TrueWeights;
+                }
+                j.settings.steps_max = j.settings.steps_max.min(MPC_STEPS);
+                (preset, j)
+            })
+            .collect();
+        // Every strategy (and map input) meets every model.
+        let kinds: std::collections::BTreeSet<String> = jobs
+            .iter()
+            .map(|(p, j)| format!("{:?} {}", p, strategy_kind(&j.strategy)))
+            .collect();
+        assert_eq!(kinds.len(), 3 * 8, "{kinds:?}");
+        // The three models have three sets of constraint rows, which change along the queue.
+        let rows: Vec<_> = jobs
+            .iter()
+            .map(|(_, j)| crate::mpc::Constraints::of(&j.settings.model))
+            .collect();
+        for p in Preset::ALL {
+            for q in Preset::ALL {
+                let (a, b) = (p.options(), q.options());
+                assert_eq!(
+                    p == q,
+                    crate::mpc::Constraints::of(&a) == crate::mpc::Constraints::of(&b)
+                );
+            }
+        }
+        assert!(rows.windows(2).filter(|w| w[0] != w[1]).count() >= 4);
+        let jobs: Vec<Job> = jobs.into_iter().map(|(_, j)| j).collect();
+        let map = linear_map;
+        let fresh = || crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
+        let single: Vec<Result<Run, SimError>> = jobs
+            .iter()
+            .map(|j| {
+                let mut mpc = fresh();
+                simulate(
+                    &sc,
+                    &mut mpc,
+                    &j.strategy,
+                    Some(&map),
+                    &j.x0,
+                    j.omega2_true,
+                    &j.settings,
+                )
+            })
+            .collect();
+        for threads in [2, 1, 3] {
+            let mpc = CountedMpc {
+                mpc: fresh(),
+                log: Default::default(),
+            };
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let many = pool.install(|| simulate_many(&sc, &mpc, Some(&map), &jobs));
+            assert_eq!(many.len(), jobs.len());
+            for (i, (a, b)) in many.iter().zip(&single).enumerate() {
+                assert_same(a, b, i);
+            }
+            // The lanes ran side by side: most plans deferred, finishing after different
+            // numbers of iterations and overtaking each other; a lane whose rows differed
+            // from a pending lane's planned at once, and no deferred plan met other rows.
+            let log = mpc.log.lock().unwrap();
+            let (st, waits) = (&log.stats, &log.waits);
+            println!(
+                "{threads} threads: {st:?}, waits {waits:?}, at once beside other rows {}",
+                log.other_rows_at_once
+            );
+            assert_eq!(st.idle_advances, 0, "{st:?}");
+            assert_eq!(log.mixed_rows, 0, "{st:?}");
+            assert!(st.deferred > 2000 && st.immediate > 500, "{st:?}");
+            assert!(log.other_rows_at_once > 50, "{}", log.other_rows_at_once);
+            assert!(
+                waits.len() >= 8 && st.overtakes > 500 && st.batches > 100,
+                "{st:?}"
+            );
+        }
+        // The sample: errors, solves with elastic or failed statuses now and then, long runs.
+        let ok: Vec<&Run> = single.iter().filter_map(|r| r.as_ref().ok()).collect();
+        assert!(ok.len() < jobs.len() && ok.len() > MPC_JOBS * 9 / 10);
+        assert!(ok.iter().any(|r| r.outcome.steps == 1));
+        assert!(ok.iter().any(|r| r.outcome.exited));
+        assert!(ok.iter().any(|r| r.outcome.steps >= MPC_STEPS));
+        let solves: u64 = ok.iter().map(|r| r.outcome.solver_iterations).sum();
+        assert!(solves > 1000, "{solves}");
+        let steps: usize = ok.iter().map(|r| r.outcome.steps).sum();
+        println!("steps {steps} iterations {solves}");
+    }
+
+    /// Jobs and the longest run of the MPC test (its run time: about the one-loop runs').
+    const MPC_JOBS: usize = 200;
+    const MPC_STEPS: usize = 300;
+
+    /// The MPC, its lanes ([`crate::mpc::MpcLanes`]) watched by [`CountedLanes`].
+    #[derive(Clone)]
+    struct CountedMpc {
+        mpc: crate::mpc::Mpc,
+        log: std::sync::Arc<std::sync::Mutex<CountLog>>,
+    }
+
+    #[derive(Default)]
+    struct CountLog {
+        stats: LaneStats,
+        /// The numbers of `advance` calls that deferred plans took.
+        waits: std::collections::BTreeSet<usize>,
+        /// Plans given at once while a lane with other constraint rows had a plan pending.
+        other_rows_at_once: usize,
+        /// Plans deferred while a lane with other constraint rows had a plan pending.
+        mixed_rows: usize,
+    }
+
+    impl Planner for CountedMpc {
+        fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
+            Planner::plan(&mut self.mpc, x, w)
+        }
+        fn reset(&mut self) {
+            Planner::reset(&mut self.mpc)
+        }
+        fn configure(&mut self, model: &crate::model::ModelOptions) {
+            Planner::configure(&mut self.mpc, model)
+        }
+        fn lanes(&self) -> Box<dyn LanePlanners + '_> {
+            let inner = self.mpc.lanes();
+            let n = inner.lanes();
+            Box::new(CountedLanes {
+                inner,
+                rows: vec![None; n],
+                since: vec![None; n],
+                submitted: 0,
+                log: CountLog::default(),
+                out: self.log.clone(),
+            })
+        }
+    }
+
+    /// Lane planners passed through, counting what they do.
+    struct CountedLanes<'a> {
+        inner: Box<dyn LanePlanners + 'a>,
+        /// Each lane's constraint rows (of its run's model).
+        rows: Vec<Option<crate::mpc::Constraints>>,
+        /// A pending plan's submission number and the `advance` count at submission.
+        since: Vec<Option<(usize, usize)>>,
+        submitted: usize,
+        log: CountLog,
+        out: std::sync::Arc<std::sync::Mutex<CountLog>>,
+    }
+
+    impl LanePlanners for CountedLanes<'_> {
+        fn lanes(&self) -> usize {
+            self.inner.lanes()
+        }
+        fn start_run(&mut self, lane: usize, model: &crate::model::ModelOptions) {
+            assert!(self.since[lane].is_none(), "start_run with a plan pending");
+            self.rows[lane] = Some(crate::mpc::Constraints::of(model));
+            self.inner.start_run(lane, model)
+        }
+        fn submit(&mut self, lane: usize, req: &PlanRequest) -> Option<MpcSolution> {
+            assert!(self.since[lane].is_none(), "two pending requests");
+            let other_rows = (0..self.since.len())
+                .any(|l| self.since[l].is_some() && self.rows[l] != self.rows[lane]);
+            let sol = self.inner.submit(lane, req);
+            if sol.is_some() {
+                self.log.stats.immediate += 1;
+                self.log.other_rows_at_once += usize::from(other_rows);
+            } else {
+                self.log.stats.deferred += 1;
+                self.log.mixed_rows += usize::from(other_rows);
+                self.submitted += 1;
+                self.since[lane] = Some((self.submitted, self.log.stats.advances));
+            }
+            sol
+        }
+        fn advance(&mut self, ready: &mut Vec<(usize, MpcSolution)>) {
+            let st = &mut self.log.stats;
+            st.advances += 1;
+            st.idle_advances += usize::from(self.since.iter().all(Option::is_none));
+            let before = ready.len();
+            self.inner.advance(ready);
+            st.batches += usize::from(ready.len() > before + 1);
+            let mut taken = Vec::new();
+            for &(l, _) in &ready[before..] {
+                let (seq, at) = self.since[l].take().expect("a plan no lane waited for");
+                self.log.waits.insert(st.advances - at);
+                st.max_wait = st.max_wait.max(st.advances - at);
+                taken.push(seq);
+            }
+            if let Some(oldest) = self.since.iter().flatten().map(|s| s.0).min() {
+                st.overtakes += taken.iter().filter(|&&s| s > oldest).count();
+            }
+        }
+    }
+
+    impl Drop for CountedLanes<'_> {
+        fn drop(&mut self) {
+            if std::thread::panicking() {
+                return;
+            }
+            assert!(self.since.iter().all(Option::is_none), "plans pending");
+            let mut out = self.out.lock().unwrap();
+            let (s, t) = (&mut out.stats, self.log.stats);
+            s.immediate += t.immediate;
+            s.deferred += t.deferred;
+            s.advances += t.advances;
+            s.idle_advances += t.idle_advances;
+            s.max_wait = s.max_wait.max(t.max_wait);
+            s.overtakes += t.overtakes;
+            s.batches += t.batches;
+            out.waits.extend(&self.log.waits);
+            out.other_rows_at_once += self.log.other_rows_at_once;
+            out.mixed_rows += self.log.mixed_rows;
+        }
+    }
+
+    /// The strategy with its map inputs or belief, without its weights.
+    fn strategy_kind(s: &Strategy) -> String {
+        match s {
+            Strategy::Known { .. } => "known".into(),
+            Strategy::Fixed { hdv, .. } => format!("fixed {hdv:?}"),
+            Strategy::MapAt { a_u, a_v } => format!("map_at {a_u:?} {a_v:?}"),
+            s => s.name().into(),
+        }
+    }
+
+    /// The plan of the `n`-th request (from 1) of a run: the cruise planner's, drifting with
+    /// `n` (input, iterations, status), so that a plan depends on its own run's history as a
+    /// warm-started MPC's does, and a lane not restarted for its job, or plans delivered to
+    /// the wrong lane, change outcomes.
+    fn recorded_plan(inner: &CruisePlanner, n: u32, r: &PlanRequest) -> MpcSolution {
+        let mut sol = inner.clone().plan(&r.x, &r.w);
+        sol.u[0] += 0.05 * f64::from(n % 5) - 0.1;
+        sol.iterations = n;
+        if n % 13 == 0 {
+            sol.status = MpcStatus::Elastic;
+        }
+        sol
+    }
+
+    /// What the lane planners of [`Recorder`] saw and did.
+    #[derive(Default)]
+    struct Log {
+        /// The requests of each run of the one-loop path (`plan` between resets).
+        solo: Vec<Vec<PlanRequest>>,
+        /// Lane sets made by `Planner::lanes`.
+        lane_sets: usize,
+        /// Per lane set (by id): its runs in the order of its `start_run` calls, each with
+        /// its lane and requests.
+        lane_runs: Vec<(usize, Vec<(usize, Vec<PlanRequest>)>)>,
+        stats: LaneStats,
+    }
+
+    #[derive(Default, Debug, Clone, Copy)]
+    struct LaneStats {
+        /// Plans given at once by `submit`, and deferred to `advance`.
+        immediate: usize,
+        deferred: usize,
+        advances: usize,
+        /// `advance` calls while no plan was pending (a driver that advances idle lanes).
+        idle_advances: usize,
+        /// Most `advance` calls a plan waited for.
+        max_wait: usize,
+        /// Plans that became ready while an earlier-submitted plan was still pending, and
+        /// `advance` calls that pushed more than one plan.
+        overtakes: usize,
+        batches: usize,
+    }
+
+    /// A cruise planner ([`recorded_plan`]) that records what it is asked, on the one-loop
+    /// path and on the lanes ([`RecLanes`]).
+    #[derive(Clone)]
+    struct Recorder {
+        inner: CruisePlanner,
+        /// Plans since the last reset; `None` before the first.
+        n: Option<u32>,
+        log: std::sync::Arc<std::sync::Mutex<Log>>,
+    }
+
+    impl Recorder {
+        fn new(sc: Scenario) -> Self {
+            Recorder {
+                inner: CruisePlanner::new(sc),
+                n: None,
+                log: Default::default(),
+            }
+        }
+    }
+
+    impl Planner for Recorder {
+        fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
+            let n = self.n.as_mut().expect("planned before a reset");
+            *n += 1;
+            let r = PlanRequest { x: *x, w: *w };
+            self.log.lock().unwrap().solo.last_mut().unwrap().push(r);
+            recorded_plan(&self.inner, *n, &r)
+        }
+        fn reset(&mut self) {
+            self.n = Some(0);
+            self.log.lock().unwrap().solo.push(Vec::new());
+        }
+        fn lanes(&self) -> Box<dyn LanePlanners + '_> {
+            let id = {
+                let mut log = self.log.lock().unwrap();
+                log.lane_sets += 1;
+                log.lane_sets - 1
+            };
+            // 4, 5 or 3 lanes: the driver takes the count from the lane set.
+            let lanes = [4, 5, 3][id % 3];
+            Box::new(RecLanes {
+                id,
+                inner: self.inner.clone(),
+                rng: ChaCha8Rng::seed_from_u64(1000 + id as u64),
+                n: vec![None; lanes],
+                pending: vec![None; lanes],
+                current: vec![None; lanes],
+                runs: Vec::new(),
+                submitted: 0,
+                stats: LaneStats::default(),
+                log: self.log.clone(),
+            })
+        }
+    }
+
+    /// A deferred request: its plan number in the run, the request, its submission number
+    /// and the `advance` count at submission.
+    type Pending = (u32, PlanRequest, usize, usize);
+
+    /// Lane planners whose plans mostly come from `advance`, a seeded pseudo-random subset
+    /// of the pending lanes per call, pushed in a shuffled order: plans come back out of
+    /// order across lanes and after different numbers of calls. Checks the driver's side of
+    /// the protocol and records each run's requests.
+    struct RecLanes {
+        id: usize,
+        inner: CruisePlanner,
+        rng: ChaCha8Rng,
+        /// Plans of the lane's run so far; `None` before its first `start_run`.
+        n: Vec<Option<u32>>,
+        pending: Vec<Option<Pending>>,
+        /// The lane's run in `runs`.
+        current: Vec<Option<usize>>,
+        runs: Vec<(usize, Vec<PlanRequest>)>,
+        submitted: usize,
+        stats: LaneStats,
+        log: std::sync::Arc<std::sync::Mutex<Log>>,
+    }
+
+    impl LanePlanners for RecLanes {
+        fn lanes(&self) -> usize {
+            self.n.len()
+        }
+        fn start_run(&mut self, lane: usize, _model: &crate::model::ModelOptions) {
+            assert!(
+                self.pending[lane].is_none(),
+                "lane set {} lane {lane}: start_run with a plan pending",
+                self.id
+            );
+            self.n[lane] = Some(0);
+            self.current[lane] = Some(self.runs.len());
+            self.runs.push((lane, Vec::new()));
+        }
+        fn submit(&mut self, lane: usize, req: &PlanRequest) -> Option<MpcSolution> {
+            assert!(
+                self.pending[lane].is_none(),
+                "lane set {} lane {lane}: two pending requests",
+                self.id
+            );
+            let n = self.n[lane].as_mut().expect("submit before start_run");
+            *n += 1;
+            let n = *n;
+            self.runs[self.current[lane].unwrap()].1.push(*req);
+            if self.rng.random_bool(0.2) {
+                self.stats.immediate += 1;
+                return Some(recorded_plan(&self.inner, n, req));
+            }
+            self.stats.deferred += 1;
+            self.submitted += 1;
+            self.pending[lane] = Some((n, *req, self.submitted, self.stats.advances));
+            None
+        }
+        fn advance(&mut self, ready: &mut Vec<(usize, MpcSolution)>) {
+            use rand::seq::SliceRandom;
+            self.stats.advances += 1;
+            let pending: Vec<usize> = (0..self.lanes())
+                .filter(|&l| self.pending[l].is_some())
+                .collect();
+            self.stats.idle_advances += usize::from(pending.is_empty());
+            let mut now: Vec<usize> = pending
+                .iter()
+                .copied()
+                .filter(|_| self.rng.random_bool(0.35))
+                .collect();
+            now.shuffle(&mut self.rng);
+            self.stats.batches += usize::from(now.len() > 1);
+            let mut taken = Vec::new();
+            for &l in &now {
+                let (n, r, seq, at) = self.pending[l].take().unwrap();
+                self.stats.max_wait = self.stats.max_wait.max(self.stats.advances - at);
+                taken.push(seq);
+                ready.push((l, recorded_plan(&self.inner, n, &r)));
+            }
+            if let Some(oldest) = self.pending.iter().flatten().map(|p| p.2).min() {
+                self.stats.overtakes += taken.iter().filter(|&&s| s > oldest).count();
+            }
+        }
+    }
+
+    impl Drop for RecLanes {
+        /// Hands the lane set's runs and counts to the log (the driver drops it when the
+        /// queue is empty and its lanes are done).
+        fn drop(&mut self) {
+            if std::thread::panicking() {
+                return;
+            }
+            assert!(
+                self.pending.iter().all(Option::is_none),
+                "lane set {} dropped with plans pending",
+                self.id
+            );
+            let mut log = self.log.lock().unwrap();
+            log.lane_runs
+                .push((self.id, std::mem::take(&mut self.runs)));
+            let (s, t) = (&mut log.stats, self.stats);
+            s.immediate += t.immediate;
+            s.deferred += t.deferred;
+            s.advances += t.advances;
+            s.idle_advances += t.idle_advances;
+            s.max_wait = s.max_wait.max(t.max_wait);
+            s.overtakes += t.overtakes;
+            s.batches += t.batches;
+        }
+    }
+
+    fn request_bits(r: &PlanRequest) -> [u64; 9] {
+        let (x, w) = (r.x, r.w);
+        [x.d1, x.v1, x.d2, x.v2, w.a_u, w.a_v, w.h_u, w.h_v, w.s].map(f64::to_bits)
+    }
+
+    /// Plans that come back later, out of order across lanes, after different numbers of
+    /// `advance` calls, and now and then at once: each job runs on one lane from a
+    /// `start_run` on, asks for exactly the plans of the one-loop path (count and requests,
+    /// bit for bit), and ends with the one-loop outcome, whatever the thread count.
+    #[test]
+    fn deferred_lane_plans_out_of_order_equal_one_loop_runs() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let jobs: Vec<Job> = (0..150).map(|i| random_job_any(&mut rng, i)).collect();
+        let map = linear_map;
+        let solo = Recorder::new(sc);
+        let single = one_by_one(&sc, &mut solo.clone(), Some(&map), &jobs);
+        let solo_runs = std::mem::take(&mut solo.log.lock().unwrap().solo);
+        let started: Vec<usize> = (0..jobs.len()).filter(|&i| single[i].is_ok()).collect();
+        assert_eq!(solo_runs.len(), started.len());
+        assert!(started.len() < jobs.len());
+        // Plans per job of the one-loop path: one per step, plus the warm-up solve.
+        for (plans, &i) in solo_runs.iter().zip(&started) {
+            let (job, run) = (&jobs[i], single[i].as_ref().unwrap());
+            let warm = job.settings.model.warm_up == crate::model::options::WarmUp::TrueWeights;
+            let taken = run
+                .trajectory
+                .as_ref()
+                .map_or(run.outcome.steps, |t| t.rows.len() - 1);
+            assert_eq!(plans.len(), taken + usize::from(warm), "job {i}");
+        }
+        // A job by its requests (every job asks for its own).
+        let key = |rs: &[PlanRequest]| rs.iter().map(request_bits).collect::<Vec<_>>();
+        let job_of: std::collections::HashMap<Vec<[u64; 9]>, usize> = solo_runs
+            .iter()
+            .zip(&started)
+            .map(|(r, &i)| (key(r), i))
+            .collect();
+        assert_eq!(job_of.len(), started.len());
+
+        let mut first = None;
+        for threads in [1, 2, 3] {
+            let proto = Recorder::new(sc);
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let many = pool.install(|| simulate_many(&sc, &proto, Some(&map), &jobs));
+            assert_eq!(many.len(), jobs.len());
+            for (i, (a, b)) in many.iter().zip(&single).enumerate() {
+                assert_same(a, b, i);
+            }
+            let log = proto.log.lock().unwrap();
+            assert!(
+                log.solo.is_empty(),
+                "the lanes path plans through its lanes only"
+            );
+            // One lane set per driver; each starts its jobs in queue order, each job once,
+            // with exactly the one-loop path's requests.
+            assert_eq!(log.lane_sets, threads);
+            assert_eq!(log.lane_runs.len(), threads);
+            let mut ran = vec![0; jobs.len()];
+            for (id, runs) in &log.lane_runs {
+                let mut last = None;
+                for (lane, reqs) in runs {
+                    let i = *job_of.get(&key(reqs)).unwrap_or_else(|| {
+                        panic!("lane set {id} lane {lane}: requests of no job's run")
+                    });
+                    ran[i] += 1;
+                    assert!(last < Some(i), "lane set {id}: job {i} after job {last:?}");
+                    last = Some(i);
+                }
+            }
+            for &i in &started {
+                assert_eq!(ran[i], 1, "job {i}");
+            }
+            assert_eq!(ran.iter().sum::<usize>(), started.len());
+            if threads == 1 {
+                let order: Vec<usize> = log.lane_runs[0]
+                    .1
+                    .iter()
+                    .map(|(_, r)| job_of[&key(r)])
+                    .collect();
+                assert_eq!(order, started);
+                // Every lane ran jobs.
+                let lanes: std::collections::BTreeSet<usize> =
+                    log.lane_runs[0].1.iter().map(|r| r.0).collect();
+                assert_eq!(lanes.len(), 4);
+            }
+            // The protocol was exercised: plans at once and deferred, waits of several
+            // `advance` calls, plans overtaking earlier ones, several plans per call.
+            let st = log.stats;
+            let plans: usize = solo_runs.iter().map(Vec::len).sum();
+            assert_eq!(st.immediate + st.deferred, plans, "{st:?}");
+            assert_eq!(st.idle_advances, 0, "{st:?}");
+            assert!(
+                st.immediate * 2 < st.deferred && st.immediate > 100,
+                "{st:?}"
+            );
+            assert!(
+                st.max_wait >= 8 && st.overtakes > 1000 && st.batches > 100,
+                "{st:?}"
+            );
+            println!("{threads} threads: {st:?}, {plans} plans");
+            drop(log);
+            let results: Vec<_> = many
+                .iter()
+                .map(|r| r.as_ref().map(run_bits).map_err(Clone::clone))
+                .collect();
+            match &first {
+                None => first = Some(results),
+                Some(f) => assert!(*f == results),
+            }
+        }
     }
 }

@@ -8,7 +8,9 @@ pub mod map;
 pub mod outcome;
 pub mod planner;
 pub mod settings;
+pub mod stepping;
 pub mod strategy;
+pub mod throughput;
 
 /// Version of the closed loop's arithmetic, the kind version of every stage that runs closed
 /// loops (`bo_grid`, `evaluate`, `trajectories`). Bump it with any change to the MPC solver,
@@ -19,10 +21,11 @@ pub mod strategy;
 /// 2: four-lane sums and 16-ratio barrier logarithms in the interior-point method.
 pub const CLOSED_LOOP_VERSION: u32 = 2;
 
-pub use closed_loop::{simulate, simulate_many, Job, Run, SimError};
+pub use closed_loop::{simulate, simulate_many, Job, Run, SimError, LANES};
 pub use gp_map::GpMap;
 pub use map::{BilinearTable, MapError, WeightMap};
 pub use outcome::{First, Outcome, Trajectory, TrajectoryRow};
-pub use planner::{CruisePlanner, Planner};
+pub use planner::{CruisePlanner, PlanRequest, Planner};
 pub use settings::{InitialState, SimSettings};
+pub use stepping::ClosedLoop;
 pub use strategy::{HdvBelief, MapInput, Strategy};

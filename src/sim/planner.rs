@@ -5,6 +5,13 @@
 use crate::model::Scenario;
 use crate::mpc::{MpcSolution, MpcState, MpcStatus, MpcWeights, NU};
 
+/// The plan a closed loop needs next: from the measured state `x` under the weights `w`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanRequest {
+    pub x: MpcState,
+    pub w: MpcWeights,
+}
+
 /// A receding-horizon planner for the CAV.
 pub trait Planner {
     /// Plans from `x` under weights `w`; only `u[0]` (the CAV's first input) is applied.
@@ -14,6 +21,47 @@ pub trait Planner {
     /// Takes the model's options that concern the planner (the MPC's constraints); called
     /// at the start of every run. Planners without such options ignore them.
     fn configure(&mut self, _model: &crate::model::ModelOptions) {}
+    /// Planners for [`crate::sim::LANES`] independent loops at once (the lanes of
+    /// `simulate_many`): by default clones planning one request at a time; a planner with a
+    /// batched solver overrides it. Every lane's plans must equal what `plan` would give on
+    /// that lane alone, bit for bit.
+    fn lanes(&self) -> Box<dyn LanePlanners + '_>
+    where
+        Self: Clone + Sized,
+    {
+        Box::new(OneByOne(vec![self.clone(); crate::sim::LANES]))
+    }
+}
+
+/// Planners of several closed loops, one per lane, whose plans may take several
+/// [`LanePlanners::advance`] calls (so that the lanes' solves run side by side).
+pub trait LanePlanners {
+    fn lanes(&self) -> usize;
+    /// Forgets lane `lane`'s warm start and takes the model of its next run (as
+    /// `Planner::reset` and `Planner::configure`).
+    fn start_run(&mut self, lane: usize, model: &crate::model::ModelOptions);
+    /// Starts planning `req` for `lane`: the plan at once, or `None` when it will come from
+    /// `advance`.
+    fn submit(&mut self, lane: usize, req: &PlanRequest) -> Option<MpcSolution>;
+    /// Advances the pending plans and pushes the lanes whose plans are ready to `ready`.
+    fn advance(&mut self, ready: &mut Vec<(usize, MpcSolution)>);
+}
+
+/// Clones of a planner that plan at once.
+struct OneByOne<P>(Vec<P>);
+
+impl<P: Planner> LanePlanners for OneByOne<P> {
+    fn lanes(&self) -> usize {
+        self.0.len()
+    }
+    fn start_run(&mut self, lane: usize, model: &crate::model::ModelOptions) {
+        self.0[lane].reset();
+        self.0[lane].configure(model);
+    }
+    fn submit(&mut self, lane: usize, req: &PlanRequest) -> Option<MpcSolution> {
+        Some(self.0[lane].plan(&req.x, &req.w))
+    }
+    fn advance(&mut self, _: &mut Vec<(usize, MpcSolution)>) {}
 }
 
 impl<P: Planner + ?Sized> Planner for &mut P {
@@ -86,10 +134,31 @@ impl Planner for crate::mpc::Mpc {
     fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
         self.step(x, w)
     }
+    /// The lanes' solves run side by side across SIMD lanes ([`crate::mpc::MpcLanes`]).
+    fn lanes(&self) -> Box<dyn LanePlanners + '_> {
+        Box::new(crate::mpc::MpcLanes::new(self))
+    }
     fn reset(&mut self) {
         crate::mpc::Mpc::reset(self)
     }
     fn configure(&mut self, model: &crate::model::ModelOptions) {
         self.set_constraints(crate::mpc::Constraints::of(model));
+    }
+}
+
+impl LanePlanners for crate::mpc::MpcLanes {
+    fn lanes(&self) -> usize {
+        crate::mpc::MpcLanes::lanes(self)
+    }
+    fn start_run(&mut self, lane: usize, model: &crate::model::ModelOptions) {
+        let mpc = self.mpc(lane);
+        Planner::reset(mpc);
+        Planner::configure(mpc, model);
+    }
+    fn submit(&mut self, lane: usize, req: &PlanRequest) -> Option<MpcSolution> {
+        crate::mpc::MpcLanes::submit(self, lane, &req.x, &req.w)
+    }
+    fn advance(&mut self, ready: &mut Vec<(usize, MpcSolution)>) {
+        crate::mpc::MpcLanes::advance(self, ready)
     }
 }

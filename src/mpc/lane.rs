@@ -1,0 +1,446 @@
+//! Numbers of several independent MPC problems at once, one problem per lane.
+//!
+//! The interior-point method and its kernels are written once, generic over [`Lane`]: `f64`
+//! is one problem (the one-loop path), [`F4`] is four problems side by side, whose
+//! element-wise operations the compiler turns into SIMD instructions (two SSE2 or one AVX
+//! instruction per operation). Every operation of a lane is the scalar operation on that
+//! lane's number, in the same order, so a lane's bits equal the one-loop path's on every
+//! instruction set: additions, multiplications, divisions and square roots are correctly
+//! rounded in both, nothing is contracted into FMAs (Rust never contracts), and `ln` is the
+//! same libm call per lane. Control flow that differs between lanes is written with masks:
+//! a lane whose branch is not taken keeps its value ([`Lane::select`]).
+use std::ops::{Add, AddAssign, BitAnd, BitOr, Div, Mul, MulAssign, Neg, Not, Sub, SubAssign};
+
+/// Lane masks: one truth value per lane.
+pub(crate) trait Mask:
+    Copy + BitAnd<Output = Self> + BitOr<Output = Self> + Not<Output = Self>
+{
+    fn splat(b: bool) -> Self;
+    fn any(self) -> bool;
+    fn all(self) -> bool;
+    fn test(self, lane: usize) -> bool;
+    /// This mask with lane `lane` set to `b`.
+    fn set_lane(self, lane: usize, b: bool) -> Self;
+}
+
+/// A number per lane.
+pub(crate) trait Lane:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+    + Add<f64, Output = Self>
+    + Sub<f64, Output = Self>
+    + Mul<f64, Output = Self>
+    + Div<f64, Output = Self>
+    + AddAssign
+    + SubAssign
+    + MulAssign
+    + MulAssign<f64>
+{
+    type M: Mask;
+    /// Number of lanes.
+    const N: usize;
+    fn splat(v: f64) -> Self;
+    fn get(self, lane: usize) -> f64;
+    fn set(&mut self, lane: usize, v: f64);
+    fn sqrt(self) -> Self;
+    fn abs(self) -> Self;
+    /// `f64::ln` of every lane (the same libm call as the one-loop path).
+    fn ln(self) -> Self;
+    /// `f64::max` / `f64::min` of every lane (a NaN operand yields the other one).
+    fn max(self, o: Self) -> Self;
+    fn min(self, o: Self) -> Self;
+    /// `if o > self { o } else { self }` per lane (the interior point's NaN-blind max).
+    fn fmax(self, o: Self) -> Self;
+    fn gt(self, o: Self) -> Self::M;
+    fn ge(self, o: Self) -> Self::M;
+    fn lt(self, o: Self) -> Self::M;
+    fn le(self, o: Self) -> Self::M;
+    fn is_finite(self) -> Self::M;
+    /// `a` where `m`, else `b`, per lane.
+    fn select(m: Self::M, a: Self, b: Self) -> Self;
+    /// `v` limited to `[lo, hi]` (see `problem::clip`).
+    #[inline(always)]
+    fn clip(self, lo: Self, hi: Self) -> Self {
+        self.max(lo).min(hi)
+    }
+}
+
+impl Mask for bool {
+    #[inline(always)]
+    fn splat(b: bool) -> Self {
+        b
+    }
+    #[inline(always)]
+    fn any(self) -> bool {
+        self
+    }
+    #[inline(always)]
+    fn all(self) -> bool {
+        self
+    }
+    #[inline(always)]
+    fn test(self, _: usize) -> bool {
+        self
+    }
+    #[inline(always)]
+    fn set_lane(self, _: usize, b: bool) -> Self {
+        b
+    }
+}
+
+impl Lane for f64 {
+    type M = bool;
+    const N: usize = 1;
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn get(self, _: usize) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn set(&mut self, _: usize, v: f64) {
+        *self = v;
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        f64::abs(self)
+    }
+    #[inline(always)]
+    fn ln(self) -> Self {
+        f64::ln(self)
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        f64::max(self, o)
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        f64::min(self, o)
+    }
+    #[inline(always)]
+    fn fmax(self, o: Self) -> Self {
+        if o > self {
+            o
+        } else {
+            self
+        }
+    }
+    #[inline(always)]
+    fn gt(self, o: Self) -> bool {
+        self > o
+    }
+    #[inline(always)]
+    fn ge(self, o: Self) -> bool {
+        self >= o
+    }
+    #[inline(always)]
+    fn lt(self, o: Self) -> bool {
+        self < o
+    }
+    #[inline(always)]
+    fn le(self, o: Self) -> bool {
+        self <= o
+    }
+    #[inline(always)]
+    fn is_finite(self) -> bool {
+        f64::is_finite(self)
+    }
+    #[inline(always)]
+    fn select(m: bool, a: Self, b: Self) -> Self {
+        if m {
+            a
+        } else {
+            b
+        }
+    }
+}
+
+/// Four lanes of `f64`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(32))]
+pub(crate) struct F4(pub [f64; 4]);
+
+/// Four lane masks, all ones or all zeros per lane (what SIMD comparisons produce, so that
+/// selects are bitwise blends).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(C, align(32))]
+pub(crate) struct M4(pub [u64; 4]);
+
+#[inline(always)]
+fn ones(b: bool) -> u64 {
+    if b {
+        u64::MAX
+    } else {
+        0
+    }
+}
+
+impl BitAnd for M4 {
+    type Output = M4;
+    #[inline(always)]
+    fn bitand(self, o: M4) -> M4 {
+        M4(std::array::from_fn(|i| self.0[i] & o.0[i]))
+    }
+}
+impl BitOr for M4 {
+    type Output = M4;
+    #[inline(always)]
+    fn bitor(self, o: M4) -> M4 {
+        M4(std::array::from_fn(|i| self.0[i] | o.0[i]))
+    }
+}
+impl Not for M4 {
+    type Output = M4;
+    #[inline(always)]
+    fn not(self) -> M4 {
+        M4(std::array::from_fn(|i| !self.0[i]))
+    }
+}
+
+impl Mask for M4 {
+    #[inline(always)]
+    fn splat(b: bool) -> Self {
+        M4([ones(b); 4])
+    }
+    #[inline(always)]
+    fn any(self) -> bool {
+        (self.0[0] | self.0[1] | self.0[2] | self.0[3]) != 0
+    }
+    #[inline(always)]
+    fn all(self) -> bool {
+        (self.0[0] & self.0[1] & self.0[2] & self.0[3]) != 0
+    }
+    #[inline(always)]
+    fn test(self, lane: usize) -> bool {
+        self.0[lane] != 0
+    }
+    #[inline(always)]
+    fn set_lane(mut self, lane: usize, b: bool) -> Self {
+        self.0[lane] = ones(b);
+        self
+    }
+}
+
+macro_rules! f4_binop {
+    ($tr:ident, $f:ident, $op:tt, $atr:ident, $af:ident) => {
+        impl $tr for F4 {
+            type Output = F4;
+            #[inline(always)]
+            fn $f(self, o: F4) -> F4 {
+                F4([
+                    self.0[0] $op o.0[0],
+                    self.0[1] $op o.0[1],
+                    self.0[2] $op o.0[2],
+                    self.0[3] $op o.0[3],
+                ])
+            }
+        }
+        impl $tr<f64> for F4 {
+            type Output = F4;
+            #[inline(always)]
+            fn $f(self, o: f64) -> F4 {
+                F4([self.0[0] $op o, self.0[1] $op o, self.0[2] $op o, self.0[3] $op o])
+            }
+        }
+        impl $atr for F4 {
+            #[inline(always)]
+            fn $af(&mut self, o: F4) {
+                *self = *self $op o;
+            }
+        }
+    };
+}
+f4_binop!(Add, add, +, AddAssign, add_assign);
+f4_binop!(Sub, sub, -, SubAssign, sub_assign);
+f4_binop!(Mul, mul, *, MulAssign, mul_assign);
+
+impl Div for F4 {
+    type Output = F4;
+    #[inline(always)]
+    fn div(self, o: F4) -> F4 {
+        F4(std::array::from_fn(|i| self.0[i] / o.0[i]))
+    }
+}
+impl Div<f64> for F4 {
+    type Output = F4;
+    #[inline(always)]
+    fn div(self, o: f64) -> F4 {
+        F4(std::array::from_fn(|i| self.0[i] / o))
+    }
+}
+impl MulAssign<f64> for F4 {
+    #[inline(always)]
+    fn mul_assign(&mut self, o: f64) {
+        *self = *self * o;
+    }
+}
+impl Neg for F4 {
+    type Output = F4;
+    #[inline(always)]
+    fn neg(self) -> F4 {
+        F4(std::array::from_fn(|i| -self.0[i]))
+    }
+}
+
+impl F4 {
+    #[inline(always)]
+    fn map(self, f: impl Fn(f64) -> f64) -> F4 {
+        F4([f(self.0[0]), f(self.0[1]), f(self.0[2]), f(self.0[3])])
+    }
+    #[inline(always)]
+    fn zip(self, o: F4, f: impl Fn(f64, f64) -> f64) -> F4 {
+        F4(std::array::from_fn(|i| f(self.0[i], o.0[i])))
+    }
+    #[inline(always)]
+    fn cmp(self, o: F4, f: impl Fn(f64, f64) -> bool) -> M4 {
+        M4(std::array::from_fn(|i| ones(f(self.0[i], o.0[i]))))
+    }
+}
+
+impl Lane for F4 {
+    type M = M4;
+    const N: usize = 4;
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        F4([v; 4])
+    }
+    #[inline(always)]
+    fn get(self, lane: usize) -> f64 {
+        self.0[lane]
+    }
+    #[inline(always)]
+    fn set(&mut self, lane: usize, v: f64) {
+        self.0[lane] = v;
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        self.map(f64::sqrt)
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        self.map(f64::abs)
+    }
+    #[inline(always)]
+    fn ln(self) -> Self {
+        self.map(f64::ln)
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        self.zip(o, f64::max)
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        self.zip(o, f64::min)
+    }
+    #[inline(always)]
+    fn fmax(self, o: Self) -> Self {
+        self.zip(o, <f64 as Lane>::fmax)
+    }
+    #[inline(always)]
+    fn gt(self, o: Self) -> M4 {
+        self.cmp(o, |a, b| a > b)
+    }
+    #[inline(always)]
+    fn ge(self, o: Self) -> M4 {
+        self.cmp(o, |a, b| a >= b)
+    }
+    #[inline(always)]
+    fn lt(self, o: Self) -> M4 {
+        self.cmp(o, |a, b| a < b)
+    }
+    #[inline(always)]
+    fn le(self, o: Self) -> M4 {
+        self.cmp(o, |a, b| a <= b)
+    }
+    #[inline(always)]
+    fn is_finite(self) -> M4 {
+        // |x| < inf is false for NaN and for both infinities
+        self.abs().cmp(F4::splat(f64::INFINITY), |a, b| a < b)
+    }
+    #[inline(always)]
+    fn select(m: M4, a: Self, b: Self) -> Self {
+        F4(std::array::from_fn(|i| {
+            f64::from_bits((a.0[i].to_bits() & m.0[i]) | (b.0[i].to_bits() & !m.0[i]))
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Values that exercise every special case: signed zeros, subnormals, infinities, NaN.
+    const SPECIAL: [f64; 12] = [
+        0.0,
+        -0.0,
+        1.0,
+        -2.5,
+        5e-324,
+        -1e-310,
+        1e308,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        0.1,
+        3.0,
+    ];
+
+    #[test]
+    fn every_f4_operation_is_the_scalar_one_per_lane() {
+        let n = SPECIAL.len();
+        for i in 0..n {
+            for j in 0..n {
+                // four different pairs per vector, so lanes cannot be confused
+                let a = F4(std::array::from_fn(|k| SPECIAL[(i + k) % n]));
+                let b = F4(std::array::from_fn(|k| SPECIAL[(j + 3 * k) % n]));
+                let bits = |v: F4| v.0.map(f64::to_bits);
+                for k in 0..4 {
+                    let (x, y) = (a.0[k], b.0[k]);
+                    let same = |v: F4, s: f64| assert_eq!(v.0[k].to_bits(), s.to_bits());
+                    same(a + b, x + y);
+                    same(a - b, x - y);
+                    same(a * b, x * y);
+                    same(a / b, x / y);
+                    same(-a, -x);
+                    same(a * 0.7, x * 0.7);
+                    same(a.sqrt(), x.sqrt());
+                    same(a.abs(), x.abs());
+                    same(a.ln(), x.ln());
+                    same(a.max(b), x.max(y));
+                    same(a.min(b), x.min(y));
+                    same(a.fmax(b), Lane::fmax(x, y));
+                    same(a.clip(b, F4::splat(2.0)), Lane::clip(x, y, 2.0));
+                    assert_eq!(a.gt(b).test(k), x > y);
+                    assert_eq!(a.ge(b).test(k), x >= y);
+                    assert_eq!(a.lt(b).test(k), x < y);
+                    assert_eq!(a.le(b).test(k), x <= y);
+                    assert_eq!(a.is_finite().test(k), x.is_finite());
+                    let m = a.gt(b);
+                    same(F4::select(m, a, b), if x > y { x } else { y });
+                }
+                assert_eq!(bits(a), bits(F4::select(M4::splat(true), a, b)));
+            }
+        }
+    }
+
+    #[test]
+    fn masks_reduce_over_lanes() {
+        let m = F4([1.0, 2.0, 3.0, 4.0]).gt(F4::splat(2.5));
+        assert!(m.any() && !m.all());
+        assert!(!(m & !m).any() && (m | !m).all());
+        assert_eq!(
+            (0..4).map(|k| m.test(k)).collect::<Vec<_>>(),
+            [false, false, true, true]
+        );
+    }
+}

@@ -1,0 +1,97 @@
+//! Four MPCs that plan for four independent closed loops, their interior-point solves side
+//! by side across SIMD lanes: a lane whose solve ends gets its loop's next problem while
+//! the others go on. Every lane's solution is [`Mpc::step`]'s, bit for bit.
+use super::dispatch::{with_widest, Wide};
+use super::ipm::{Solver, Start};
+use super::lane::F4;
+use super::{Constraints, Mpc, MpcSolution, MpcState, MpcWeights, Problem, SolverKind};
+
+/// Lanes of [`MpcLanes`].
+const LANES: usize = 4;
+
+/// The MPCs of four closed loops and their shared interior-point solver.
+#[derive(Debug)]
+pub struct MpcLanes {
+    mpcs: Vec<Mpc>,
+    solver: Solver<F4>,
+    /// The problem and start of each lane's running solve, for its conclusion.
+    running: [Option<(Problem, Start)>; LANES],
+    /// The constraint rows of the running solves (they must share them).
+    rows: Option<Constraints>,
+}
+
+impl MpcLanes {
+    /// Four clones of `proto` (settings, scenario, constraints; no warm start shared).
+    pub fn new(proto: &Mpc) -> Self {
+        MpcLanes {
+            mpcs: vec![proto.clone(); LANES],
+            solver: Solver::new(&proto.settings),
+            running: [None; LANES],
+            rows: None,
+        }
+    }
+
+    /// Number of lanes.
+    pub fn lanes(&self) -> usize {
+        LANES
+    }
+
+    /// The MPC of `lane` (to reset or configure it between runs; not while it solves).
+    pub fn mpc(&mut self, lane: usize) -> &mut Mpc {
+        &mut self.mpcs[lane]
+    }
+
+    /// `Mpc::step` for `lane`: the solution at once when it does not go to the interior-point
+    /// method (another solver, a problem no solver takes, or rows other than the running
+    /// solves'), else `None` and the solution comes from [`MpcLanes::advance`].
+    pub fn submit(&mut self, lane: usize, x: &MpcState, w: &MpcWeights) -> Option<MpcSolution> {
+        let mpc = &mut self.mpcs[lane];
+        let (u0, warm) = mpc.next_start();
+        if mpc.settings.solver != SolverKind::Dense
+            || self.solver.running() && self.rows != Some(mpc.constraints)
+        {
+            return Some(mpc.solve_internal(x, w, &u0, warm.as_ref()));
+        }
+        let p = mpc.problem(x, w);
+        if let Some(sol) = mpc.unsolvable(&p) {
+            return Some(sol);
+        }
+        let start = Start {
+            u0,
+            warm: warm.is_some(),
+            mult: warm.unwrap_or_default(),
+        };
+        self.rows = Some(mpc.constraints);
+        self.solver.load(lane, &p, &start);
+        self.running[lane] = Some((p, start));
+        None
+    }
+
+    /// One interior-point iteration of every running solve; the lanes whose solves ended go
+    /// to `ready` with their solutions (Clarabel fallback and status as in `Mpc::step`).
+    pub fn advance(&mut self, ready: &mut Vec<(usize, MpcSolution)>) {
+        if self.solver.running() {
+            with_widest(Iteration(&mut self.solver));
+        }
+        for (lane, run) in self.running.iter_mut().enumerate() {
+            if run.is_none() || self.solver.busy(lane) {
+                continue;
+            }
+            if let (Some((p, s)), Some(res)) = (run.take(), self.solver.take(lane)) {
+                let warm = s.warm.then_some(&s.mult);
+                ready.push((lane, self.mpcs[lane].conclude(&p, &s.u0, warm, res)));
+            }
+        }
+    }
+}
+
+/// One iteration of a four-lane solver, compiled per instruction set.
+struct Iteration<'a>(&'a mut Solver<F4>);
+
+impl Wide for Iteration<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.0.iterate()
+    }
+}
