@@ -16,6 +16,10 @@ pub struct MpcLanes {
     solver: Solver<F4>,
     /// The problem and start of each lane's running solve, for its conclusion.
     running: [Option<(Problem, Start)>; LANES],
+    /// Requests waiting for the solver to take their constraint rows, with the order in
+    /// which they came.
+    waiting: [Option<(u64, MpcState, MpcWeights)>; LANES],
+    arrivals: u64,
     /// The constraint rows of the running solves (they must share them).
     rows: Option<Constraints>,
 }
@@ -27,6 +31,8 @@ impl MpcLanes {
             mpcs: vec![proto.clone(); LANES],
             solver: Solver::new(&proto.settings),
             running: [None; LANES],
+            waiting: [None; LANES],
+            arrivals: 0,
             rows: None,
         }
     }
@@ -36,22 +42,38 @@ impl MpcLanes {
         LANES
     }
 
-    /// The MPC of `lane` (to reset or configure it between runs; not while it solves).
+    /// The MPC of `lane` (to reset or configure it between runs; not while it plans).
     pub fn mpc(&mut self, lane: usize) -> &mut Mpc {
         &mut self.mpcs[lane]
     }
 
     /// `Mpc::step` for `lane`: the solution at once when it does not go to the interior-point
-    /// method (another solver, a problem no solver takes, or rows other than the running
-    /// solves'), else `None` and the solution comes from [`MpcLanes::advance`].
+    /// method (another solver, or a problem no solver takes), else `None` and the solution
+    /// comes from [`MpcLanes::advance`]. A request whose constraint rows differ from the
+    /// running solves', or that comes while another one waits, waits until the running
+    /// solves have ended (so that lanes of several models take turns instead of one lane
+    /// planning alone).
     pub fn submit(&mut self, lane: usize, x: &MpcState, w: &MpcWeights) -> Option<MpcSolution> {
         let mpc = &mut self.mpcs[lane];
-        let (u0, warm) = mpc.next_start();
-        if mpc.settings.solver != SolverKind::Dense
-            || self.solver.running() && self.rows != Some(mpc.constraints)
-        {
+        if mpc.settings.solver != SolverKind::Dense {
+            let (u0, warm) = mpc.next_start();
             return Some(mpc.solve_internal(x, w, &u0, warm.as_ref()));
         }
+        let busy = self.running.iter().any(Option::is_some);
+        if busy && (self.rows != Some(mpc.constraints) || self.waiting.iter().any(Option::is_some))
+        {
+            self.arrivals += 1;
+            self.waiting[lane] = Some((self.arrivals, *x, *w));
+            return None;
+        }
+        self.load(lane, x, w)
+    }
+
+    /// Starts `lane`'s solve in the solver (its rows become the solver's), or answers at once
+    /// a problem no solver takes.
+    fn load(&mut self, lane: usize, x: &MpcState, w: &MpcWeights) -> Option<MpcSolution> {
+        let mpc = &mut self.mpcs[lane];
+        let (u0, warm) = mpc.next_start();
         let p = mpc.problem(x, w);
         if let Some(sol) = mpc.unsolvable(&p) {
             return Some(sol);
@@ -69,6 +91,8 @@ impl MpcLanes {
 
     /// One interior-point iteration of every running solve; the lanes whose solves ended go
     /// to `ready` with their solutions (Clarabel fallback and status as in `Mpc::step`).
+    /// Once no solve runs, the waiting requests with the rows of the one that has waited
+    /// longest start (so that every row set gets its turn).
     pub fn advance(&mut self, ready: &mut Vec<(usize, MpcSolution)>) {
         if self.solver.running() {
             with_widest(Iteration(&mut self.solver));
@@ -80,6 +104,26 @@ impl MpcLanes {
             if let (Some((p, s)), Some(res)) = (run.take(), self.solver.take(lane)) {
                 let warm = s.warm.then_some(&s.mult);
                 ready.push((lane, self.mpcs[lane].conclude(&p, &s.u0, warm, res)));
+            }
+        }
+        if self.running.iter().any(Option::is_some) {
+            return;
+        }
+        let oldest = (0..LANES)
+            .filter_map(|l| self.waiting[l].map(|(seq, _, _)| (seq, l)))
+            .min();
+        let Some((_, first)) = oldest else {
+            return;
+        };
+        let rows = self.mpcs[first].constraints;
+        for lane in 0..LANES {
+            if self.mpcs[lane].constraints != rows {
+                continue;
+            }
+            if let Some((_, x, w)) = self.waiting[lane].take() {
+                if let Some(sol) = self.load(lane, &x, &w) {
+                    ready.push((lane, sol));
+                }
             }
         }
     }

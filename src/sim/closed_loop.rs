@@ -69,13 +69,13 @@ pub struct Job {
     pub settings: SimSettings,
 }
 
-/// Lanes of [`simulate_many`]'s lockstep driver: loops planned together in one
-/// [`Planner::plan_lanes`] call.
+/// Lanes of a driver of [`simulate_many`] for planners without lanes of their own (the
+/// default [`Planner::lanes`]): loops in flight per thread.
 pub const LANES: usize = 4;
 
-/// Runs a batch in parallel on the current rayon pool: one lockstep driver per thread, each
-/// with [`LANES`] lanes and a planner clone per lane, takes jobs from one shared queue (so
-/// that lanes stay full until the batch runs out). The result order is the input order and,
+/// Runs a batch in parallel on the current rayon pool: one lane driver per thread, each with
+/// its own [`Planner::lanes`] (one loop in flight per lane), takes jobs from one shared queue
+/// (so that lanes stay full until the batch runs out). The result order is the input order and,
 /// as every run resets its planner, no result depends on the thread count or on which lane
 /// ran it: each equals [`simulate`]'s.
 pub fn simulate_many<P: Planner + Clone + Send + Sync>(
@@ -1073,9 +1073,10 @@ mod tests {
             for (i, (a, b)) in many.iter().zip(&single).enumerate() {
                 assert_same(a, b, i);
             }
-            // The lanes ran side by side: most plans deferred, finishing after different
-            // numbers of iterations and overtaking each other; a lane whose rows differed
-            // from a pending lane's planned at once, and no deferred plan met other rows.
+            // The lanes ran side by side: thousands of plans deferred, finishing after
+            // different numbers of iterations and overtaking each other; a lane whose rows
+            // differed from a pending lane's waited for its turn (deferred beside other
+            // rows) instead of planning at once.
             let log = mpc.log.lock().unwrap();
             let (st, waits) = (&log.stats, &log.waits);
             println!(
@@ -1083,27 +1084,34 @@ mod tests {
                 log.other_rows_at_once
             );
             assert_eq!(st.idle_advances, 0, "{st:?}");
-            assert_eq!(log.mixed_rows, 0, "{st:?}");
-            assert!(st.deferred > 2000 && st.immediate > 500, "{st:?}");
-            assert!(log.other_rows_at_once > 50, "{}", log.other_rows_at_once);
+            assert!(log.mixed_rows > 50, "{st:?}");
+            assert!(st.deferred > 8000 && st.immediate < 100, "{st:?}");
+            assert_eq!(log.other_rows_at_once, 0, "{st:?}");
+            // no lane starves: a request waits for the running solves of other rows and its
+            // own solve (each at most `max_iter` = 100 iterations), not for other lanes' runs
+            assert!(st.max_wait <= 300, "{st:?}");
             assert!(
                 waits.len() >= 8 && st.overtakes > 500 && st.batches > 100,
                 "{st:?}"
             );
         }
-        // The sample: errors, solves with elastic or failed statuses now and then, long runs.
+        // The sample: errors, elastic or failed solves now and then, runs to the step limit.
         let ok: Vec<&Run> = single.iter().filter_map(|r| r.as_ref().ok()).collect();
         assert!(ok.len() < jobs.len() && ok.len() > MPC_JOBS * 9 / 10);
         assert!(ok.iter().any(|r| r.outcome.steps == 1));
         assert!(ok.iter().any(|r| r.outcome.exited));
         assert!(ok.iter().any(|r| r.outcome.steps >= MPC_STEPS));
-        let solves: u64 = ok.iter().map(|r| r.outcome.solver_iterations).sum();
-        assert!(solves > 1000, "{solves}");
+        let iterations: u64 = ok.iter().map(|r| r.outcome.solver_iterations).sum();
         let steps: usize = ok.iter().map(|r| r.outcome.steps).sum();
-        println!("steps {steps} iterations {solves}");
+        let not_solved: u32 = ok
+            .iter()
+            .map(|r| r.outcome.elastic_solves + r.outcome.failed_solves)
+            .sum();
+        println!("{steps} steps, {iterations} iterations, {not_solved} elastic or failed");
+        assert!(steps > 5000 && iterations > 20000 && not_solved > 0);
     }
 
-    /// Jobs and the longest run of the MPC test (its run time: about the one-loop runs').
+    /// Jobs of the MPC test and their longest run (steps).
     const MPC_JOBS: usize = 200;
     const MPC_STEPS: usize = 300;
 
@@ -1260,9 +1268,12 @@ mod tests {
         lane_sets: usize,
         /// Per lane set (by id): its runs in the order of its `start_run` calls, each with
         /// its lane and requests.
-        lane_runs: Vec<(usize, Vec<(usize, Vec<PlanRequest>)>)>,
+        lane_runs: Vec<(usize, Vec<LaneRun>)>,
         stats: LaneStats,
     }
+
+    /// A run on a lane: the lane and the requests of the run.
+    type LaneRun = (usize, Vec<PlanRequest>);
 
     #[derive(Default, Debug, Clone, Copy)]
     struct LaneStats {
@@ -1352,7 +1363,7 @@ mod tests {
         pending: Vec<Option<Pending>>,
         /// The lane's run in `runs`.
         current: Vec<Option<usize>>,
-        runs: Vec<(usize, Vec<PlanRequest>)>,
+        runs: Vec<LaneRun>,
         submitted: usize,
         stats: LaneStats,
         log: std::sync::Arc<std::sync::Mutex<Log>>,
