@@ -226,6 +226,21 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// `simulate_many` on a pool of `threads` threads.
+    fn many_on<P: Planner + Clone + Send + Sync>(
+        threads: usize,
+        sc: &Scenario,
+        planner: &P,
+        map: &dyn WeightMap,
+        jobs: &[Job],
+    ) -> Vec<Result<Run, SimError>> {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| simulate_many(sc, planner, Some(map), jobs))
+    }
+
     fn linear_map(x: [f64; 2]) -> [f64; 2] {
         [0.2 * x[0] - 0.1 * x[1], 0.5 + 0.1 * x[1]]
     }
@@ -425,11 +440,7 @@ mod tests {
         let map = linear_map;
         let planner = CruisePlanner::new(sc);
         let run_in = |threads| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| simulate_many(&sc, &planner, Some(&map), &jobs))
+            many_on(threads, &sc, &planner, &map, &jobs)
         };
         let one = run_in(1);
         let two = run_in(2);
@@ -502,11 +513,7 @@ mod tests {
         let jobs: Vec<Job> = (0..12).map(|i| random_job(&mut rng, i)).collect();
         let proto = crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
         let run_in = |threads| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| simulate_many(&sc, &proto, Some(&map), &jobs))
+            many_on(threads, &sc, &proto, &map, &jobs)
         };
         assert_eq!(run_in(1), run_in(2));
     }
@@ -963,11 +970,7 @@ mod tests {
         let planner = CruisePlanner::new(sc);
         let single = one_by_one(&sc, &mut planner.clone(), Some(&map), &jobs);
         for threads in [1, 2, 3] {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            let many = pool.install(|| simulate_many(&sc, &planner, Some(&map), &jobs));
+            let many = many_on(threads, &sc, &planner, &map, &jobs);
             assert_eq!(many.len(), jobs.len());
             for (i, (a, b)) in many.iter().zip(&single).enumerate() {
                 assert_same(a, b, i);
@@ -1064,11 +1067,7 @@ mod tests {
                 mpc: fresh(),
                 log: Default::default(),
             };
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            let many = pool.install(|| simulate_many(&sc, &mpc, Some(&map), &jobs));
+            let many = many_on(threads, &sc, &mpc, &map, &jobs);
             assert_eq!(many.len(), jobs.len());
             for (i, (a, b)) in many.iter().zip(&single).enumerate() {
                 assert_same(a, b, i);
@@ -1498,11 +1497,7 @@ mod tests {
         let mut first = None;
         for threads in [1, 2, 3] {
             let proto = Recorder::new(sc);
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            let many = pool.install(|| simulate_many(&sc, &proto, Some(&map), &jobs));
+            let many = many_on(threads, &sc, &proto, &map, &jobs);
             assert_eq!(many.len(), jobs.len());
             for (i, (a, b)) in many.iter().zip(&single).enumerate() {
                 assert_same(a, b, i);
