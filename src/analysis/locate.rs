@@ -78,8 +78,16 @@ pub fn locate(store: &Store, what: &str) -> Result<Located, String> {
     // A stage name: the latest run's artifact of that stage, else the newest complete entry.
     if let Some(s) = runs.iter().rev().find_map(|r| r.stage(what)) {
         let dir = store.entry_dir(what, &s.key);
-        if matches!(inspect_entry(&dir, false), EntryState::Complete(_)) {
-            return Ok(Located::Entry(dir));
+        match inspect_entry(&dir, false) {
+            EntryState::Complete(_) => return Ok(Located::Entry(dir)),
+            // Never another artifact in its place: the one the run names is damaged.
+            EntryState::Corrupt(r) => {
+                return Err(format!(
+                    "`{what}`: the latest run's artifact {}: {r}",
+                    dir.display()
+                ))
+            }
+            _ => {}
         }
     }
     let mut newest: Option<(String, PathBuf)> = None;

@@ -10,7 +10,7 @@ use arrow_array::{Array, RecordBatch};
 
 use crate::mpc::Mpc;
 use crate::pipeline::runs::{RunRecord, StageRun};
-use crate::pipeline::store::{Manifest, Store};
+use crate::pipeline::store::{Artifact, Manifest, Store};
 use crate::pipeline::table::{col_f64, col_str, col_u32, col_u64};
 use crate::plot::{self, GridField, TrajectoryLines};
 use crate::sim::{simulate, GpMap, InitialState, SimSettings, Strategy, WeightMap};
@@ -41,25 +41,34 @@ pub const PAPER_MEAN_IMPROVEMENT: f64 = 20.7;
 struct Art {
     dir: PathBuf,
     manifest: Manifest,
+    art: Artifact,
 }
 
 impl Art {
+    /// The artifact the run names for stage `s`, through the store's one verified path: the
+    /// manifest's checksum, its key against the directory and the run's key, every table's
+    /// size, checksum and provenance.
     fn open(store: &Store, s: &StageRun) -> Result<Art, ReportError> {
         let dir = store.entry_dir(&s.name, &s.key);
-        let manifest: Manifest =
-            crate::pipeline::store::read_json_checked(&dir.join("manifest.json"), false)
-                .map_err(|e| ReportError::Read(format!("artifact {}: {e}", dir.display())))?;
-        Ok(Art { dir, manifest })
+        let art = Artifact::open(&dir, false)
+            .map_err(|e| ReportError::Read(format!("artifact of stage {}: {e}", s.name)))?;
+        if art.manifest.key != s.key {
+            return Err(ReportError::Read(format!(
+                "{}: manifest.json is of key {}, the run names {} (misplaced artifact)",
+                dir.display(),
+                art.manifest.key.short(),
+                s.key.short()
+            )));
+        }
+        Ok(Art {
+            dir,
+            manifest: art.manifest.clone(),
+            art,
+        })
     }
     fn table(&self, name: &str) -> Result<RecordBatch, ReportError> {
-        let info = self.manifest.tables.get(name).ok_or_else(|| {
-            ReportError::Read(format!(
-                "artifact {} has no table `{name}`",
-                self.dir.display()
-            ))
-        })?;
-        crate::pipeline::store::read_table(&self.dir, info)
-            .map(|(b, _)| b)
+        self.art
+            .table(name)
             .map_err(|e| ReportError::Read(e.to_string()))
     }
 }

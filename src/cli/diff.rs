@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use super::UserError;
 use crate::analysis::diff::{self, DiffOptions};
 use crate::analysis::locate::{locate, Located};
-use crate::pipeline::store::{read_parquet_file, Store};
+use crate::pipeline::store::read_parquet_file;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -38,7 +38,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if !(args.atol >= 0.0 && args.rtol >= 0.0) {
         return Err(UserError("--atol and --rtol must be >= 0".into()).into());
     }
-    let store = Store::new(&args.store);
+    let store = super::show::store_for(&args.store, &[&args.a, &args.b])?;
     let opts = DiffOptions {
         atol: args.atol,
         rtol: args.rtol,

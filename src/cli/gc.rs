@@ -8,9 +8,11 @@
 //! stage records), so no kept run ever loses an input.
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
+use super::UserError;
 use crate::pipeline::gc::{self, GcError, Item};
-use crate::pipeline::store::Store;
+use crate::pipeline::protocol::{self, LockMode, MAX_LOCK_WAIT_SECS};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -24,10 +26,27 @@ pub struct Args {
     /// Print what would be removed, remove nothing.
     #[arg(long)]
     pub dry_run: bool,
+    /// Wait up to SECS for runs and workers to release the store (default 0: a busy store is
+    /// an error at once).
+    #[arg(long, value_name = "SECS", default_value_t = 0.0)]
+    pub wait: f64,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let store = Store::new(&args.store);
+    if !(0.0..=MAX_LOCK_WAIT_SECS).contains(&args.wait) {
+        return Err(UserError(format!(
+            "--wait {}: out of range; allowed: 0 ..= {MAX_LOCK_WAIT_SECS} seconds",
+            args.wait
+        ))
+        .into());
+    }
+    let store = super::store::open(&args.store)?;
+    // Alone on the store from before the records are read until the last removal.
+    let _lock = protocol::lock(
+        &store,
+        LockMode::Exclusive,
+        Duration::from_secs_f64(args.wait),
+    )?;
     let garbage = match gc::find(&store, args.keep_last) {
         Err(GcError::UnreadableRecords(errs)) => {
             for e in &errs {
@@ -37,27 +56,65 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         r => r?,
     };
+    for w in &garbage.warnings {
+        errln!("warning: {w}");
+    }
     let verb = if args.dry_run {
         "would remove"
     } else {
         "removed"
     };
+    let mut done: Vec<&Item> = Vec::new();
+    let mut errors = 0usize;
     for item in &garbage.items {
-        outln!("{verb} {item}");
-        if !args.dry_run {
-            gc::remove(&store, item)?;
+        if args.dry_run {
+            done.push(item);
+            outln!("{verb} {item}");
+            continue;
+        }
+        match gc::remove(&store, item) {
+            Ok(true) => {
+                outln!("{verb} {item}");
+                done.push(item);
+            }
+            Ok(false) => {}
+            Err(e) => {
+                errors += 1;
+                errln!("error: {item} not removed: {e}");
+            }
         }
     }
+    let count = |of: fn(&Item) -> bool| done.iter().filter(|i| of(i)).count();
+    let bytes: u64 = done
+        .iter()
+        .map(|i| match i {
+            Item::Artifact(_, b) => *b,
+            _ => 0,
+        })
+        .sum();
     outln!(
-        "{verb} {} artifact(s), {:.1} MB, {} run record(s), {} leftover temporary file(s) and {} stale claim(s); kept {} artifact(s) referenced by {} run(s) of {} invocation(s)",
-        garbage.count(|i| matches!(i, Item::Artifact(..))),
-        garbage.artifact_bytes() as f64 / 1e6,
-        garbage.count(|i| matches!(i, Item::Record(_))),
-        garbage.count(|i| matches!(i, Item::Leftover(_))),
-        garbage.count(|i| matches!(i, Item::StaleClaim(_))),
+        "{verb} {} artifact(s), {:.1} MB, {} run record(s), {} leftover temporary file(s) and {} stale claim(s); kept {} artifact(s) referenced by {} run(s) of {} invocation(s){}",
+        count(|i| matches!(i, Item::Artifact(..))),
+        bytes as f64 / 1e6,
+        count(|i| matches!(i, Item::Record(_))),
+        count(|i| matches!(i, Item::Leftover(_))),
+        count(|i| matches!(i, Item::StaleClaim(_))),
         garbage.kept_artifacts,
         garbage.kept_runs,
-        garbage.kept_invocations
+        garbage.kept_invocations,
+        if garbage.kept_claimed > 0 {
+            format!(
+                ", and {} artifact(s) that a live worker holds a claim on",
+                garbage.kept_claimed
+            )
+        } else {
+            String::new()
+        }
     );
+    if errors > 0 {
+        anyhow::bail!(
+            "{errors} item(s) could not be removed (listed above); the store is otherwise unchanged by them"
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }

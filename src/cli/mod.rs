@@ -35,6 +35,7 @@ mod runs;
 mod show;
 mod simulate;
 mod solve_mpc;
+mod store;
 mod work;
 
 /// Exit code for bad user input (config, flags, files): nothing was computed or lost.
@@ -63,6 +64,8 @@ enum Command {
     Show(show::Args),
     /// Remove artifacts that no recorded run references.
     Gc(gc::Args),
+    /// Maintain a store (`store migrate`: bring an older layout to this version's format).
+    Store(store::Args),
     /// Solve the game-theoretic MPC for states read from a JSONL file.
     SolveMpc(solve_mpc::Args),
     /// Run one closed-loop simulation, or a batch from a JSONL file.
@@ -102,6 +105,7 @@ pub fn main() -> ExitCode {
         Command::Diff(a) => diff::run(a),
         Command::Show(a) => show::run(a),
         Command::Gc(a) => gc::run(a),
+        Command::Store(a) => store::run(a),
         Command::SolveMpc(a) => solve_mpc::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Report(a) => report::run(a),

@@ -60,7 +60,7 @@ fn out_dir(store: &Store, run: &RunRecord, out: Option<PathBuf>) -> PathBuf {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let store = Store::new(&args.store);
+    let store = super::store::open(&args.store)?;
     let run = find_run(
         &store,
         args.run.as_deref(),
@@ -76,7 +76,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 }
 
 pub fn plot(args: Args) -> anyhow::Result<ExitCode> {
-    let store = Store::new(&args.store);
+    let store = super::store::open(&args.store)?;
     let run = find_run(&store, args.run.as_deref(), &["gp_map", "statistics"])?;
     let out = out_dir(&store, &run, args.out);
     for f in write_figures(&store, &run, &out)

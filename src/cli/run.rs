@@ -207,9 +207,8 @@ fn user(e: impl std::fmt::Display) -> anyhow::Error {
 
 /// Loads and plans the target and checks `--until` and `--force`, without touching the store.
 fn plan(args: &Args) -> anyhow::Result<Invocation> {
-    if args.jobs == Some(0) {
-        return Err(user("--jobs: must be at least 1"));
-    }
+    super::store::check_jobs("--jobs", args.jobs)?;
+    super::store::check_knobs()?;
     let path = resolve_target_path(&args.target);
     let target = spec::load_target(&path, &args.set).map_err(user)?;
     let mut inv = Invocation::plan(target, &crate::stages::registry()).map_err(user)?;
@@ -223,9 +222,11 @@ fn plan(args: &Args) -> anyhow::Result<Invocation> {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let inv = plan(&args)?;
-    let store = Store::new(&args.store);
     let slurm_opts = slurm_options(&args)?;
     if args.dry_run {
+        // Touches nothing: a missing or empty folder is planned as an empty store.
+        crate::pipeline::protocol::check_usable(&args.store).map_err(user)?;
+        let store = Store::new(&args.store);
         let (prev, _) = runs::read_runs(&store);
         outln!("plan (store {}):", store.root().display());
         for l in inv.dry_run(&store, &prev, &args.force) {
@@ -240,6 +241,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
+    // Held for the whole run, records included: a gc waits until it ends.
+    let (store, _lock) = super::store::open_or_create(&args.store)?;
     let options = ExecOptions {
         jobs: args
             .jobs

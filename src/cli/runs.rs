@@ -5,7 +5,6 @@ use std::process::ExitCode;
 use super::UserError;
 use crate::pipeline::runs::{read_runs, RunRecord};
 use crate::pipeline::status::{RunStatus, StageStatus};
-use crate::pipeline::store::Store;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -84,7 +83,7 @@ fn format_metric(v: f64) -> String {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let store = Store::new(&args.store);
+    let store = super::store::open(&args.store)?;
     let (mut runs, errs) = read_runs(&store);
     for e in errs {
         errln!("warning: unreadable run record: {e}");

@@ -24,13 +24,22 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let store = Store::new(&args.store);
+    let store = store_for(&args.store, &[&args.what])?;
     match locate(&store, &args.what).map_err(UserError)? {
         Located::Run(r) => show_run(&args, &r)?,
         Located::Entry(dir) => show_artifact(&args, &dir)?,
         Located::Table(path) => show_table_file(&args, &path)?,
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The store for names on the command line: refused without its marker, unless every name
+/// is a path to an existing file or directory (read on its own, verified by its records).
+pub(crate) fn store_for(root: &Path, names: &[&str]) -> anyhow::Result<Store> {
+    if names.iter().all(|n| Path::new(n).exists()) {
+        return Ok(Store::new(root));
+    }
+    super::store::open(root)
 }
 
 /// A run record: its stages, metrics and error.

@@ -432,9 +432,7 @@ fn run_batch(args: &Args, input: &Path) -> anyhow::Result<ExitCode> {
     if let Some(p) = &args.output {
         super::batch::refuse_same_file(input, p)?;
     }
-    if args.threads == Some(0) {
-        return Err(user("--threads must be >= 1"));
-    }
+    super::store::check_jobs("--threads", args.threads)?;
     let bytes = super::batch::read_input(input)?;
     let mut jobs = parse_batch(input, &bytes, args.steps_max, model_of(args)?);
     let map = load_map(args)?;

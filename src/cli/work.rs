@@ -90,7 +90,7 @@ fn find_planned(store: &Store, prefix: &str) -> anyhow::Result<(Key, StageRecord
             store.root().display()
         ))),
         [one] => {
-            let rec: StageRecord = store::read_json_checked(&one.dir.join("stage.json"), false)?;
+            let rec: StageRecord = store::read_json_checked(&one.dir.join("stage.json"))?;
             Ok((one.key.clone(), rec))
         }
         many => Err(user(format!(
@@ -105,10 +105,11 @@ fn find_planned(store: &Store, prefix: &str) -> anyhow::Result<(Key, StageRecord
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    if args.jobs == Some(0) {
-        return Err(user("--jobs: must be at least 1"));
-    }
-    let store = Store::new(&args.store);
+    super::store::check_jobs("--jobs", args.jobs)?;
+    super::store::check_knobs()?;
+    let store = super::store::open(&args.store)?;
+    // Held until every unit is stored: gc waits for it (docs/pipelines.md, the store protocol).
+    let _lock = super::store::shared_lock(&store)?;
     let (key, rec) = find_planned(&store, &args.stage_key)?;
     let n = rec.num_units;
     let ranges: Vec<Range<usize>> = match &args.units {

@@ -22,12 +22,28 @@ pub const HEARTBEAT: Duration = Duration::from_secs(2);
 
 /// A claim is stale after this long without heartbeat (default 30 s; env
 /// `NAME_CLAIM_STALE_SECS` overrides, for tests).
+/// A value the knob refuses ([`check_knobs`]) falls back to the default here, so that nothing
+/// panics; commands check the knob first and refuse it with an error that names it.
 pub fn stale_after() -> Duration {
-    super::identity::current()
-        .env("CLAIM_STALE_SECS")
-        .and_then(|s| s.parse().ok())
-        .map(Duration::from_secs_f64)
-        .unwrap_or(Duration::from_secs(30))
+    stale_after_checked().unwrap_or(Duration::from_secs(30))
+}
+
+/// Largest `NAME_CLAIM_STALE_SECS` (a day).
+pub const MAX_STALE_SECS: f64 = 86_400.0;
+
+/// `NAME_CLAIM_STALE_SECS`, checked: a number of seconds in 0.1 ..= [`MAX_STALE_SECS`].
+pub fn stale_after_checked() -> Result<Duration, String> {
+    let id = super::identity::current();
+    let Some(v) = id.env("CLAIM_STALE_SECS") else {
+        return Ok(Duration::from_secs(30));
+    };
+    match v.trim().parse::<f64>() {
+        Ok(x) if (0.1..=MAX_STALE_SECS).contains(&x) => Ok(Duration::from_secs_f64(x)),
+        _ => Err(format!(
+            "{}_CLAIM_STALE_SECS={v:?}: allowed: a number of seconds, 0.1 ..= {MAX_STALE_SECS}",
+            id.name.to_uppercase()
+        )),
+    }
 }
 
 /// Contents of a claim file.

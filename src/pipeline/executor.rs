@@ -471,7 +471,7 @@ pub fn prepare(
         num_units: n,
         inputs: ps.inputs.clone(),
     };
-    if store::read_json_checked::<StageRecord>(&rec_path, true).map_or(true, |r| r != rec) {
+    if store::read_json_checked::<StageRecord>(&rec_path).map_or(true, |r| r != rec) {
         store::write_json_checked(&rec_path, &rec)?;
     }
     Ok((ctx, n))
@@ -787,7 +787,7 @@ pub fn work(
         .into_iter()
         .find(|e| e.dir.join("stage.json").exists())
         .ok_or_else(|| ExecError::NotPlanned(key.to_string()))?;
-    let rec: StageRecord = store::read_json_checked(&entry.dir.join("stage.json"), false)?;
+    let rec: StageRecord = store::read_json_checked(&entry.dir.join("stage.json"))?;
     let info = registry
         .get(&rec.material.kind)
         .ok_or_else(|| ExecError::Stage {

@@ -15,7 +15,8 @@ use super::hash::Key;
 use super::runs::{read_runs, run_path, RunRecord};
 use super::status::RunStatus;
 use super::store::{
-    is_stale_temporary, read_json, remove_tree, EntryRef, Manifest, StageRecord, Store, StoreError,
+    is_stale_temporary, read_json_checked, remove_tree, EntryRef, Manifest, StageRecord, Store,
+    StoreError,
 };
 
 /// Why garbage cannot be collected.
@@ -68,27 +69,15 @@ pub struct Garbage {
     pub items: Vec<Item>,
     /// Artifacts kept (referenced by a kept run, or an input of one that is).
     pub kept_artifacts: usize,
+    /// Artifacts no kept run references but kept because a live process holds a claim on one
+    /// of their units (a worker computing it: its lease).
+    pub kept_claimed: usize,
     /// Run records kept.
     pub kept_runs: usize,
     /// Invocations (run groups) kept.
     pub kept_invocations: usize,
-}
-
-impl Garbage {
-    /// Bytes of the artifacts to remove.
-    pub fn artifact_bytes(&self) -> u64 {
-        self.items
-            .iter()
-            .map(|i| match i {
-                Item::Artifact(_, b) => *b,
-                _ => 0,
-            })
-            .sum()
-    }
-    /// How many items of the kind `of` picks.
-    pub fn count(&self, of: fn(&Item) -> bool) -> usize {
-        self.items.iter().filter(|i| of(i)).count()
-    }
+    /// What was skipped and why (symbolic links in the store: never entered or deleted).
+    pub warnings: Vec<String>,
 }
 
 /// Finds what to remove: with `keep_last = Some(n)`, only the last `n` invocations' runs
@@ -107,18 +96,29 @@ pub fn find(store: &Store, keep_last: Option<usize>) -> Result<Garbage, GcError>
     kept.extend(old.iter().copied().filter(|r| in_progress(r)));
     old.retain(|r| !in_progress(r));
     let entries = store.list_entries()?;
-    let named = kept
+    let mut named: BTreeSet<Key> = kept
         .iter()
         .flat_map(|r| r.stages.iter().map(|s| s.key.clone()))
         .collect();
+    // A unit a live process has claimed is its lease: the entry and its inputs stay.
+    let claims = Claims::new();
+    let claimed: BTreeSet<Key> = entries
+        .iter()
+        .filter(|e| !named.contains(&e.key) && has_live_claim(&claims, &e.dir))
+        .map(|e| e.key.clone())
+        .collect();
+    named.extend(claimed.iter().cloned());
     let live = close_over_inputs(&entries, named);
     let mut g = Garbage {
         kept_runs: kept.len(),
         kept_invocations: groups.len() - keep_from,
         ..Garbage::default()
     };
+    g.warnings = symlinks(store);
     for e in entries {
-        if live.contains(&e.key) {
+        if claimed.contains(&e.key) {
+            g.kept_claimed += 1;
+        } else if live.contains(&e.key) {
             g.kept_artifacts += 1;
         } else {
             let size = dir_size(&e.dir);
@@ -128,7 +128,6 @@ pub fn find(store: &Store, keep_last: Option<usize>) -> Result<Garbage, GcError>
     g.items
         .extend(old.iter().map(|r| Item::Record(r.run_id.clone())));
     let (temps, claim_files) = leftovers(store);
-    let claims = Claims::new();
     g.items.extend(
         claim_files
             .into_iter()
@@ -139,32 +138,122 @@ pub fn find(store: &Store, keep_last: Option<usize>) -> Result<Garbage, GcError>
     Ok(g)
 }
 
-/// Removes one item. A claim is removed only if it is still stale; a leftover that is gone
-/// already is not an error.
-pub fn remove(store: &Store, item: &Item) -> Result<(), GcError> {
+/// Whether `path` is a real directory (not a symbolic link to one), as the layout requires.
+fn real_dir(path: &Path) -> bool {
+    std::fs::symlink_metadata(path).is_ok_and(|m| m.is_dir())
+}
+
+/// Whether every folder from the store's root down to `path` is a real directory: what gc
+/// removes must be inside the store, reached without following a link.
+fn inside(store: &Store, path: &Path) -> bool {
+    let Ok(rel) = path.strip_prefix(store.root()) else {
+        return false;
+    };
+    let mut at = store.root().to_path_buf();
+    let parts: Vec<_> = rel.components().collect();
+    for c in &parts[..parts.len().saturating_sub(1)] {
+        match c {
+            std::path::Component::Normal(n) => at.push(n),
+            _ => return false,
+        }
+        if !real_dir(&at) {
+            return false;
+        }
+    }
+    !parts.is_empty()
+}
+
+/// Removes one item (only paths of the store's own layout, reached without following a
+/// symbolic link). A claim is removed only if it is still stale; a leftover that is gone
+/// already is not an error. `Ok(true)` if something was removed.
+pub fn remove(store: &Store, item: &Item) -> Result<bool, GcError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| GcError::Io { path, source }
     };
+    let refuse = |path: &Path, why: &str| GcError::Io {
+        path: path.to_path_buf(),
+        source: std::io::Error::other(format!("not removed: {why}")),
+    };
+    let path = match item {
+        Item::Artifact(e, _) => e.dir.clone(),
+        Item::Record(id) => run_path(store, id),
+        Item::StaleClaim(p) | Item::Leftover(p) => p.clone(),
+    };
+    if !inside(store, &path) {
+        return Err(refuse(&path, "outside the store or behind a symbolic link"));
+    }
     match item {
-        Item::Artifact(e, _) => Ok(remove_tree(&e.dir)?),
-        Item::Record(id) => {
-            let p = run_path(store, id);
-            std::fs::remove_file(&p).map_err(io(&p))
+        Item::Artifact(e, _) => {
+            if !real_dir(&e.dir) {
+                return Err(refuse(&e.dir, "not a directory of the store's layout"));
+            }
+            remove_tree(&e.dir)?;
+            Ok(true)
         }
-        Item::StaleClaim(c) => {
-            let _ = Claims::new().reap_if_stale(c);
-            Ok(())
-        }
+        Item::Record(_) => std::fs::remove_file(&path)
+            .map(|()| true)
+            .map_err(io(&path)),
+        Item::StaleClaim(c) => Claims::new().reap_if_stale(c).map_err(io(c)),
         Item::Leftover(t) => {
-            let _ = if t.is_dir() {
-                std::fs::remove_dir_all(t)
-            } else {
-                std::fs::remove_file(t)
+            let r = match std::fs::symlink_metadata(t) {
+                Ok(m) if m.is_dir() => std::fs::remove_dir_all(t),
+                Ok(_) => std::fs::remove_file(t),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+                Err(e) => Err(e),
             };
-            Ok(())
+            match r {
+                Ok(()) => Ok(true),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+                Err(e) => Err(io(t)(e)),
+            }
         }
     }
+}
+
+/// Whether a live process holds a claim on a unit of the entry at `dir`.
+fn has_live_claim(claims: &Claims, dir: &Path) -> bool {
+    let Ok(rd) = std::fs::read_dir(dir.join("units")) else {
+        return false;
+    };
+    rd.filter_map(Result::ok).any(|e| {
+        e.file_name().to_string_lossy().ends_with(".claim")
+            && e.file_type().is_ok_and(|t| t.is_file())
+            && !claims.is_stale(&e.path())
+    })
+}
+
+/// Symbolic links where the layout has folders (the root's stage folders, a stage's entries):
+/// skipped, each with a warning.
+fn symlinks(store: &Store) -> Vec<String> {
+    let mut out = Vec::new();
+    let link = |p: &Path| std::fs::symlink_metadata(p).is_ok_and(|m| m.file_type().is_symlink());
+    let Ok(rd) = std::fs::read_dir(store.root()) else {
+        return out;
+    };
+    for e in rd.filter_map(Result::ok) {
+        let p = e.path();
+        if link(&p) {
+            out.push(format!(
+                "{}: a symbolic link, not entered or removed",
+                p.display()
+            ));
+        } else if real_dir(&p) && !e.file_name().to_string_lossy().starts_with('.') {
+            for k in std::fs::read_dir(&p)
+                .into_iter()
+                .flatten()
+                .filter_map(Result::ok)
+            {
+                if link(&k.path()) {
+                    out.push(format!(
+                        "{}: a symbolic link, not entered or removed",
+                        k.path().display()
+                    ));
+                }
+            }
+        }
+    }
+    out
 }
 
 fn dir_size(p: &Path) -> u64 {
@@ -201,10 +290,10 @@ fn groups(runs: &[RunRecord]) -> Vec<Vec<&RunRecord>> {
 
 /// Keys of what an entry was computed from (its manifest, else its stage record).
 fn input_keys(dir: &Path) -> Vec<Key> {
-    if let Ok(m) = read_json::<Manifest>(&dir.join("manifest.json")) {
+    if let Ok(m) = read_json_checked::<Manifest>(&dir.join("manifest.json")) {
         return m.inputs.into_values().flatten().collect();
     }
-    if let Ok(r) = read_json::<StageRecord>(&dir.join("stage.json")) {
+    if let Ok(r) = read_json_checked::<StageRecord>(&dir.join("stage.json")) {
         return r.inputs.into_values().flatten().map(|l| l.key).collect();
     }
     Vec::new()
@@ -225,25 +314,55 @@ fn close_over_inputs(entries: &[EntryRef], mut live: BTreeSet<Key>) -> BTreeSet<
     live
 }
 
-/// Stale temporaries and trash anywhere in the store, and stale claims.
+/// Stale temporaries and trash in the folders of the store's layout (root, `runs/`, stage
+/// folders, entries, their `units/`), and claims in `units/`; never behind a symbolic link.
 fn leftovers(store: &Store) -> (Vec<PathBuf>, Vec<PathBuf>) {
     let (mut temps, mut claims) = (Vec::new(), Vec::new());
-    fn scan(d: &Path, depth: usize, temps: &mut Vec<PathBuf>, claims: &mut Vec<PathBuf>) {
-        let Ok(rd) = std::fs::read_dir(d) else { return };
-        for e in rd.filter_map(Result::ok) {
-            let p = e.path();
-            let name = e.file_name().to_string_lossy().to_string();
-            if is_stale_temporary(&p) {
-                temps.push(p);
-            } else if name.ends_with(".claim") {
-                claims.push(p);
-            } else if depth > 0 && !name.starts_with('.') && e.file_type().is_ok_and(|t| t.is_dir())
-            {
-                scan(&p, depth - 1, temps, claims);
+    let list = |d: &Path| -> Vec<(PathBuf, String)> {
+        if !real_dir(d) {
+            return Vec::new();
+        }
+        std::fs::read_dir(d)
+            .into_iter()
+            .flatten()
+            .filter_map(Result::ok)
+            .map(|e| (e.path(), e.file_name().to_string_lossy().to_string()))
+            .collect()
+    };
+    let root = store.root();
+    let mut temp_dirs = vec![root.to_path_buf(), store.runs_dir()];
+    for (stage, name) in list(root) {
+        if name.starts_with('.') || name == "runs" || !real_dir(&stage) {
+            continue;
+        }
+        temp_dirs.push(stage.clone());
+        for (entry, key) in list(&stage) {
+            if Key::parse(&key).is_none() || !real_dir(&entry) {
+                continue;
             }
+            temp_dirs.push(entry.clone());
+            let units = entry.join("units");
+            temp_dirs.push(units.clone());
+            claims.extend(
+                list(&units)
+                    .into_iter()
+                    .filter(|(p, n)| {
+                        n.len() == 12
+                            && n.ends_with(".claim")
+                            && n[..6].bytes().all(|b| b.is_ascii_digit())
+                            && std::fs::symlink_metadata(p).is_ok_and(|m| m.is_file())
+                    })
+                    .map(|(p, _)| p),
+            );
         }
     }
-    // root / stage / key / units
-    scan(store.root(), 3, &mut temps, &mut claims);
+    for d in temp_dirs {
+        temps.extend(
+            list(&d)
+                .into_iter()
+                .map(|(p, _)| p)
+                .filter(|p| is_stale_temporary(p)),
+        );
+    }
     (temps, claims)
 }

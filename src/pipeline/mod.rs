@@ -11,6 +11,7 @@
 //! - [`reference`](mod@reference): each param's default and what its validation allows, probed;
 //! - [`table`]: named Arrow tables and builders;
 //! - [`store`]: the on-disk store (atomic writes, checksums, manifests, units);
+//! - [`protocol`]: the store marker, its format, locks between runs, workers and gc, migration;
 //! - [`claim`]: unit claims between processes;
 //! - [`executor`]: parallel execution, resume, finalisation, the `work` primitive;
 //! - [`status`]: run and stage statuses;
@@ -28,6 +29,7 @@ pub mod identity;
 pub mod invocation;
 pub mod limits;
 pub mod plan;
+pub mod protocol;
 pub mod reference;
 pub mod runs;
 pub mod slurm;

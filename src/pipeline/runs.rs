@@ -268,8 +268,7 @@ pub fn write_run(store: &Store, r: &RunRecord) -> Result<PathBuf, StoreError> {
     Ok(path)
 }
 
-/// Reads one run file; the record's checksum (`NAME.run.blake3`, absent in records of
-/// older versions) must match.
+/// Reads one run file; the record's checksum (`NAME.run.blake3`) must be there and match.
 pub fn read_run(path: &std::path::Path) -> Result<RunRecord, StoreError> {
     let (_, kv) = store::read_parquet(path)?;
     let j = kv
@@ -279,18 +278,63 @@ pub fn read_run(path: &std::path::Path) -> Result<RunRecord, StoreError> {
             reason: format!("no `{}` metadata (not a run record)", current().meta("run")),
         })?;
     let sum = current().meta("run.blake3");
-    if let Some(c) = kv.get(&sum) {
-        if blake3::hash(j.as_bytes()).to_hex().as_str() != c {
+    match kv.get(&sum) {
+        Some(c) if blake3::hash(j.as_bytes()).to_hex().as_str() == c => {}
+        Some(_) => {
             return Err(StoreError::Corrupt {
                 path: path.into(),
                 reason: format!("the run record fails its checksum (`{sum}`)"),
-            });
+            })
+        }
+        None => {
+            return Err(StoreError::Corrupt {
+                path: path.into(),
+                reason: format!(
+                    "no `{sum}` metadata (edited, or written by an older version: not trusted)"
+                ),
+            })
         }
     }
     serde_json::from_str(j).map_err(|source| StoreError::Json {
         path: path.into(),
         source,
     })
+}
+
+/// For `store migrate`: gives every run record of the older layout (no checksum) one;
+/// returns the files rewritten. A record that does not parse is left as it is (and reported by
+/// every reader).
+pub fn migrate_runs(store: &Store) -> Result<Vec<PathBuf>, StoreError> {
+    let mut out = Vec::new();
+    let Ok(rd) = std::fs::read_dir(store.runs_dir()) else {
+        return Ok(out);
+    };
+    for e in rd.filter_map(Result::ok) {
+        let p = e.path();
+        if !p.extension().is_some_and(|x| x == "parquet")
+            || e.file_name().to_string_lossy().starts_with('.')
+            || !e.file_type().is_ok_and(|t| t.is_file())
+        {
+            continue;
+        }
+        let Ok((_, kv)) = store::read_parquet(&p) else {
+            continue;
+        };
+        if kv.contains_key(&current().meta("run.blake3")) {
+            continue;
+        }
+        let Some(rec) = kv
+            .get(&current().meta("run"))
+            .and_then(|j| serde_json::from_str::<RunRecord>(j).ok())
+        else {
+            continue;
+        };
+        if run_path(store, &rec.run_id) == p {
+            write_run(store, &rec)?;
+            out.push(p);
+        }
+    }
+    Ok(out)
 }
 
 /// All readable runs, oldest first, and the errors of unreadable files.

@@ -320,11 +320,16 @@ impl Store {
         for stage in rd {
             let stage = stage.map_err(io_err(&self.root))?;
             let name = stage.file_name().to_string_lossy().to_string();
-            if name == "runs" || name.starts_with('.') || !stage.path().is_dir() {
+            // Never through a symbolic link: a store's folders are real directories.
+            let real_dir = stage.file_type().is_ok_and(|t| t.is_dir());
+            if name == "runs" || name.starts_with('.') || !real_dir {
                 continue;
             }
             for k in fs::read_dir(stage.path()).map_err(io_err(&stage.path()))? {
                 let k = k.map_err(io_err(&stage.path()))?;
+                if !k.file_type().is_ok_and(|t| t.is_dir()) {
+                    continue;
+                }
                 if let Some(key) = Key::parse(&k.file_name().to_string_lossy()) {
                     out.push(EntryRef {
                         stage: name.clone(),
@@ -478,7 +483,7 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), StoreError>
 
 /// Reads a JSON file.
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, StoreError> {
-    let bytes = fs::read(path).map_err(io_err(path))?;
+    let bytes = read_capped(path, MAX_JSON_BYTES)?;
     serde_json::from_slice(&bytes).map_err(|source| StoreError::Json {
         path: path.into(),
         source,
@@ -510,13 +515,60 @@ pub fn write_json_checked(path: &Path, value: &impl Serialize) -> Result<(), Sto
     write_json(path, &v)
 }
 
+/// Largest JSON file of the store that is read back (manifests, stage and unit records,
+/// the marker, claims).
+pub const MAX_JSON_BYTES: u64 = 16 << 20;
+/// Largest Parquet file read by path (run records, a table file named on the command line).
+pub const MAX_PARQUET_BYTES: u64 = 4 << 30;
+
+/// Reads at most `cap` bytes of `path`; a larger file (or an endless one, like `/dev/zero`) is
+/// an error naming the file and the cap, found without reading more than `cap + 1` bytes.
+pub fn read_capped(path: &Path, cap: u64) -> Result<Vec<u8>, StoreError> {
+    use std::io::Read;
+    let too_big = || StoreError::Corrupt {
+        path: path.into(),
+        reason: format!("larger than the {} allowed for this file", human_bytes(cap)),
+    };
+    let f = File::open(path).map_err(io_err(path))?;
+    let meta = f.metadata().map_err(io_err(path))?;
+    if meta.is_dir() {
+        return Err(StoreError::Corrupt {
+            path: path.into(),
+            reason: "is a directory, not a file".into(),
+        });
+    }
+    if meta.is_file() && meta.len() > cap {
+        return Err(too_big());
+    }
+    let mut bytes = Vec::with_capacity(if meta.is_file() {
+        meta.len() as usize
+    } else {
+        0
+    });
+    f.take(cap + 1)
+        .read_to_end(&mut bytes)
+        .map_err(io_err(path))?;
+    if bytes.len() as u64 > cap {
+        return Err(too_big());
+    }
+    Ok(bytes)
+}
+
+/// `1 MiB`, `16 KiB`, `4 GiB`, `12 bytes`.
+pub fn human_bytes(n: u64) -> String {
+    match n {
+        n if n >= 1 << 30 && n % (1 << 30) == 0 => format!("{} GiB", n >> 30),
+        n if n >= 1 << 20 && n % (1 << 20) == 0 => format!("{} MiB", n >> 20),
+        n if n >= 1 << 10 && n % (1 << 10) == 0 => format!("{} KiB", n >> 10),
+        n => format!("{n} bytes"),
+    }
+}
+
 /// Reads a JSON file written by [`write_json_checked`] and verifies its checksum. A file
-/// without one (written by an older version) is accepted unless `require`.
-pub fn read_json_checked<T: serde::de::DeserializeOwned>(
-    path: &Path,
-    require: bool,
-) -> Result<T, StoreError> {
-    let bytes = fs::read(path).map_err(io_err(path))?;
+/// without one is refused: the store's older layout is migrated explicitly
+/// (`store migrate`), never trusted silently.
+pub fn read_json_checked<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, StoreError> {
+    let bytes = read_capped(path, MAX_JSON_BYTES)?;
     let corrupt = |reason: String| StoreError::Corrupt {
         path: path.into(),
         reason,
@@ -538,17 +590,75 @@ pub fn read_json_checked<T: serde::de::DeserializeOwned>(
             }
         }
         Some(Some(_)) => return Err(corrupt("`checksum` is not a string".into())),
-        Some(None) if require => {
+        Some(None) => {
             return Err(corrupt(
-                "no `checksum` (written by an older version; not trusted)".into(),
+                "no `checksum` (edited, or written by an older version: not trusted)".into(),
             ))
         }
-        Some(None) => {}
     }
     serde_json::from_value(v).map_err(|source| StoreError::Json {
         path: path.into(),
         source,
     })
+}
+
+/// Whether the JSON object at `path` has a checksum field (else: the older layout).
+fn has_checksum(path: &Path) -> bool {
+    read_capped(path, MAX_JSON_BYTES)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+        .is_some_and(|v| v.get(CHECKSUM_FIELD).is_some())
+}
+
+/// For `store migrate`: gives every manifest and stage record of the older layout (no
+/// checksum) one, after verifying what can be verified (the key against its directory, each
+/// listed table's size, BLAKE3 and provenance); an artifact that fails is dropped (manifest and
+/// tables; its units stay) and a stage record that fails is removed (the next run plans the
+/// stage again). Returns (signed, dropped).
+pub fn migrate_entries(store: &Store) -> Result<(Vec<PathBuf>, Vec<PathBuf>), StoreError> {
+    let (mut signed, mut dropped) = (Vec::new(), Vec::new());
+    for e in store.list_entries()? {
+        let mp = e.dir.join("manifest.json");
+        if mp.exists() && !has_checksum(&mp) {
+            let ok = read_json::<Manifest>(&mp).ok().filter(|m| {
+                m.key == e.key
+                    && !m.tables.is_empty()
+                    && m.tables.values().all(|info| {
+                        read_table(&e.dir, info).is_ok_and(|(_, kv)| {
+                            kv.get(&current().meta("key")).map(String::as_str)
+                                == Some(m.key.as_str())
+                        })
+                    })
+            });
+            match ok {
+                Some(m) => {
+                    write_json_checked(&mp, &m)?;
+                    signed.push(mp);
+                }
+                None => {
+                    remove_final(&e.dir)?;
+                    dropped.push(mp);
+                }
+            }
+        }
+        let sp = e.dir.join("stage.json");
+        if sp.exists() && !has_checksum(&sp) {
+            match read_json::<StageRecord>(&sp)
+                .ok()
+                .filter(|r| r.key == e.key && r.material.key() == r.key)
+            {
+                Some(r) => {
+                    write_json_checked(&sp, &r)?;
+                    signed.push(sp);
+                }
+                None => {
+                    fs::remove_file(&sp).map_err(io_err(&sp))?;
+                    dropped.push(sp);
+                }
+            }
+        }
+    }
+    Ok((signed, dropped))
 }
 
 /// The fixed writer properties: snappy, no timestamps, fixed `created_by`.
@@ -668,7 +778,7 @@ pub fn decode_parquet(
 /// (schema metadata stripped) and its key-value metadata. Nothing to verify it against: use
 /// [`read_table`] for the tables of the store.
 pub fn read_parquet(path: &Path) -> Result<(RecordBatch, BTreeMap<String, String>), StoreError> {
-    let bytes = fs::read(path).map_err(io_err(path))?;
+    let bytes = read_capped(path, MAX_PARQUET_BYTES)?;
     decode_parquet(path, bytes.into())
 }
 
@@ -687,7 +797,7 @@ pub fn read_parquet_file(
         if !rp.exists() {
             continue;
         }
-        let v: Value = read_json_checked(&rp, false)?;
+        let v: Value = read_json_checked(&rp)?;
         let listed = v.get("tables").and_then(Value::as_object).and_then(|t| {
             t.values()
                 .find(|i| i.get("file").and_then(Value::as_str) == Some(&name))
@@ -745,7 +855,12 @@ fn read_verified(dir: &Path, info: &TableInfo) -> Result<Vec<u8>, StoreError> {
             info.file
         )));
     }
-    let bytes = fs::read(&path).map_err(io_err(&path))?;
+    let bytes = read_capped(&path, info.bytes).map_err(|_| {
+        corrupt(format!(
+            "{}: unreadable or larger than the recorded {} bytes",
+            info.file, info.bytes
+        ))
+    })?;
     check_bytes(&info.file, &bytes, info).map_err(corrupt)?;
     Ok(bytes)
 }
@@ -816,7 +931,19 @@ impl Artifact {
                         .join(", ")
                 ),
             })?;
-        Ok(read_table(&self.dir, info)?.0)
+        let (batch, kv) = read_table(&self.dir, info)?;
+        let key = current().meta("key");
+        if kv.get(&key).map(String::as_str) != Some(self.manifest.key.as_str()) {
+            return Err(StoreError::Corrupt {
+                path: self.dir.join(&info.file),
+                reason: format!(
+                    "its metadata `{key}` names {:?}, not the artifact's key {} (copied from another artifact?)",
+                    kv.get(&key).map(|k| k.get(..12).unwrap_or(k)),
+                    self.manifest.key.short()
+                ),
+            });
+        }
+        Ok(batch)
     }
 }
 
@@ -838,7 +965,13 @@ pub fn verify_file(dir: &Path, info: &TableInfo) -> Result<(), String> {
             info.file
         ));
     }
-    let bytes = fs::read(dir.join(&info.file)).map_err(|e| format!("{}: {e}", info.file))?;
+    let bytes = read_capped(&dir.join(&info.file), info.bytes).map_err(|e| match e {
+        StoreError::Io { source, .. } => format!("{}: {source}", info.file),
+        _ => format!(
+            "{}: larger than the recorded {} bytes",
+            info.file, info.bytes
+        ),
+    })?;
     check_bytes(&info.file, &bytes, info)
 }
 
@@ -867,7 +1000,7 @@ pub fn inspect_entry(dir: &Path, verify: bool) -> EntryState {
     }
     let mpath = dir.join("manifest.json");
     if mpath.exists() {
-        let m: Manifest = match read_json_checked(&mpath, false) {
+        let m: Manifest = match read_json_checked(&mpath) {
             Ok(m) => m,
             Err(e) => return EntryState::Corrupt(format!("manifest.json unreadable: {e}")),
         };
@@ -892,7 +1025,7 @@ pub fn inspect_entry(dir: &Path, verify: bool) -> EntryState {
         }
         return EntryState::Complete(Box::new(m));
     }
-    let num_units = read_json_checked::<StageRecord>(&dir.join("stage.json"), false)
+    let num_units = read_json_checked::<StageRecord>(&dir.join("stage.json"))
         .ok()
         .map(|r| r.num_units);
     let units_done = count_done_units(dir);
@@ -982,7 +1115,7 @@ pub fn unit_state(entry: &Path, unit: usize, id: &UnitIdentity) -> UnitState {
         return UnitState::Missing;
     }
     let bad = |r: String| UnitState::Corrupt(format!("unit {unit}: {r}"));
-    let rec: UnitRecord = match read_json_checked(&dir.join("unit.json"), true) {
+    let rec: UnitRecord = match read_json_checked(&dir.join("unit.json")) {
         Ok(r) => r,
         Err(StoreError::Json { source, .. }) => {
             return bad(format!("unit.json: {source} (an older layout?)"))
@@ -1333,18 +1466,23 @@ mod tests {
     }
 
     #[test]
-    fn checked_json_detects_edits_and_accepts_old_files_unless_required() {
+    fn checked_json_detects_edits_and_refuses_files_without_a_checksum() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("x.json");
         write_json_checked(&p, &serde_json::json!({"a": 1.5, "b": [1, 2]})).unwrap();
-        let v: Value = read_json_checked(&p, true).unwrap();
+        let v: Value = read_json_checked(&p).unwrap();
         assert_eq!(v, serde_json::json!({"a": 1.5, "b": [1, 2]}));
         let t = fs::read_to_string(&p).unwrap().replace("1.5", "2.5");
         fs::write(&p, t).unwrap();
-        assert!(read_json_checked::<Value>(&p, false).is_err());
+        assert!(read_json_checked::<Value>(&p).is_err());
         fs::write(&p, r#"{"a": 1}"#).unwrap();
-        assert!(read_json_checked::<Value>(&p, false).is_ok());
-        assert!(read_json_checked::<Value>(&p, true).is_err());
+        let e = read_json_checked::<Value>(&p).unwrap_err().to_string();
+        assert!(e.contains("no `checksum`"), "{e}");
+        // Bounded: an endless file is refused after the cap.
+        let e = read_json_checked::<Value>(Path::new("/dev/zero"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("larger than the 16 MiB allowed"), "{e}");
     }
 
     #[test]

@@ -1,7 +1,6 @@
 //! Reading a weight-table file (CSV with a header, the authors' headerless CSV, or Parquet)
 //! into a [`BilinearTable`], for the `weight_table` stage and `mpcbo simulate --map-table`;
 //! kept out of the pure `sim` layer, which only interpolates.
-use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use arrow_array::{Array, Float64Array};
@@ -62,6 +61,28 @@ fn file_err(path: &Path, message: impl Into<String>) -> LoadError {
     }
 }
 
+/// Largest weight table file read (CSV or Parquet); a larger or endless file (`/dev/zero`) is
+/// refused after reading at most this much.
+pub const MAX_TABLE_BYTES: u64 = 64 << 20;
+
+/// The bytes of a weight table file, at most [`MAX_TABLE_BYTES`].
+pub fn read_table_file(path: &Path) -> Result<Vec<u8>, LoadError> {
+    crate::pipeline::store::read_capped(path, MAX_TABLE_BYTES).map_err(|e| match e {
+        crate::pipeline::store::StoreError::Io { source, .. } => LoadError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+        _ => file_err(
+            path,
+            format!(
+                "larger than {} MiB; allowed: a weight table of at most {} MiB",
+                MAX_TABLE_BYTES >> 20,
+                MAX_TABLE_BYTES >> 20
+            ),
+        ),
+    })
+}
+
 /// Loads a bilinear weight table. The grid must be full (see [`BilinearTable::from_rows`]).
 pub fn load_weight_table(path: &Path, format: MapFormat) -> Result<BilinearTable, LoadError> {
     let is_parquet = path
@@ -71,10 +92,9 @@ pub fn load_weight_table(path: &Path, format: MapFormat) -> Result<BilinearTable
         MapFormat::Parquet => parquet_rows(path)?,
         MapFormat::Auto if is_parquet => parquet_rows(path)?,
         MapFormat::Auto | MapFormat::Csv | MapFormat::Authors => {
-            let text = std::fs::read_to_string(path).map_err(|source| LoadError::Io {
-                path: path.to_path_buf(),
-                source,
-            })?;
+            let bytes = read_table_file(path)?;
+            let text = String::from_utf8(bytes)
+                .map_err(|_| file_err(path, "not UTF-8 text (a CSV table is expected)"))?;
             let authors = match format {
                 MapFormat::Authors => true,
                 MapFormat::Csv => false,
@@ -191,10 +211,7 @@ fn csv_rows(path: &Path, text: &str) -> Result<Vec<[f64; 4]>, LoadError> {
 }
 
 fn parquet_rows(path: &Path) -> Result<Vec<[f64; 4]>, LoadError> {
-    let file = File::open(path).map_err(|source| LoadError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let file = bytes::Bytes::from(read_table_file(path)?);
     let reader = ParquetRecordBatchReaderBuilder::try_new(file)
         .and_then(|b| b.build())
         .map_err(|e| file_err(path, format!("not a readable Parquet file: {e}")))?;
@@ -262,7 +279,7 @@ mod tests {
         let schema = Arc::new(schema);
         let batch = RecordBatch::try_new(schema.clone(), cols)
             .map_err(|e| file_err(path, format!("building the batch: {e}")))?;
-        let file = File::create(path).map_err(|source| LoadError::Io {
+        let file = std::fs::File::create(path).map_err(|source| LoadError::Io {
             path: path.to_path_buf(),
             source,
         })?;

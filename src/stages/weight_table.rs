@@ -32,7 +32,7 @@ impl Stage for WeightTable {
     const USES_SEED: bool = false;
 
     fn normalized(mut self) -> Self {
-        self.blake3 = std::fs::read(&self.path)
+        self.blake3 = crate::stages::weight_file::read_table_file(Path::new(&self.path))
             .map(|b| blake3::hash(&b).to_hex().to_string())
             .unwrap_or_default();
         self
@@ -52,8 +52,8 @@ impl Stage for WeightTable {
     }
 
     fn run_unit(&self, _: &StageCtx, _: usize, _: &mut ChaCha8Rng) -> Result<Tables, StageError> {
-        let bytes = std::fs::read(&self.path)
-            .map_err(|e| StageError::msg(format!("{}: {e}", self.path)))?;
+        let bytes = crate::stages::weight_file::read_table_file(Path::new(&self.path))
+            .map_err(|e| StageError::msg(e.to_string()))?;
         if blake3::hash(&bytes).to_hex().as_str() != self.blake3 {
             return Err(StageError::msg(format!(
                 "{} changed since the pipeline was planned; run again",

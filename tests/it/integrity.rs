@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::common::{parquet, snapshot, text, Proj};
 
-const CHAIN: &str = "seed: 3
+pub(super) const CHAIN: &str = "seed: 3
 stages:
   sample:
     kind: toy_sample
@@ -27,7 +27,7 @@ stages:
 ";
 
 /// The science stages at the smallest size that still makes a report (about a second).
-const TINY: &str = r#"
+pub(super) const TINY: &str = r#"
 seed: 5
 stages:
   initial_conditions: {kind: sample_initial_conditions, params: {n: 2}}
@@ -45,7 +45,7 @@ stages:
 "#;
 
 /// The only artifact directory of `stage`.
-fn entry(store: &Path, stage: &str) -> PathBuf {
+pub(super) fn entry(store: &Path, stage: &str) -> PathBuf {
     let mut v: Vec<PathBuf> = fs::read_dir(store.join(stage))
         .unwrap()
         .filter_map(Result::ok)
@@ -56,7 +56,7 @@ fn entry(store: &Path, stage: &str) -> PathBuf {
     v.pop().unwrap()
 }
 
-fn key_of(dir: &Path) -> String {
+pub(super) fn key_of(dir: &Path) -> String {
     dir.file_name().unwrap().to_string_lossy().to_string()
 }
 
@@ -72,14 +72,14 @@ fn code(o: &Output) -> Option<i32> {
 }
 
 /// Exit code `code`, and stderr names `needle`.
-fn fails_with(o: &Output, code: i32, needle: &str) {
+pub(super) fn fails_with(o: &Output, code: i32, needle: &str) {
     let err = text(&o.stderr);
     assert_eq!(o.status.code(), Some(code), "{err}");
     assert!(err.contains(needle), "{err}");
 }
 
 /// No panic: not exit 101, no panic message.
-fn no_panic(o: &Output, what: &str) {
+pub(super) fn no_panic(o: &Output, what: &str) {
     let err = text(&o.stderr);
     assert_ne!(code(o), Some(101), "{what} panicked: {err}");
     assert!(!err.contains("panicked"), "{what}: {err}");
@@ -829,7 +829,7 @@ fn short_key_prefixes_missing_tables_and_nested_keys_are_named() {
 // ---- Stores of an older mpcbo ----
 
 #[test]
-fn an_old_store_stays_cached_and_its_old_units_are_recomputed_only_for_a_merge() {
+fn an_old_store_once_migrated_stays_cached_and_its_old_units_are_recomputed_only_for_a_merge() {
     let p = Proj::new();
     p.write("p.yaml", CHAIN);
     p.ok(&["run", "p.yaml", "-q"]);
@@ -850,6 +850,10 @@ fn an_old_store_stays_cached_and_its_old_units_are_recomputed_only_for_a_merge()
         }
         fs::write(&path, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
     }
+    // Refused until migrated (explicitly: the files are verified, then signed).
+    fs::remove_file(store.join(".mpcbo-store")).unwrap();
+    fails_with(&p.run(&["run", "p.yaml"]), 2, "store migrate");
+    p.ok(&["store", "migrate"]);
     let o = p.run(&["run", "p.yaml"]);
     let (out, err) = (text(&o.stdout), text(&o.stderr));
     assert!(o.status.success(), "{err}");
@@ -905,7 +909,11 @@ fn random_byte_flips_never_panic_a_read_command_and_run_repairs_the_store() {
     ]);
     let cstore = clean.path().join("artifacts");
     let reference = parquet(&cstore);
-    let all = files(&cstore);
+    // The store's own hidden files (marker, lock files) are not part of the fault loop.
+    let all: Vec<PathBuf> = files(&cstore)
+        .into_iter()
+        .filter(|f| !f.file_name().unwrap().to_string_lossy().starts_with('.'))
+        .collect();
     let runs: serde_json::Value = serde_json::from_str(&clean.ok(&["runs", "--json"])).unwrap();
     let (ra, rb) = (
         runs[0]["run_id"].as_str().unwrap().to_string(),

@@ -8,3 +8,4 @@ mod mpc;
 mod paper;
 mod sim;
 mod slurm;
+mod store;
