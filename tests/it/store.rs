@@ -4,7 +4,6 @@
 use std::fs;
 use std::path::Path;
 use std::process::Stdio;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use super::common::{parquet, text, Proj};
@@ -282,43 +281,44 @@ fn gc_beside_a_worker_holding_a_unit_loses_nothing_with_locks_or_with_their_leas
 
 #[test]
 fn two_hundred_rounds_of_gc_beside_cached_runs_of_two_pipelines_lose_nothing() {
+    // Each round starts a cached run of one pipeline and `gc --keep-last 1` together (the
+    // other pipeline's artifacts are garbage then), then checks that every recorded run's
+    // artifacts are present and verify. Without the locks (MPCBO_STORE_LOCK=off) gc deletes
+    // entries that the run then records as cached.
     let p = Proj::new();
     p.write("a.yaml", CHAIN);
     p.write("b.yaml", OTHER);
     p.ok(&["run", "a.yaml", "-q"]);
     p.ok(&["run", "b.yaml", "-q"]);
-    let stop = AtomicBool::new(false);
+    let store = p.path().join("artifacts");
     let t = Instant::now();
-    let (runs, gcs) = std::thread::scope(|s| {
-        let runner = s.spawn(|| {
-            let mut n = 0;
-            while !stop.load(Ordering::Relaxed) {
-                for f in ["a.yaml", "b.yaml"] {
-                    p.ok(&["run", f, "-q", "-j", "1"]);
-                    n += 1;
-                }
-            }
-            n
-        });
-        let mut ran = 0;
-        for _ in 0..200 {
-            let o = p.run(&["gc", "--keep-last", "1", "--wait", "60"]);
-            assert!(o.status.success(), "{}", text(&o.stderr));
-            ran += 1;
+    let mut checked = 0;
+    for round in 0..200 {
+        let f = ["a.yaml", "b.yaml"][round % 2];
+        let spawn = |args: &[&str]| {
+            p.cmd(args)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        };
+        let (run, gc) = if round % 4 < 2 {
+            let r = spawn(&["run", f, "-q", "-j", "1"]);
+            (r, spawn(&["gc", "--keep-last", "1", "--wait", "60"]))
+        } else {
+            let g = spawn(&["gc", "--keep-last", "1", "--wait", "60"]);
+            (spawn(&["run", f, "-q", "-j", "1"]), g)
+        };
+        for (what, c) in [("run", run), ("gc", gc)] {
+            let o = c.wait_with_output().unwrap();
+            assert!(o.status.success(), "round {round}: {what}: {}", text(&o.stderr));
         }
-        stop.store(true, Ordering::Relaxed);
-        (runner.join().unwrap(), ran)
-    });
-    let checked = verify_recorded_runs(&p.path().join("artifacts"));
-    assert!(checked >= 2, "{checked}");
+        checked += verify_recorded_runs(&store);
+    }
     eprintln!(
-        "{gcs} gc rounds beside {runs} runs in {:.1} s; {checked} recorded stage artifacts verified",
+        "200 rounds of gc beside a cached run in {:.1} s; {checked} recorded stage artifacts verified",
         t.elapsed().as_secs_f64()
     );
-    // And the store still serves both pipelines from cache or recomputes them correctly.
-    p.ok(&["run", "a.yaml", "-q"]);
-    p.ok(&["run", "b.yaml", "-q"]);
-    verify_recorded_runs(&p.path().join("artifacts"));
 }
 
 // ---- 4. No unchecked file, one verified read path ----
