@@ -175,9 +175,13 @@ fn examine(root: &Path) -> Result<Found, ProtocolError> {
         Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(Found::Empty),
         Err(e) => return Err(io_err(root)(e)),
     };
+    // The marker being written by a concurrent creator (its temporary) does not count.
     let mut names = Vec::new();
     for e in rd {
-        names.push(e.map_err(io_err(root))?.file_name());
+        let n = e.map_err(io_err(root))?.file_name();
+        if !n.to_string_lossy().starts_with(&format!(".{}", marker_name())) {
+            names.push(n);
+        }
     }
     if names.is_empty() {
         return Ok(Found::Empty);
