@@ -17,7 +17,9 @@ use crate::pipeline::executor::{ExecOptions, Observer, StageOutcome};
 use crate::pipeline::invocation::{Invocation, LocalExecutor, Part, RunEvents};
 use crate::pipeline::plan::PlannedStage;
 use crate::pipeline::runs::{self, RunRecord};
-use crate::pipeline::slurm::{SlurmExecutor, SlurmObserver, SlurmOptions, Submission, TaskEnd};
+use crate::pipeline::slurm::{
+    check_script_value, SlurmExecutor, SlurmObserver, SlurmOptions, Submission, TaskEnd,
+};
 use crate::pipeline::spec::{self, resolve_target_path};
 use crate::pipeline::status::{RunStatus, StageStatus};
 use crate::pipeline::store::Store;
@@ -136,7 +138,20 @@ fn slurm_options(args: &Args) -> anyhow::Result<Option<SlurmOptions>> {
     let exe = std::env::current_exe()
         .and_then(std::fs::canonicalize)
         .context("--executor slurm: finding this binary's path")?;
+    // What goes into the array scripts: refused before anything is submitted.
+    let store = std::path::absolute(&args.store).unwrap_or_else(|_| args.store.clone());
+    check_script_value("--store", &store.display().to_string()).map_err(user)?;
+    check_script_value("this binary's path", &exe.display().to_string()).map_err(user)?;
+    if let Some(p) = &args.slurm_partition {
+        check_script_value("--slurm-partition", p).map_err(user)?;
+    }
     let mut o = SlurmOptions::new(exe);
+    let knob = "MPCBO_SLURM_COMMAND_TIMEOUT_SECS";
+    if let Ok(v) = std::env::var(knob) {
+        o.command_timeout = crate::pipeline::protocol::seconds_knob(knob, &v, 3600.0)
+            .map_err(user)?
+            .max(Duration::from_millis(100));
+    }
     o.partition = args.slurm_partition.clone();
     o.max_tasks = args.slurm_max_tasks;
     o.units_per_task = args.slurm_units_per_task;

@@ -179,7 +179,10 @@ fn examine(root: &Path) -> Result<Found, ProtocolError> {
     let mut names = Vec::new();
     for e in rd {
         let n = e.map_err(io_err(root))?.file_name();
-        if !n.to_string_lossy().starts_with(&format!(".{}", marker_name())) {
+        if !n
+            .to_string_lossy()
+            .starts_with(&format!(".{}", marker_name()))
+        {
             names.push(n);
         }
     }

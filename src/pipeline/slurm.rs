@@ -37,6 +37,10 @@ pub const MAX_ARRAY_TASKS: usize = 1000;
 
 /// How long `squeue` may keep failing before the stage is given up (units are kept).
 const QUERY_GIVE_UP: Duration = Duration::from_secs(120);
+/// Consecutive failed (or unparseable) `squeue` answers after which a wait gives up.
+pub const MAX_QUERY_FAILURES: u32 = 10;
+/// Default timeout of one `sbatch` or `squeue` call.
+pub const COMMAND_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// Settings of the Slurm executor.
 #[derive(Clone, Debug)]
@@ -60,6 +64,8 @@ pub struct SlurmOptions {
     pub sbatch: PathBuf,
     /// The `squeue` program.
     pub squeue: PathBuf,
+    /// Timeout of one `sbatch` or `squeue` call (a hung command is killed).
+    pub command_timeout: Duration,
 }
 
 impl SlurmOptions {
@@ -75,6 +81,7 @@ impl SlurmOptions {
             poll: Duration::from_secs(2),
             sbatch: "sbatch".into(),
             squeue: "squeue".into(),
+            command_timeout: COMMAND_TIMEOUT,
         }
     }
 }
@@ -96,6 +103,23 @@ pub enum SlurmError {
     /// squeue kept failing.
     #[error("squeue failed: {0}")]
     Query(String),
+    /// A Slurm command did not finish in time (it was killed).
+    #[error("`{program}` did not answer within {secs:.1} s (killed)")]
+    Timeout {
+        /// The program.
+        program: String,
+        /// The timeout.
+        secs: f64,
+    },
+    /// A path that would be written into the array script has a control character (a newline
+    /// would end the `#SBATCH` line and run the rest as a command in every task).
+    #[error("{what} {value:?} contains a control character (newline, tab, ...); it cannot go into a Slurm array script: use a path without one")]
+    Hostile {
+        /// What the value is.
+        what: &'static str,
+        /// The value.
+        value: String,
+    },
     /// Store failure.
     #[error(transparent)]
     Store(#[from] StoreError),
@@ -339,15 +363,88 @@ fn spawn_err(program: &Path) -> impl FnOnce(io::Error) -> SlurmError + '_ {
     }
 }
 
+/// Runs `program args` with a timeout: its output, or [`SlurmError::Timeout`] after killing it.
+fn run_bounded(
+    program: &Path,
+    args: &[String],
+    timeout: Duration,
+) -> Result<std::process::Output, SlurmError> {
+    use std::io::Read;
+    use std::process::Stdio;
+    let mut child = Command::new(program)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(spawn_err(program))?;
+    let pipe = |r: Option<Box<dyn Read + Send>>| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            if let Some(r) = r {
+                let _ = r.take(1 << 20).read_to_end(&mut buf);
+            }
+            let _ = tx.send(buf);
+        });
+        rx
+    };
+    let out_rx = pipe(
+        child
+            .stdout
+            .take()
+            .map(|r| Box::new(r) as Box<dyn Read + Send>),
+    );
+    let err_rx = pipe(
+        child
+            .stderr
+            .take()
+            .map(|r| Box::new(r) as Box<dyn Read + Send>),
+    );
+    let start = Instant::now();
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(st)) => break st,
+            Ok(None) if start.elapsed() >= timeout => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(SlurmError::Timeout {
+                    program: program.display().to_string(),
+                    secs: timeout.as_secs_f64(),
+                });
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+            Err(e) => return Err(spawn_err(program)(e)),
+        }
+    };
+    // A grandchild that keeps a pipe open must not hang us either.
+    let left = timeout
+        .saturating_sub(start.elapsed())
+        .max(Duration::from_millis(100));
+    Ok(std::process::Output {
+        status,
+        stdout: out_rx.recv_timeout(left).unwrap_or_default(),
+        stderr: err_rx.recv_timeout(left).unwrap_or_default(),
+    })
+}
+
+/// Refuses a value for the array script that has a control character.
+pub fn check_script_value(what: &'static str, value: &str) -> Result<(), SlurmError> {
+    if value.chars().any(char::is_control) {
+        return Err(SlurmError::Hostile {
+            what,
+            value: value.to_string(),
+        });
+    }
+    Ok(())
+}
+
 /// Submits `script`; returns the job id and the command line.
 fn submit(o: &SlurmOptions, script: &Path) -> Result<(String, Vec<String>), SlurmError> {
     let mut args = vec!["--parsable".to_string()];
     args.extend(o.extra_args.iter().cloned());
     args.push(script.display().to_string());
-    let out = Command::new(&o.sbatch)
-        .args(&args)
-        .output()
-        .map_err(spawn_err(&o.sbatch))?;
+    let out = run_bounded(&o.sbatch, &args, o.command_timeout)?;
     let stdout = String::from_utf8_lossy(&out.stdout);
     let job = stdout.trim().split(';').next().unwrap_or("").to_string();
     if !out.status.success() || job.is_empty() || !job.bytes().all(|b| b.is_ascii_digit()) {
@@ -365,11 +462,13 @@ fn submit(o: &SlurmOptions, script: &Path) -> Result<(String, Vec<String>), Slur
 
 /// `Some((running, pending))` task counts while the job is queued or running; `None` once it
 /// has left the queue.
-fn job_active(o: &SlurmOptions, job: &str) -> Result<Option<(usize, usize)>, SlurmError> {
-    let out = Command::new(&o.squeue)
-        .args(["-h", "-j", job, "-o", "%T"])
-        .output()
-        .map_err(spawn_err(&o.squeue))?;
+fn job_active(
+    o: &SlurmOptions,
+    job: &str,
+    timeout: Duration,
+) -> Result<Option<(usize, usize)>, SlurmError> {
+    let args: Vec<String> = ["-h", "-j", job, "-o", "%T"].map(String::from).to_vec();
+    let out = run_bounded(&o.squeue, &args, timeout)?;
     let stderr = String::from_utf8_lossy(&out.stderr);
     if !out.status.success() {
         if stderr.contains("Invalid job id") {
@@ -386,16 +485,26 @@ fn job_active(o: &SlurmOptions, job: &str) -> Result<Option<(usize, usize)>, Slu
     if states.is_empty() {
         return Ok(None);
     }
+    // A job state is an upper-case word (RUNNING, PENDING, COMPLETING, ...).
+    if let Some(bad) = states
+        .iter()
+        .find(|s| s.len() > 32 || !s.bytes().all(|b| b.is_ascii_uppercase() || b == b'_'))
+    {
+        return Err(SlurmError::Query(format!(
+            "unparseable output {:?} (expected one job state per line)",
+            bad.chars().take(80).collect::<String>()
+        )));
+    }
     let running = states.iter().filter(|s| **s == "RUNNING").count();
     Ok(Some((running, states.len() - running)))
 }
 
 /// Tasks of an ended job that did not complete (best effort: empty if Slurm forgot the job).
 fn failed_tasks(o: &SlurmOptions, job: &str) -> Vec<TaskEnd> {
-    let Ok(out) = Command::new(&o.squeue)
-        .args(["-h", "-t", "all", "-j", job, "-o", "%K %T"])
-        .output()
-    else {
+    let args: Vec<String> = ["-h", "-t", "all", "-j", job, "-o", "%K %T"]
+        .map(String::from)
+        .to_vec();
+    let Ok(out) = run_bounded(&o.squeue, &args, o.command_timeout) else {
         return Vec::new();
     };
     let mut v: Vec<TaskEnd> = String::from_utf8_lossy(&out.stdout)
@@ -469,17 +578,34 @@ impl Watch<'_> {
     /// Waits until `job` has left the queue or every unit is stored.
     fn wait(&mut self, job: &str) -> Result<(), SlurmError> {
         let mut failing_since: Option<Instant> = None;
+        let mut failures = 0u32;
         loop {
-            // Query first, then scan: units stored before the job ended are then all seen.
-            let active = match job_active(self.o, job) {
+            // Query first, then scan: units stored before the job ended are then all seen. A
+            // query that fails, hangs or answers garbage is retried; after
+            // [`MAX_QUERY_FAILURES`] in a row, or [`QUERY_GIVE_UP`] of failing (a hard
+            // deadline: no call outlives it), the wait gives up.
+            let timeout = match failing_since {
+                Some(t) => self
+                    .o
+                    .command_timeout
+                    .min(QUERY_GIVE_UP.saturating_sub(t.elapsed()))
+                    .max(Duration::from_millis(50)),
+                None => self.o.command_timeout,
+            };
+            let active = match job_active(self.o, job, timeout) {
                 Ok(a) => {
                     failing_since = None;
+                    failures = 0;
                     a
                 }
-                Err(SlurmError::Query(m)) => {
+                Err(e @ (SlurmError::Query(_) | SlurmError::Timeout { .. })) => {
                     let t = *failing_since.get_or_insert_with(Instant::now);
-                    if t.elapsed() > QUERY_GIVE_UP {
-                        return Err(SlurmError::Query(m));
+                    failures += 1;
+                    if failures >= MAX_QUERY_FAILURES || t.elapsed() >= QUERY_GIVE_UP {
+                        return Err(SlurmError::Query(format!(
+                            "{e}; gave up after {failures} failed queries in {:.1} s",
+                            t.elapsed().as_secs_f64()
+                        )));
                     }
                     Some((0, 0))
                 }
@@ -519,7 +645,10 @@ pub fn run_stage(
         rejected: false,
     };
     if let Err(e) = run_inner(store, ps, force, opts, o, obs, ev, &mut res) {
-        res.rejected = matches!(e, SlurmError::Rejected(_) | SlurmError::NotFound { .. });
+        res.rejected = matches!(
+            e,
+            SlurmError::Rejected(_) | SlurmError::NotFound { .. } | SlurmError::Hostile { .. }
+        );
         res.outcome.status = StageStatus::Failed;
         res.outcome.error = Some(format!("stage `{}`: {e}", ps.name));
     }
@@ -683,7 +812,7 @@ fn run_inner(
     let earlier = read_submissions(&slurm_dir);
     let attempt0 = earlier.last().map_or(0, |s| s.attempt + 1);
     if let Some(last) = earlier.last() {
-        if w.stored.len() < n && job_active(o, &last.job_id)?.is_some() {
+        if w.stored.len() < n && job_active(o, &last.job_id, o.command_timeout)?.is_some() {
             ev.adopted(&ps.name, last);
             res.jobs.push(last.job_id.clone());
             w.wait(&last.job_id)?;
@@ -780,6 +909,18 @@ fn submit_array(
     } else {
         format!("array-{attempt}.sh")
     });
+    for (what, v) in [
+        ("the store path", root.display().to_string()),
+        (
+            "the stage's Slurm directory",
+            slurm_dir.display().to_string(),
+        ),
+        ("the binary's path", o.exe.display().to_string()),
+        ("the stage name", ps.name.clone()),
+        ("--slurm-partition", o.partition.clone().unwrap_or_default()),
+    ] {
+        check_script_value(what, &v)?;
+    }
     let text = array_script(&ScriptSpec {
         stage: &ps.name,
         kind: &ps.material.kind,
@@ -846,6 +987,18 @@ mod tests {
         let store = d.path().join("my store's");
         let slurm_dir = store.join("s/k/slurm");
         let tasks = vec![vec![0..2], vec![2..3, 7..8]];
+        for (what, v) in [
+            ("the store path", root.display().to_string()),
+            (
+                "the stage's Slurm directory",
+                slurm_dir.display().to_string(),
+            ),
+            ("the binary's path", o.exe.display().to_string()),
+            ("the stage name", ps.name.clone()),
+            ("--slurm-partition", o.partition.clone().unwrap_or_default()),
+        ] {
+            check_script_value(what, &v)?;
+        }
         let text = array_script(&ScriptSpec {
             stage: "s",
             kind: "toy",

@@ -311,7 +311,11 @@ fn two_hundred_rounds_of_gc_beside_cached_runs_of_two_pipelines_lose_nothing() {
         };
         for (what, c) in [("run", run), ("gc", gc)] {
             let o = c.wait_with_output().unwrap();
-            assert!(o.status.success(), "round {round}: {what}: {}", text(&o.stderr));
+            assert!(
+                o.status.success(),
+                "round {round}: {what}: {}",
+                text(&o.stderr)
+            );
         }
         checked += verify_recorded_runs(&store);
     }
@@ -488,5 +492,95 @@ fn endless_files_huge_thread_counts_and_bad_knobs_are_refused_fast() {
             .unwrap();
         no_panic(&o, knob);
         fails_with(&o, 2, &format!("{knob}=\"{v}\": allowed"));
+    }
+}
+
+// ---- 6. The cluster path ----
+
+/// A PATH whose `sbatch` logs its arguments and prints job id 42, and whose `squeue` runs
+/// `squeue_body`.
+fn fake_slurm(p: &Proj, squeue_body: &str) -> String {
+    use std::os::unix::fs::PermissionsExt;
+    let bin = p.path().join("fakebin");
+    fs::create_dir_all(&bin).unwrap();
+    for (name, body) in [
+        (
+            "sbatch",
+            "#!/bin/sh\necho \"$@\" >> \"$(dirname \"$0\")/sbatch.log\"\necho 42\n",
+        ),
+        ("squeue", squeue_body),
+    ] {
+        let f = bin.join(name);
+        fs::write(&f, body).unwrap();
+        fs::set_permissions(&f, fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    format!(
+        "{}:{}",
+        bin.display(),
+        std::env::var("PATH").unwrap_or_default()
+    )
+}
+
+#[test]
+fn a_hostile_store_path_is_refused_before_any_script_is_submitted() {
+    let p = Proj::new();
+    p.write("p.yaml", CHAIN);
+    let path = fake_slurm(&p, "#!/bin/sh\nexit 0\n");
+    let hostile = "st\ntouch INJECTED\n#";
+    let o = p
+        .cmd(&["run", "p.yaml", "--executor", "slurm", "--store", hostile])
+        .env("PATH", &path)
+        .output()
+        .unwrap();
+    no_panic(&o, "run");
+    fails_with(&o, 2, "--store");
+    assert!(
+        text(&o.stderr).contains("control character"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(
+        !p.path().join("fakebin/sbatch.log").exists(),
+        "sbatch was called"
+    );
+    assert!(!p.path().join("INJECTED").exists());
+}
+
+#[test]
+fn a_hung_or_babbling_squeue_ends_the_run_within_its_bounds() {
+    for (squeue, needle) in [
+        (
+            "#!/bin/sh\necho 'garbage; rm -rf /'\n",
+            "unparseable output",
+        ),
+        ("#!/bin/sh\nexec sleep 60\n", "did not answer within 0.3 s"),
+    ] {
+        let p = Proj::new();
+        p.write("p.yaml", CHAIN);
+        let path = fake_slurm(&p, squeue);
+        let t = Instant::now();
+        let o = p
+            .cmd(&[
+                "run",
+                "p.yaml",
+                "--executor",
+                "slurm",
+                "--slurm-poll",
+                "0.05",
+                "--slurm-retries",
+                "0",
+            ])
+            .env("PATH", &path)
+            .env("MPCBO_SLURM_COMMAND_TIMEOUT_SECS", "0.3")
+            .output()
+            .unwrap();
+        no_panic(&o, "run");
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains(needle) && err.contains("gave up after 10 failed queries"),
+            "{err}"
+        );
+        assert!(t.elapsed() < Duration::from_secs(30), "{:?}", t.elapsed());
     }
 }
