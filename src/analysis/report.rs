@@ -673,10 +673,8 @@ pub fn write_report(
     };
     let mut files = write_figures(store, run, out)?;
     let path = out.join("report.md");
-    std::fs::write(&path, md).map_err(|source| ReportError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
+    crate::pipeline::store::write_atomic(&path, md.as_bytes())
+        .map_err(|e| ReportError::Read(format!("writing {e}")))?;
     files.insert(0, path);
     Ok(files)
 }

@@ -79,9 +79,16 @@ pub fn plot(args: Args) -> anyhow::Result<ExitCode> {
     let store = super::store::open(&args.store)?;
     let run = find_run(&store, args.run.as_deref(), &["gp_map", "statistics"])?;
     let out = out_dir(&store, &run, args.out);
-    for f in write_figures(&store, &run, &out)
-        .with_context(|| format!("figures of run {}", run.run_id))?
-    {
+    let files = write_figures(&store, &run, &out)
+        .with_context(|| format!("figures of run {}", run.run_id))?;
+    if files.is_empty() {
+        return Err(UserError(format!(
+            "run {} has no figures to draw: it has no stage of kind gp_map, evaluate or statistics",
+            run.run_id
+        ))
+        .into());
+    }
+    for f in files {
         outln!("{}", f.display());
     }
     Ok(ExitCode::SUCCESS)

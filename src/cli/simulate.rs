@@ -397,7 +397,9 @@ fn parse_batch(
     for (n, l) in super::batch::lines(bytes) {
         let at = |msg: String| format!("{}, line {n}: {msg}", path.display());
         let job = (|| {
-            let line: BatchLine = serde_json::from_str(l?).map_err(|e| format!("{e}"))?;
+            let l = l?;
+            super::batch::check_unique_keys(l)?;
+            let line: BatchLine = serde_json::from_str(l).map_err(|e| format!("{e}"))?;
             let strategy = strategy_of(line.strategy, line.omega1, line.hdv)?;
             let mut settings = SimSettings {
                 model: line.model.unwrap_or(model_default),

@@ -57,8 +57,9 @@ struct InputLine {
 
 /// Parses and checks one line; the error says what is wrong and the allowed range.
 fn parse_line(text: &str) -> Result<(MpcState, MpcWeights, [f64; NU]), String> {
-    let l: InputLine =
-        serde_json::from_str(text).map_err(|e| format!("invalid JSON state: {e}"))?;
+    let l: InputLine = super::batch::check_unique_keys(text)
+        .and_then(|()| serde_json::from_str(text).map_err(|e| e.to_string()))
+        .map_err(|e| format!("invalid JSON state: {e}"))?;
     let w = MpcWeights {
         a_u: l.a_u,
         a_v: l.a_v,

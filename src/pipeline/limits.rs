@@ -34,8 +34,12 @@ pub fn read_yaml_text(file: &Path) -> Result<String, String> {
             MAX_YAML_BYTES >> 10
         ));
     }
-    let text =
-        String::from_utf8(bytes).map_err(|e| format!("cannot read: not UTF-8 text ({e})"))?;
+    // A UTF-8 byte-order mark (as some editors write) is not part of the document.
+    let body = bytes
+        .strip_prefix(b"\xEF\xBB\xBF")
+        .unwrap_or(&bytes)
+        .to_vec();
+    let text = String::from_utf8(body).map_err(|e| format!("cannot read: not UTF-8 text ({e})"))?;
     check_yaml_text(&text)?;
     Ok(text)
 }

@@ -543,12 +543,22 @@ fn set_nested(parent: &mut Mapping, top: &str, keys: &[&str], value: Yaml) -> Re
 
 /// Builds a [`PipelineSpec`] from a (possibly overridden) document.
 fn pipeline_from_doc(file: &Path, doc: &Yaml) -> Result<PipelineSpec, SpecError> {
+    // The seed first, so that a bad one is named (the generic error below would not).
+    let seed = doc.get("seed").map_or(Ok(0), |s| {
+        s.as_u64().ok_or_else(|| {
+            SpecError::new(
+                file,
+                "seed",
+                format!(
+                    "{}: must be a non-negative integer; allowed: 0 ..= {}",
+                    serde_json::to_string(&yaml_to_json(s).unwrap_or_default()).unwrap_or_default(),
+                    u64::MAX
+                ),
+            )
+        })
+    })?;
     serde_yaml_ng::from_value::<PipelineRaw>(doc.clone())
         .map_err(|e| SpecError::new(file, "", format!("after overrides: {e}")))?;
-    let seed = doc.get("seed").map_or(Ok(0), |s| {
-        s.as_u64()
-            .ok_or_else(|| SpecError::new(file, "seed", "must be a non-negative integer"))
-    })?;
     let description = doc
         .get("description")
         .and_then(Yaml::as_str)

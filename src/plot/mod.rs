@@ -41,6 +41,42 @@ macro_rules! tryd {
     };
 }
 
+/// A figure drawn under a temporary name next to its path and renamed into place once it is
+/// complete and fsynced ([`TmpPng::commit`]), so a full disk or a failed draw never leaves a
+/// truncated PNG; dropped uncommitted, the temporary is removed.
+struct TmpPng {
+    tmp: std::path::PathBuf,
+}
+
+impl TmpPng {
+    fn new(path: &Path) -> Self {
+        static N: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        // Ends in `.png`: the backend picks the format by extension.
+        let tmp = path.with_file_name(format!(".{stem}.tmp-{}-{n}.png", std::process::id()));
+        TmpPng { tmp }
+    }
+    fn path(&self) -> &Path {
+        &self.tmp
+    }
+    fn commit(self, path: &Path) -> Result<(), PlotError> {
+        let done = std::fs::File::open(&self.tmp)
+            .and_then(|f| f.sync_all())
+            .and_then(|()| std::fs::rename(&self.tmp, path));
+        done.map_err(|e| draw_err(path)(e.to_string()))
+    }
+}
+
+impl Drop for TmpPng {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.tmp);
+    }
+}
+
 /// A value on a regular grid, row-major over (x, y): `values[iy * nx + ix]`.
 #[derive(Debug, Clone)]
 pub struct GridField {
@@ -59,6 +95,8 @@ pub fn heat_map(
     field: &GridField,
     points: &[(f64, f64)],
 ) -> Result<(), PlotError> {
+    let tmp = TmpPng::new(path);
+    let tmp_path = tmp.path().to_path_buf();
     if field.nx < 2 || field.ny < 2 || field.values.len() != field.nx * field.ny {
         return Err(PlotError::Data(format!(
             "heat map needs an nx x ny grid with nx, ny >= 2, got {} values for {}x{}",
@@ -76,7 +114,7 @@ pub fn heat_map(
             (a.min(v), b.max(v))
         });
     let span = if hi > lo { hi - lo } else { 1.0 };
-    let root = BitMapBackend::new(path, (760, 640)).into_drawing_area();
+    let root = BitMapBackend::new(&tmp_path, (760, 640)).into_drawing_area();
     tryd!(root.fill(&WHITE), path);
     let (main, bar) = root.split_horizontally(640);
     let mut chart = tryd!(
@@ -160,14 +198,17 @@ pub fn heat_map(
         path
     );
     tryd!(root.present(), path);
-    Ok(())
+    drop(root);
+    tmp.commit(path)
 }
 
 /// Bar chart of a histogram (Fig. 3: improvement of BayOpt over SVO per run, in %).
 pub fn histogram(path: &Path, title: &str, x_label: &str, h: &Histogram) -> Result<(), PlotError> {
+    let tmp = TmpPng::new(path);
+    let tmp_path = tmp.path().to_path_buf();
     register_font();
     let top = h.counts.iter().copied().max().unwrap_or(0).max(1) as f64 * 1.08;
-    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
+    let root = BitMapBackend::new(&tmp_path, (800, 500)).into_drawing_area();
     tryd!(root.fill(&WHITE), path);
     let mut chart = tryd!(
         ChartBuilder::on(&root)
@@ -198,7 +239,8 @@ pub fn histogram(path: &Path, title: &str, x_label: &str, h: &Histogram) -> Resu
         path
     );
     tryd!(root.present(), path);
-    Ok(())
+    drop(root);
+    tmp.commit(path)
 }
 
 /// Two histograms on the same bins (`edges`, one more than the counts): `ours` as filled
@@ -212,6 +254,8 @@ pub fn histogram_overlay(
     (ours, ours_outside): (&[u32], u64),
     reference: &[u32],
 ) -> Result<(), PlotError> {
+    let tmp = TmpPng::new(path);
+    let tmp_path = tmp.path().to_path_buf();
     register_font();
     let share = |c: &[u32], outside: u64| {
         let n = (c.iter().map(|&v| f64::from(v)).sum::<f64>() + outside as f64).max(1.0);
@@ -222,7 +266,7 @@ pub fn histogram_overlay(
     let (a, b) = (share(ours, ours_outside), share(reference, 0));
     let top = a.iter().chain(&b).copied().fold(0.0, f64::max).max(1e-9) * 1.08;
     let (lo, hi) = (edges[0], edges[edges.len() - 1]);
-    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
+    let root = BitMapBackend::new(&tmp_path, (800, 500)).into_drawing_area();
     tryd!(root.fill(&WHITE), path);
     let mut chart = tryd!(
         ChartBuilder::on(&root)
@@ -278,7 +322,8 @@ pub fn histogram_overlay(
         path
     );
     tryd!(root.present(), path);
-    Ok(())
+    drop(root);
+    tmp.commit(path)
 }
 
 /// A named line of a panel: label, values, colour.
@@ -301,13 +346,15 @@ pub struct TrajectoryLines {
 /// Speeds, positions and separation over time, one column of panels per trajectory, with the
 /// safety radius `r` marked on the separation panel.
 pub fn trajectories(path: &Path, runs: &[TrajectoryLines], r: f64) -> Result<(), PlotError> {
+    let tmp = TmpPng::new(path);
+    let tmp_path = tmp.path().to_path_buf();
     if runs.is_empty() || runs.iter().any(|t| t.t.len() < 2) {
         return Err(PlotError::Data(
             "each trajectory needs at least two time points".into(),
         ));
     }
     register_font();
-    let root = BitMapBackend::new(path, (520 * runs.len() as u32, 900)).into_drawing_area();
+    let root = BitMapBackend::new(&tmp_path, (520 * runs.len() as u32, 900)).into_drawing_area();
     tryd!(root.fill(&WHITE), path);
     for (col, run) in root.split_evenly((1, runs.len())).iter().zip(runs) {
         let panels = col.split_evenly((3, 1));
@@ -384,7 +431,8 @@ pub fn trajectories(path: &Path, runs: &[TrajectoryLines], r: f64) -> Result<(),
         }
     }
     tryd!(root.present(), path);
-    Ok(())
+    drop(root);
+    tmp.commit(path)
 }
 
 #[cfg(test)]

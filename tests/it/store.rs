@@ -584,3 +584,45 @@ fn a_hung_or_babbling_squeue_ends_the_run_within_its_bounds() {
         assert!(t.elapsed() < Duration::from_secs(30), "{:?}", t.elapsed());
     }
 }
+
+// ---- 7. The smaller ones ----
+
+#[test]
+fn bom_seed_duplicate_keys_and_a_run_without_figures_get_clear_answers() {
+    let p = Proj::new();
+    // A YAML file with a byte-order mark is read as the document it is.
+    let mut bom = b"\xEF\xBB\xBF".to_vec();
+    bom.extend_from_slice(CHAIN.as_bytes());
+    fs::write(p.path().join("bom.yaml"), &bom).unwrap();
+    p.ok(&["run", "bom.yaml", "--dry-run"]);
+    // Errors about the seed name the key.
+    p.write("p.yaml", CHAIN);
+    for set in ["seed=-3", "seed=1.5", "seed=x"] {
+        fails_with(
+            &p.run(&["run", "p.yaml", "--dry-run", "--set", set]),
+            2,
+            "seed",
+        );
+    }
+    p.write("f.yaml", &CHAIN.replace("seed: 3", "seed: 2.5"));
+    fails_with(&p.run(&["run", "f.yaml", "--dry-run"]), 2, "seed:");
+    // A duplicate key inside `model` is an error of that line, not the last value.
+    p.write(
+        "b.jsonl",
+        r#"{"strategy":"svo","p1":0,"v1":10,"p2":-5,"v2":9,"omega2":[1,0.1],"model":{"safety":"none","safety":"hard"}}"#,
+    );
+    fails_with(
+        &p.run(&["simulate", "--input", "b.jsonl"]),
+        2,
+        "duplicate key `safety`",
+    );
+    // `plot` of a run without figures says so.
+    p.ok(&["run", "p.yaml", "-q"]);
+    let runs: serde_json::Value = serde_json::from_str(&p.ok(&["runs", "--json"])).unwrap();
+    let id = runs[0]["run_id"].as_str().unwrap();
+    fails_with(
+        &p.run(&["plot", id, "--out", "figs"]),
+        2,
+        "has no figures to draw",
+    );
+}
