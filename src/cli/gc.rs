@@ -41,12 +41,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .into());
     }
     let store = super::store::open(&args.store)?;
-    // Alone on the store from before the records are read until the last removal.
-    let _lock = protocol::lock(
-        &store,
-        LockMode::Exclusive,
-        Duration::from_secs_f64(args.wait),
-    )?;
+    super::store::check_knobs()?;
+    // Alone on the store from before the records are read until the last removal (a dry run
+    // removes nothing: it only keeps a gc out while it lists).
+    let mode = if args.dry_run {
+        LockMode::Shared
+    } else {
+        LockMode::Exclusive
+    };
+    let _lock = protocol::lock(&store, mode, Duration::from_secs_f64(args.wait))?;
     let garbage = match gc::find(&store, args.keep_last) {
         Err(GcError::UnreadableRecords(errs)) => {
             for e in &errs {

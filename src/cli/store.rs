@@ -63,6 +63,16 @@ pub fn check_knobs() -> anyhow::Result<()> {
     crate::pipeline::claim::stale_after_checked().map_err(UserError)?;
     protocol::shared_wait().map_err(|e| UserError(e.to_string()))?;
     protocol::locks_enabled().map_err(|e| UserError(e.to_string()))?;
+    let id = crate::pipeline::identity::current();
+    if let Some(v) = id.env("TOY_UNIT_SLEEP_MS") {
+        if !v.trim().parse::<u64>().is_ok_and(|ms| ms <= 600_000) {
+            return Err(UserError(format!(
+                "{}_TOY_UNIT_SLEEP_MS={v:?}: allowed: whole milliseconds, 0 ..= 600000",
+                id.name.to_uppercase()
+            ))
+            .into());
+        }
+    }
     Ok(())
 }
 

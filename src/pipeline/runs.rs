@@ -311,7 +311,7 @@ pub fn migrate_runs(store: &Store) -> Result<Vec<PathBuf>, StoreError> {
     };
     for e in rd.filter_map(Result::ok) {
         let p = e.path();
-        if !p.extension().is_some_and(|x| x == "parquet")
+        if p.extension().is_none_or(|x| x != "parquet")
             || e.file_name().to_string_lossy().starts_with('.')
             || !e.file_type().is_ok_and(|t| t.is_file())
         {

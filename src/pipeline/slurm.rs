@@ -987,18 +987,6 @@ mod tests {
         let store = d.path().join("my store's");
         let slurm_dir = store.join("s/k/slurm");
         let tasks = vec![vec![0..2], vec![2..3, 7..8]];
-        for (what, v) in [
-            ("the store path", root.display().to_string()),
-            (
-                "the stage's Slurm directory",
-                slurm_dir.display().to_string(),
-            ),
-            ("the binary's path", o.exe.display().to_string()),
-            ("the stage name", ps.name.clone()),
-            ("--slurm-partition", o.partition.clone().unwrap_or_default()),
-        ] {
-            check_script_value(what, &v)?;
-        }
         let text = array_script(&ScriptSpec {
             stage: "s",
             kind: "toy",

@@ -439,6 +439,25 @@ pub fn trajectories(path: &Path, runs: &[TrajectoryLines], r: f64) -> Result<(),
 mod tests {
     use super::*;
 
+    #[test]
+    fn a_figure_is_renamed_into_place_only_when_complete() {
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("f.png");
+        let t = TmpPng::new(&path);
+        std::fs::write(t.path(), b"half").unwrap();
+        drop(t);
+        assert_eq!(
+            std::fs::read_dir(d.path()).unwrap().count(),
+            0,
+            "a temporary stayed"
+        );
+        let t = TmpPng::new(&path);
+        std::fs::write(t.path(), b"whole").unwrap();
+        t.commit(&path).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"whole");
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 1);
+    }
+
     /// Decodes a PNG and counts the distinct colours: a blank or text-less figure would have
     /// very few.
     fn distinct_colours(path: &Path) -> usize {
