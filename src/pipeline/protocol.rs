@@ -15,7 +15,6 @@
 use std::fs::{self, File, OpenOptions, TryLockError};
 use std::io;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
@@ -300,34 +299,21 @@ fn open_lock_file(path: &Path) -> Result<File, ProtocolError> {
 }
 
 /// Takes `mode` on `file`, waiting at most `wait`: `Ok(false)` if still held by another.
+/// Polls (every few milliseconds), so that nothing is left waiting once it gives up; the gate
+/// (see [`lock`]) keeps new shared lockers out while an exclusive one waits.
 fn lock_within(file: &File, mode: LockMode, wait: Duration) -> io::Result<bool> {
-    let tried = match mode {
-        LockMode::Shared => file.try_lock_shared(),
-        LockMode::Exclusive => file.try_lock(),
-    };
-    match tried {
-        Ok(()) => return Ok(true),
-        Err(TryLockError::Error(e)) => return Err(e),
-        Err(TryLockError::WouldBlock) if wait.is_zero() => return Ok(false),
-        Err(TryLockError::WouldBlock) => {}
-    }
-    // Block in a helper thread on a duplicate of the descriptor (the same open file, so the
-    // lock it takes is this file's); if the wait runs out, the thread's copy is closed as soon
-    // as it gets the lock, which releases it again.
-    let dup = file.try_clone()?;
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        let r = match mode {
-            LockMode::Shared => dup.lock_shared(),
-            LockMode::Exclusive => dup.lock(),
+    let start = std::time::Instant::now();
+    loop {
+        let tried = match mode {
+            LockMode::Shared => file.try_lock_shared(),
+            LockMode::Exclusive => file.try_lock(),
         };
-        if tx.send(r).is_err() {
-            drop(dup);
+        match tried {
+            Ok(()) => return Ok(true),
+            Err(TryLockError::Error(e)) => return Err(e),
+            Err(TryLockError::WouldBlock) if start.elapsed() >= wait => return Ok(false),
+            Err(TryLockError::WouldBlock) => std::thread::sleep(Duration::from_millis(3)),
         }
-    });
-    match rx.recv_timeout(wait) {
-        Ok(r) => r.map(|()| true),
-        Err(_) => Ok(false),
     }
 }
 
