@@ -47,9 +47,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let a = locate(&store, &args.a).map_err(UserError)?;
     let b = locate(&store, &args.b).map_err(UserError)?;
     let user = |e: crate::pipeline::store::StoreError| UserError(e.to_string());
+    let mut unreadable: Vec<String> = Vec::new();
     let (text, json, same) = match (a, b) {
         (Located::Run(x), Located::Run(y)) => {
             let d = diff::diff_runs(&x, &y, &store, &opts);
+            unreadable = d.not_compared.clone();
             let same = d.config.is_empty()
                 && d.stages.is_empty()
                 && d.artifacts.iter().all(|a| a.identical())
@@ -87,6 +89,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         outln!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         out!("{text}");
+    }
+    // An artifact that could not be read (damaged, misplaced, removed) is never passed over
+    // silently: its error is printed above and the exit code says so.
+    if !unreadable.is_empty() {
+        for u in &unreadable {
+            errln!("error: not compared: {u}");
+        }
+        return Ok(ExitCode::from(1));
     }
     Ok(if args.exit_code && !same {
         ExitCode::from(1)

@@ -547,7 +547,7 @@ impl InputArtifact {
                 ),
             )
         })?;
-        let (batch, _) = store::read_table(&self.dir, info)?;
+        let batch = store::read_artifact_table(&self.dir, info, &self.key)?;
         self.cache
             .lock()
             .expect("cache lock")

@@ -931,20 +931,31 @@ impl Artifact {
                         .join(", ")
                 ),
             })?;
-        let (batch, kv) = read_table(&self.dir, info)?;
-        let key = current().meta("key");
-        if kv.get(&key).map(String::as_str) != Some(self.manifest.key.as_str()) {
-            return Err(StoreError::Corrupt {
-                path: self.dir.join(&info.file),
-                reason: format!(
-                    "its metadata `{key}` names {:?}, not the artifact's key {} (copied from another artifact?)",
-                    kv.get(&key).map(|k| k.get(..12).unwrap_or(k)),
-                    self.manifest.key.short()
-                ),
-            });
-        }
-        Ok(batch)
+        read_artifact_table(&self.dir, info, &self.manifest.key)
     }
+}
+
+/// Reads table `info` of the artifact `key` in `dir`, verified ([`read_table`]), and checks
+/// that its Parquet provenance names that key (a table copied from another artifact, with its
+/// record, is refused).
+pub fn read_artifact_table(
+    dir: &Path,
+    info: &TableInfo,
+    key: &Key,
+) -> Result<RecordBatch, StoreError> {
+    let (batch, kv) = read_table(dir, info)?;
+    let meta = current().meta("key");
+    if kv.get(&meta).map(String::as_str) != Some(key.as_str()) {
+        return Err(StoreError::Corrupt {
+            path: dir.join(&info.file),
+            reason: format!(
+                "its metadata `{meta}` names {:?}, not the artifact's key {} (copied from another artifact?)",
+                kv.get(&meta).map(|k| k.get(..12).unwrap_or(k)),
+                key.short()
+            ),
+        });
+    }
+    Ok(batch)
 }
 
 fn parquet_kv(kv: Option<&Vec<KeyValue>>) -> BTreeMap<String, String> {

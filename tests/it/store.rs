@@ -405,12 +405,17 @@ fn a_misplaced_artifact_is_refused_by_report_plot_show_and_diff() {
         }
     }
     let (ka, kb) = (key(0, "statistics"), key(1, "statistics"));
+    let (ra, rb) = (
+        runs[0]["run_id"].as_str().unwrap().to_string(),
+        runs[1]["run_id"].as_str().unwrap().to_string(),
+    );
     for args in [
         vec!["report", "--out", "r"],
         vec!["plot", "--out", "f"],
         vec!["show", "statistics"],
         vec!["show", &kb[..12]],
         vec!["diff", &ka[..12], &kb[..12]],
+        vec!["diff", &ra, &rb],
     ] {
         let o = p.run(&args);
         no_panic(&o, args[0]);
