@@ -163,7 +163,27 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
     }
     if total.failed.is_empty() {
-        return Ok(ExitCode::SUCCESS);
+        // Never a success for units that are not in the store at the end (removed meanwhile,
+        // e.g. by a gc on a file system without working locks).
+        let entry = store.entry_dir(&rec.stage, &key);
+        let missing: Vec<usize> = ranges
+            .iter()
+            .flat_map(|r| r.clone())
+            .filter(|&u| !store::unit_dir(&entry, u).join("unit.json").exists())
+            .collect();
+        let plan_gone = !entry.join("stage.json").exists();
+        if (missing.is_empty() || entry.join("manifest.json").exists()) && !plan_gone {
+            return Ok(ExitCode::SUCCESS);
+        }
+        errln!(
+            "error: {} ({} {}): {}{} vanished from the store while this worker ran (was a gc run without working locks?); run the work again",
+            rec.stage,
+            rec.material.kind,
+            key.short(),
+            if plan_gone { "the stage's plan (stage.json) and " } else { "" },
+            format!("{} of its units", missing.len())
+        );
+        return Ok(ExitCode::from(1));
     }
     for (u, e) in &total.failed {
         errln!("error: {} unit {u}: {e}", rec.stage);

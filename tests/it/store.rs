@@ -631,3 +631,33 @@ fn bom_seed_duplicate_keys_and_a_run_without_figures_get_clear_answers() {
         "has no figures to draw",
     );
 }
+
+#[test]
+fn a_worker_whose_units_vanish_meanwhile_does_not_exit_0() {
+    // What a gc without working locks would do to a worker between two units: its finished
+    // unit and its plan removed. The worker must not report success.
+    let p = Proj::new();
+    let k = planned_square(&p);
+    let e = p.path().join("artifacts/square").join(&k);
+    let mut worker = p
+        .cmd(&["work", "--stage-key", &k, "-j", "1", "-q"])
+        .env("MPCBO_TOY_UNIT_SLEEP_MS", "400")
+        .env("MPCBO_STORE_LOCK", "off")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    while !e.join("units/000000/unit.json").exists() && t.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    fs::remove_dir_all(e.join("units/000000")).unwrap();
+    fs::remove_file(e.join("stage.json")).unwrap();
+    let o = worker.wait_with_output().unwrap();
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("vanished from the store while this worker ran"),
+        "{err}"
+    );
+}
