@@ -22,7 +22,7 @@ pub const HEARTBEAT: Duration = Duration::from_secs(2);
 
 /// A claim is stale after this long without heartbeat (default 30 s; env
 /// `NAME_CLAIM_STALE_SECS` overrides, for tests).
-/// A value the knob refuses ([`check_knobs`]) falls back to the default here, so that nothing
+/// A value the knob refuses ([`stale_after_checked`]) falls back to the default here, so that nothing
 /// panics; commands check the knob first and refuse it with an error that names it.
 pub fn stale_after() -> Duration {
     stale_after_checked().unwrap_or(Duration::from_secs(30))

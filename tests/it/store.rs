@@ -639,7 +639,7 @@ fn a_worker_whose_units_vanish_meanwhile_does_not_exit_0() {
     let p = Proj::new();
     let k = planned_square(&p);
     let e = p.path().join("artifacts/square").join(&k);
-    let mut worker = p
+    let worker = p
         .cmd(&["work", "--stage-key", &k, "-j", "1", "-q"])
         .env("MPCBO_TOY_UNIT_SLEEP_MS", "400")
         .env("MPCBO_STORE_LOCK", "off")
