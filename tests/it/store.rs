@@ -291,8 +291,14 @@ fn two_hundred_rounds_of_gc_beside_cached_runs_of_two_pipelines_lose_nothing() {
     p.ok(&["run", "a.yaml", "-q"]);
     p.ok(&["run", "b.yaml", "-q"]);
     let store = p.path().join("artifacts");
+    // A worker beside them too: on the pipeline's last stage (planned by its runs).
+    let keys = [
+        key_of(&entry(&store, "square")),
+        key_of(&entry(&store, "cube")),
+    ];
     let t = Instant::now();
     let mut checked = 0;
+    let mut worked = 0;
     for round in 0..200 {
         let f = ["a.yaml", "b.yaml"][round % 2];
         let spawn = |args: &[&str]| {
@@ -309,6 +315,7 @@ fn two_hundred_rounds_of_gc_beside_cached_runs_of_two_pipelines_lose_nothing() {
             let g = spawn(&["gc", "--keep-last", "1", "--wait", "60"]);
             (spawn(&["run", f, "-q", "-j", "1"]), g)
         };
+        let work = spawn(&["work", "--stage-key", &keys[round % 2], "-q", "-j", "1"]);
         for (what, c) in [("run", run), ("gc", gc)] {
             let o = c.wait_with_output().unwrap();
             assert!(
@@ -317,10 +324,19 @@ fn two_hundred_rounds_of_gc_beside_cached_runs_of_two_pipelines_lose_nothing() {
                 text(&o.stderr)
             );
         }
+        // The worker either found its stage (and then computed or reused every unit) or
+        // found it collected before it started (exit 2): never a failure halfway.
+        let o = work.wait_with_output().unwrap();
+        let err = text(&o.stderr);
+        match o.status.code() {
+            Some(0) => worked += 1,
+            Some(2) if err.contains("no planned stage") => {}
+            c => panic!("round {round}: work exited {c:?}: {err}"),
+        }
         checked += verify_recorded_runs(&store);
     }
     eprintln!(
-        "200 rounds of gc beside a cached run in {:.1} s; {checked} recorded stage artifacts verified",
+        "200 rounds of gc beside a cached run and a worker ({worked} found their stage) in {:.1} s; {checked} recorded stage artifacts verified",
         t.elapsed().as_secs_f64()
     );
 }
