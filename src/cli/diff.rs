@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use super::UserError;
 use crate::analysis::diff::{self, DiffOptions};
 use crate::analysis::locate::{locate, Located};
-use crate::pipeline::store::{read_parquet_file, Store};
+use crate::pipeline::store::read_parquet_file;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -38,7 +38,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if !(args.atol >= 0.0 && args.rtol >= 0.0) {
         return Err(UserError("--atol and --rtol must be >= 0".into()).into());
     }
-    let store = Store::new(&args.store);
+    let store = super::show::store_for(&args.store, &[&args.a, &args.b])?;
     let opts = DiffOptions {
         atol: args.atol,
         rtol: args.rtol,
@@ -47,9 +47,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let a = locate(&store, &args.a).map_err(UserError)?;
     let b = locate(&store, &args.b).map_err(UserError)?;
     let user = |e: crate::pipeline::store::StoreError| UserError(e.to_string());
+    let mut unreadable: Vec<String> = Vec::new();
     let (text, json, same) = match (a, b) {
         (Located::Run(x), Located::Run(y)) => {
             let d = diff::diff_runs(&x, &y, &store, &opts);
+            unreadable = d.not_compared.clone();
             let same = d.config.is_empty()
                 && d.stages.is_empty()
                 && d.artifacts.iter().all(|a| a.identical())
@@ -87,6 +89,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         outln!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         out!("{text}");
+    }
+    // An artifact that could not be read (damaged, misplaced, removed) is never passed over
+    // silently: its error is printed above and the exit code says so.
+    if !unreadable.is_empty() {
+        for u in &unreadable {
+            errln!("error: not compared: {u}");
+        }
+        return Ok(ExitCode::from(1));
     }
     Ok(if args.exit_code && !same {
         ExitCode::from(1)

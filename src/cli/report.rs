@@ -60,7 +60,7 @@ fn out_dir(store: &Store, run: &RunRecord, out: Option<PathBuf>) -> PathBuf {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let store = Store::new(&args.store);
+    let store = super::store::open(&args.store)?;
     let run = find_run(
         &store,
         args.run.as_deref(),
@@ -76,12 +76,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 }
 
 pub fn plot(args: Args) -> anyhow::Result<ExitCode> {
-    let store = Store::new(&args.store);
+    let store = super::store::open(&args.store)?;
     let run = find_run(&store, args.run.as_deref(), &["gp_map", "statistics"])?;
     let out = out_dir(&store, &run, args.out);
-    for f in write_figures(&store, &run, &out)
-        .with_context(|| format!("figures of run {}", run.run_id))?
-    {
+    let files = write_figures(&store, &run, &out)
+        .with_context(|| format!("figures of run {}", run.run_id))?;
+    if files.is_empty() {
+        return Err(UserError(format!(
+            "run {} has no figures to draw: it has no stage of kind gp_map, evaluate or statistics",
+            run.run_id
+        ))
+        .into());
+    }
+    for f in files {
         outln!("{}", f.display());
     }
     Ok(ExitCode::SUCCESS)

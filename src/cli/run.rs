@@ -17,7 +17,9 @@ use crate::pipeline::executor::{ExecOptions, Observer, StageOutcome};
 use crate::pipeline::invocation::{Invocation, LocalExecutor, Part, RunEvents};
 use crate::pipeline::plan::PlannedStage;
 use crate::pipeline::runs::{self, RunRecord};
-use crate::pipeline::slurm::{SlurmExecutor, SlurmObserver, SlurmOptions, Submission, TaskEnd};
+use crate::pipeline::slurm::{
+    check_script_value, SlurmExecutor, SlurmObserver, SlurmOptions, Submission, TaskEnd,
+};
 use crate::pipeline::spec::{self, resolve_target_path};
 use crate::pipeline::status::{RunStatus, StageStatus};
 use crate::pipeline::store::Store;
@@ -136,7 +138,20 @@ fn slurm_options(args: &Args) -> anyhow::Result<Option<SlurmOptions>> {
     let exe = std::env::current_exe()
         .and_then(std::fs::canonicalize)
         .context("--executor slurm: finding this binary's path")?;
+    // What goes into the array scripts: refused before anything is submitted.
+    let store = std::path::absolute(&args.store).unwrap_or_else(|_| args.store.clone());
+    check_script_value("--store", &store.display().to_string()).map_err(user)?;
+    check_script_value("this binary's path", &exe.display().to_string()).map_err(user)?;
+    if let Some(p) = &args.slurm_partition {
+        check_script_value("--slurm-partition", p).map_err(user)?;
+    }
     let mut o = SlurmOptions::new(exe);
+    let knob = "MPCBO_SLURM_COMMAND_TIMEOUT_SECS";
+    if let Ok(v) = std::env::var(knob) {
+        o.command_timeout = crate::pipeline::protocol::seconds_knob(knob, &v, 3600.0)
+            .map_err(user)?
+            .max(Duration::from_millis(100));
+    }
     o.partition = args.slurm_partition.clone();
     o.max_tasks = args.slurm_max_tasks;
     o.units_per_task = args.slurm_units_per_task;
@@ -207,9 +222,8 @@ fn user(e: impl std::fmt::Display) -> anyhow::Error {
 
 /// Loads and plans the target and checks `--until` and `--force`, without touching the store.
 fn plan(args: &Args) -> anyhow::Result<Invocation> {
-    if args.jobs == Some(0) {
-        return Err(user("--jobs: must be at least 1"));
-    }
+    super::store::check_jobs("--jobs", args.jobs)?;
+    super::store::check_knobs()?;
     let path = resolve_target_path(&args.target);
     let target = spec::load_target(&path, &args.set).map_err(user)?;
     let mut inv = Invocation::plan(target, &crate::stages::registry()).map_err(user)?;
@@ -223,9 +237,11 @@ fn plan(args: &Args) -> anyhow::Result<Invocation> {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let inv = plan(&args)?;
-    let store = Store::new(&args.store);
     let slurm_opts = slurm_options(&args)?;
     if args.dry_run {
+        // Touches nothing: a missing or empty folder is planned as an empty store.
+        crate::pipeline::protocol::check_usable(&args.store).map_err(user)?;
+        let store = Store::new(&args.store);
         let (prev, _) = runs::read_runs(&store);
         outln!("plan (store {}):", store.root().display());
         for l in inv.dry_run(&store, &prev, &args.force) {
@@ -240,6 +256,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
+    // Held for the whole run, records included: a gc waits until it ends.
+    let (store, _lock) = super::store::open_or_create(&args.store)?;
     let options = ExecOptions {
         jobs: args
             .jobs

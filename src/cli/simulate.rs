@@ -397,7 +397,9 @@ fn parse_batch(
     for (n, l) in super::batch::lines(bytes) {
         let at = |msg: String| format!("{}, line {n}: {msg}", path.display());
         let job = (|| {
-            let line: BatchLine = serde_json::from_str(l?).map_err(|e| format!("{e}"))?;
+            let l = l?;
+            super::batch::check_unique_keys(l)?;
+            let line: BatchLine = serde_json::from_str(l).map_err(|e| format!("{e}"))?;
             let strategy = strategy_of(line.strategy, line.omega1, line.hdv)?;
             let mut settings = SimSettings {
                 model: line.model.unwrap_or(model_default),
@@ -432,9 +434,7 @@ fn run_batch(args: &Args, input: &Path) -> anyhow::Result<ExitCode> {
     if let Some(p) = &args.output {
         super::batch::refuse_same_file(input, p)?;
     }
-    if args.threads == Some(0) {
-        return Err(user("--threads must be >= 1"));
-    }
+    super::store::check_jobs("--threads", args.threads)?;
     let bytes = super::batch::read_input(input)?;
     let mut jobs = parse_batch(input, &bytes, args.steps_max, model_of(args)?);
     let map = load_map(args)?;

@@ -90,7 +90,7 @@ fn find_planned(store: &Store, prefix: &str) -> anyhow::Result<(Key, StageRecord
             store.root().display()
         ))),
         [one] => {
-            let rec: StageRecord = store::read_json_checked(&one.dir.join("stage.json"), false)?;
+            let rec: StageRecord = store::read_json_checked(&one.dir.join("stage.json"))?;
             Ok((one.key.clone(), rec))
         }
         many => Err(user(format!(
@@ -105,10 +105,11 @@ fn find_planned(store: &Store, prefix: &str) -> anyhow::Result<(Key, StageRecord
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    if args.jobs == Some(0) {
-        return Err(user("--jobs: must be at least 1"));
-    }
-    let store = Store::new(&args.store);
+    super::store::check_jobs("--jobs", args.jobs)?;
+    super::store::check_knobs()?;
+    let store = super::store::open(&args.store)?;
+    // Held until every unit is stored: gc waits for it (docs/pipelines.md, the store protocol).
+    let _lock = super::store::shared_lock(&store)?;
     let (key, rec) = find_planned(&store, &args.stage_key)?;
     let n = rec.num_units;
     let ranges: Vec<Range<usize>> = match &args.units {
@@ -162,7 +163,27 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
     }
     if total.failed.is_empty() {
-        return Ok(ExitCode::SUCCESS);
+        // Never a success for units that are not in the store at the end (removed meanwhile,
+        // e.g. by a gc on a file system without working locks).
+        let entry = store.entry_dir(&rec.stage, &key);
+        let missing: Vec<usize> = ranges
+            .iter()
+            .flat_map(|r| r.clone())
+            .filter(|&u| !store::unit_dir(&entry, u).join("unit.json").exists())
+            .collect();
+        let plan_gone = !entry.join("stage.json").exists();
+        if (missing.is_empty() || entry.join("manifest.json").exists()) && !plan_gone {
+            return Ok(ExitCode::SUCCESS);
+        }
+        errln!(
+            "error: {} ({} {}): {}{} vanished from the store while this worker ran (was a gc run without working locks?); run the work again",
+            rec.stage,
+            rec.material.kind,
+            key.short(),
+            if plan_gone { "the stage's plan (stage.json) and " } else { "" },
+            format!("{} of its units", missing.len())
+        );
+        return Ok(ExitCode::from(1));
     }
     for (u, e) in &total.failed {
         errln!("error: {} unit {u}: {e}", rec.stage);
