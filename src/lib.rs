@@ -20,8 +20,6 @@ pub mod model;
 pub mod mpc;
 pub mod pipeline;
 pub mod plot;
-// `is_multiple_of` is within the MSRV (1.89) now; src/sim is left as it is (other work there).
-#[allow(clippy::manual_is_multiple_of)]
 pub mod sim;
 pub mod stages;
 pub mod stats;

@@ -258,7 +258,7 @@ mod tests {
                 hdv: crate::sim::HdvBelief::Irl,
             },
         };
-        let x0 = if i % 2 == 0 {
+        let x0 = if i.is_multiple_of(2) {
             InitialState {
                 p1: rng.random_range(0.0..10.0),
                 v1: rng.random_range(0.0..10.0),
@@ -274,7 +274,7 @@ mod tests {
             }
         };
         let settings = SimSettings {
-            steps_max: if i % 3 == 0 { 40 } else { 300 },
+            steps_max: if i.is_multiple_of(3) { 40 } else { 300 },
             ..SimSettings::default()
         };
         Job {
@@ -439,9 +439,7 @@ mod tests {
         let jobs: Vec<Job> = (0..64).map(|i| random_job(&mut rng, i)).collect();
         let map = linear_map;
         let planner = CruisePlanner::new(sc);
-        let run_in = |threads| {
-            many_on(threads, &sc, &planner, &map, &jobs)
-        };
+        let run_in = |threads| many_on(threads, &sc, &planner, &map, &jobs);
         let one = run_in(1);
         let two = run_in(2);
         assert_eq!(one, two);
@@ -512,9 +510,7 @@ mod tests {
         // Thread count: a pool of 1 and of 2 give the same results with the MPC too.
         let jobs: Vec<Job> = (0..12).map(|i| random_job(&mut rng, i)).collect();
         let proto = crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
-        let run_in = |threads| {
-            many_on(threads, &sc, &proto, &map, &jobs)
-        };
+        let run_in = |threads| many_on(threads, &sc, &proto, &map, &jobs);
         assert_eq!(run_in(1), run_in(2));
     }
 
@@ -526,9 +522,9 @@ mod tests {
             self.0 += 1;
             let mut u = [0.0; NU];
             u[0] = (self.0 as f64 * 0.01).min(2.0);
-            let status = if self.0 % 7 == 0 {
+            let status = if self.0.is_multiple_of(7) {
                 MpcStatus::Elastic
-            } else if self.0 % 11 == 0 {
+            } else if self.0.is_multiple_of(11) {
                 MpcStatus::MaxIterations
             } else {
                 MpcStatus::Solved
@@ -627,7 +623,9 @@ mod tests {
         assert_eq!(o.elastic_solves as usize, o.steps / 7);
         assert_eq!(
             o.failed_solves as usize,
-            (1..=o.steps).filter(|k| k % 11 == 0 && k % 7 != 0).count()
+            (1..=o.steps)
+                .filter(|k| k.is_multiple_of(11) && !k.is_multiple_of(7))
+                .count()
         );
         assert_eq!(o.solver_iterations, 2 * o.steps as u64);
         assert_eq!(o.first, First::Cav);
@@ -1001,13 +999,13 @@ mod tests {
         // The models come in blocks, in turn, of 1 to 4 jobs and of 8 to 40: lanes mostly
         // share their rows and meet other rows at the blocks' ends; each model has blocks
         // long enough for every strategy.
-        let mut block = (0, 0);
+        let mut block = (0usize, 0);
         let jobs: Vec<(Preset, Job)> = (0..MPC_JOBS)
             .map(|i| {
                 let mut j = random_job_any(&mut rng, i);
                 if block.1 == 0 {
                     block.0 += 1;
-                    block.1 = if block.0 % 2 == 0 {
+                    block.1 = if block.0.is_multiple_of(2) {
                         rng.random_range(1..=4)
                     } else {
                         rng.random_range(8..=40)
@@ -1252,7 +1250,7 @@ mod tests {
         let mut sol = inner.clone().plan(&r.x, &r.w);
         sol.u[0] += 0.05 * f64::from(n % 5) - 0.1;
         sol.iterations = n;
-        if n % 13 == 0 {
+        if n.is_multiple_of(13) {
             sol.status = MpcStatus::Elastic;
         }
         sol
