@@ -21,10 +21,12 @@
 //! Warm start: previous primal and dual solution shifted by one step (see `Mpc::step`), small
 //! barrier parameter, duals floored.
 //!
-//! Lanes: every lane runs its own iteration, in lockstep with the others. Where the scalar
-//! method branches, a lane takes its branch through masks; a lane that has finished keeps
-//! its result and is no longer read; the rare inertia correction runs lane by lane on the
-//! one-problem code. A lane's result is therefore bit for bit the one-problem result.
+//! Lanes ([`Solver`]): every lane runs its own solve, one iteration at a time in step with
+//! the others; a lane whose solve ended is loaded with the next problem while the others go
+//! on. Where the scalar method branches, a lane takes its branch through masks; a lane that
+//! has finished keeps its result and is no longer read; starts and the rare inertia
+//! correction run lane by lane on the one-problem code. A lane's result is therefore bit for
+//! bit the one-problem result.
 //!
 //! Speed (it is ~95 % of a closed loop): no allocation and no array copies in the loop
 //! (workspaces, swapped iterate and evaluation buffers), reciprocals once per iteration,

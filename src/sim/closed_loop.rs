@@ -1,6 +1,7 @@
 //! The closed loop of SPEC sec. 6 over a strategy and a planner: [`simulate`] drives one
 //! [`ClosedLoop`] with one planner (the reference path), [`simulate_many`] drives a batch
-//! in lockstep lanes, so that a planner with a batched solver plans several loops at once.
+//! on lanes, one loop in flight per lane, so that a planner with a batched solver plans
+//! several loops at once.
 //!
 //! Per step `k` (state `x_k` at `t = k T`): update the estimator once `min_transitions`
 //! transitions have been seen (until the CAV has left), pick the strategy's weights, plan,
@@ -960,7 +961,7 @@ mod tests {
     }
 
     #[test]
-    fn lockstep_lanes_equal_one_loop_runs_bit_for_bit() {
+    fn lanes_equal_one_loop_runs_bit_for_bit() {
         let sc = Scenario::default();
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         let jobs: Vec<Job> = (0..320).map(|i| random_job_any(&mut rng, i)).collect();
@@ -991,7 +992,7 @@ mod tests {
     /// one batch (a lane whose rows differ from the running solves' plans at once), every
     /// strategy, warm-up solves and warm starts along each run.
     #[test]
-    fn lockstep_lanes_equal_one_loop_runs_with_the_mpc() {
+    fn lanes_equal_one_loop_runs_with_the_mpc() {
         use crate::model::options::WarmUp;
         use crate::model::Preset;
         let sc = Scenario::default();

@@ -10,7 +10,7 @@
 //! [`ClosedLoop`] carries everything the loop keeps from one step to the next and stops
 //! wherever it needs a plan: [`ClosedLoop::request`] says which, [`ClosedLoop::deliver`]
 //! takes the planner's solution and runs on to the next request, so that a driver owns the
-//! planner: one loop with one planner ([`super::simulate`]) or several loops in lockstep
+//! planner: one loop with one planner ([`super::simulate`]) or several loops on lanes
 //! ([`super::simulate_many`]). What a run counts (fuel, D_min, exit time) and when it stops
 //! is its accounting (`Books`), SPEC's or the authors' code's.
 use super::closed_loop::{Run, SimError};
