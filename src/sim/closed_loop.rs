@@ -116,6 +116,26 @@ fn run_lanes<P: Planner + Clone>(
 ) -> Vec<(usize, Result<Run, SimError>)> {
     let mut planners = proto.lanes();
     let mut results = Vec::new();
+    if planners.lanes() == 0 {
+        // a lane set without lanes: the jobs one after the other on a clone
+        let mut p = proto.clone();
+        loop {
+            let i = queue.fetch_add(1, Ordering::Relaxed);
+            let Some(j) = jobs.get(i) else {
+                return results;
+            };
+            let run = simulate(
+                sc,
+                &mut p,
+                &j.strategy,
+                map,
+                &j.x0,
+                j.omega2_true,
+                &j.settings,
+            );
+            results.push((i, run));
+        }
+    }
     let mut lanes: Vec<Option<(usize, ClosedLoop<'_>)>> =
         (0..planners.lanes()).map(|_| None).collect();
     let mut ready = Vec::with_capacity(lanes.len());
@@ -431,6 +451,63 @@ mod tests {
         // The sample exercises both exits and timeouts, both crossing orders.
         assert!(exited > 100 && exited < 400, "{exited}");
         assert!(firsts[0] > 0 && firsts[1] > 0, "{firsts:?} {unsafe_runs}");
+    }
+
+    /// A planner whose lane set has no lane.
+    #[derive(Clone)]
+    struct Laneless(CruisePlanner);
+
+    struct NoLanes;
+
+    impl LanePlanners for NoLanes {
+        fn lanes(&self) -> usize {
+            0
+        }
+        fn start_run(&mut self, _: usize, _: &crate::model::ModelOptions) {
+            unreachable!("no lane to start")
+        }
+        fn submit(&mut self, _: usize, _: &PlanRequest) -> Option<MpcSolution> {
+            unreachable!("no lane to plan")
+        }
+        fn advance(&mut self, _: &mut Vec<(usize, MpcSolution)>) {
+            unreachable!("no lane to advance")
+        }
+    }
+
+    impl Planner for Laneless {
+        fn plan(&mut self, x: &MpcState, w: &MpcWeights) -> MpcSolution {
+            self.0.plan(x, w)
+        }
+        fn reset(&mut self) {
+            self.0.reset()
+        }
+        fn lanes(&self) -> Box<dyn LanePlanners + '_> {
+            Box::new(NoLanes)
+        }
+    }
+
+    #[test]
+    fn a_lane_set_without_lanes_runs_the_jobs_one_by_one() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let jobs: Vec<Job> = (0..24).map(|i| random_job(&mut rng, i)).collect();
+        let map = linear_map;
+        let planner = Laneless(CruisePlanner::new(sc));
+        let many = many_on(2, &sc, &planner, &map, &jobs);
+        let mut p = planner.0.clone();
+        assert_eq!(many.len(), jobs.len());
+        for (job, r) in jobs.iter().zip(&many) {
+            let one = simulate(
+                &sc,
+                &mut p,
+                &job.strategy,
+                Some(&map),
+                &job.x0,
+                job.omega2_true,
+                &job.settings,
+            );
+            assert_eq!(&one, r);
+        }
     }
 
     #[test]
