@@ -61,6 +61,29 @@ pub fn simulate<P: Planner + ?Sized>(
     Ok(lp.finish())
 }
 
+/// A batch on the one-loop path: [`simulate`] job after job with one planner, on the
+/// calling thread (the reference that [`simulate_many`] equals, bit for bit).
+pub fn simulate_each<P: Planner + ?Sized>(
+    sc: &Scenario,
+    planner: &mut P,
+    map: Option<&dyn WeightMap>,
+    jobs: &[Job],
+) -> Vec<Result<Run, SimError>> {
+    jobs.iter()
+        .map(|j| {
+            simulate(
+                sc,
+                planner,
+                &j.strategy,
+                map,
+                &j.x0,
+                j.omega2_true,
+                &j.settings,
+            )
+        })
+        .collect()
+}
+
 /// One run of a batch.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Job {
@@ -124,16 +147,8 @@ fn run_lanes<P: Planner + Clone>(
             let Some(j) = jobs.get(i) else {
                 return results;
             };
-            let run = simulate(
-                sc,
-                &mut p,
-                &j.strategy,
-                map,
-                &j.x0,
-                j.omega2_true,
-                &j.settings,
-            );
-            results.push((i, run));
+            let run = simulate_each(sc, &mut p, map, std::slice::from_ref(j));
+            results.extend(run.into_iter().map(|r| (i, r)));
         }
     }
     let mut lanes: Vec<Option<(usize, ClosedLoop<'_>)>> =
@@ -494,20 +509,10 @@ mod tests {
         let map = linear_map;
         let planner = Laneless(CruisePlanner::new(sc));
         let many = many_on(2, &sc, &planner, &map, &jobs);
-        let mut p = planner.0.clone();
-        assert_eq!(many.len(), jobs.len());
-        for (job, r) in jobs.iter().zip(&many) {
-            let one = simulate(
-                &sc,
-                &mut p,
-                &job.strategy,
-                Some(&map),
-                &job.x0,
-                job.omega2_true,
-                &job.settings,
-            );
-            assert_eq!(&one, r);
-        }
+        assert_eq!(
+            many,
+            simulate_each(&sc, &mut planner.0.clone(), Some(&map), &jobs)
+        );
     }
 
     #[test]
@@ -1123,21 +1128,8 @@ mod tests {
         let jobs: Vec<Job> = jobs.into_iter().map(|(_, j)| j).collect();
         let map = linear_map;
         let fresh = || crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
-        let single: Vec<Result<Run, SimError>> = jobs
-            .iter()
-            .map(|j| {
-                let mut mpc = fresh();
-                simulate(
-                    &sc,
-                    &mut mpc,
-                    &j.strategy,
-                    Some(&map),
-                    &j.x0,
-                    j.omega2_true,
-                    &j.settings,
-                )
-            })
-            .collect();
+        // one MPC for all jobs: `simulate` resets it before each run
+        let single = simulate_each(&sc, &mut fresh(), Some(&map), &jobs);
         for threads in [2, 1, 3] {
             let mpc = CountedMpc {
                 mpc: fresh(),

@@ -21,7 +21,7 @@ pub mod throughput;
 /// 2: four-lane sums and 16-ratio barrier logarithms in the interior-point method.
 pub const CLOSED_LOOP_VERSION: u32 = 2;
 
-pub use closed_loop::{simulate, simulate_many, Job, Run, SimError, LANES};
+pub use closed_loop::{simulate, simulate_each, simulate_many, Job, Run, SimError, LANES};
 pub use gp_map::GpMap;
 pub use map::{BilinearTable, MapError, WeightMap};
 pub use outcome::{First, Outcome, Trajectory, TrajectoryRow};

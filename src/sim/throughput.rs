@@ -1,5 +1,5 @@
 //! The closed-loop throughput benchmark behind `mpcbo bench closed-loop`: the one-loop path
-//! ([`simulate`], one loop after the other with one planner) and the lane path
+//! ([`simulate_each`], one loop after the other with one planner) and the lane path
 //! ([`simulate_many`], whose MPC solves run across SIMD lanes) side by side, in one process
 //! and on one thread, on four batches that stand for the experiment's work:
 //! - `known/spec`, `known/authors-bo`: the BO stage's loops (starts p, v ~ U[0, 10] as the
@@ -16,7 +16,9 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::{simulate, simulate_many, BilinearTable, InitialState, Job, SimSettings, Strategy};
+use super::{
+    simulate_each, simulate_many, BilinearTable, InitialState, Job, SimSettings, Strategy,
+};
 use crate::model::options::Preset;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
@@ -152,21 +154,7 @@ pub fn measure(batch: &Batch, settings: &MpcSettings, repeats: usize) -> Timing 
     for _ in 0..repeats {
         let mut mpc = Mpc::new(sc, settings.clone());
         let t0 = Instant::now();
-        let one: Vec<_> = batch
-            .jobs
-            .iter()
-            .map(|j| {
-                simulate(
-                    &sc,
-                    &mut mpc,
-                    &j.strategy,
-                    Some(&map),
-                    &j.x0,
-                    j.omega2_true,
-                    &j.settings,
-                )
-            })
-            .collect();
+        let one = simulate_each(&sc, &mut mpc, Some(&map), &batch.jobs);
         timing.one_loop_s.push(t0.elapsed().as_secs_f64());
         let proto = Mpc::new(sc, settings.clone());
         let t0 = Instant::now();
