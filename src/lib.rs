@@ -21,6 +21,7 @@ pub mod mpc;
 pub mod pipeline;
 pub mod plot;
 pub mod sim;
+mod simd;
 pub mod stages;
 pub mod stats;
 

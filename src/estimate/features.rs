@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::hdv::{self, HumanWeights, Root};
 use crate::model::MpcState;
 use crate::model::Scenario;
+use crate::simd::{with_widest, Lane, Wide, F4};
 
 /// How an estimator's features enter its step (SPEC sec. 4).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -87,6 +88,11 @@ impl Transition {
             Prediction::Unclamped => hdv::best_response_with(sc, &self.x, w, p.root)
                 .unwrap_or_else(|| hdv::respond_with(sc, &self.x, w, p.root)),
         };
+        self.with_action(sc, u)
+    }
+
+    /// Features had the human applied `u` from `x` (the CAV where it was observed).
+    fn with_action(&self, sc: &Scenario, u: f64) -> Features {
         let t = sc.dt;
         let v2 = self.x.v2 + t * u;
         let d2 = self.x.d2 + t * self.x.v2 + 0.5 * t * t * u;
@@ -106,28 +112,135 @@ pub struct Predictor {
     pub prediction: Prediction,
 }
 
-/// Mean predicted features under `w`.
+/// Mean predicted features under `w`: the predicted actions of four transitions at a time
+/// across SIMD lanes (`hdv::lanes`, the scalar bits), summed in the transitions' order.
 pub fn mean_predicted<'a>(
     sc: &Scenario,
     w: &HumanWeights,
     p: Predictor,
     ts: impl Iterator<Item = &'a Transition>,
 ) -> Features {
-    mean(ts.map(|t| t.predicted_by(sc, w, p)))
+    let mut sum = Mean::default();
+    let mut chunk = [Transition::default(); 4];
+    let mut n = 0;
+    let flush = |chunk: &[Transition], sum: &mut Mean| {
+        let xs: [MpcState; 4] = std::array::from_fn(|i| chunk[i.min(chunk.len() - 1)].x);
+        let u = with_widest(PredictedActions {
+            sc,
+            xs: &xs[..chunk.len()],
+            w,
+            p,
+        });
+        for (i, t) in chunk.iter().enumerate() {
+            sum.add(t.with_action(sc, u.get(i)));
+        }
+    };
+    for t in ts {
+        chunk[n] = *t;
+        n += 1;
+        if n == chunk.len() {
+            flush(&chunk, &mut sum);
+            n = 0;
+        }
+    }
+    if n > 0 {
+        flush(&chunk[..n], &mut sum);
+    }
+    sum.mean()
+}
+
+/// The predicted actions of up to four states, compiled for the widest instruction set.
+struct PredictedActions<'a> {
+    sc: &'a Scenario,
+    xs: &'a [MpcState],
+    w: &'a HumanWeights,
+    p: Predictor,
+}
+
+impl Wide for PredictedActions<'_> {
+    type Output = F4;
+    #[inline(always)]
+    fn run(self) -> F4 {
+        let clamped = self.p.prediction == Prediction::Clamped;
+        hdv::lanes::predicted_actions(self.sc, self.xs, self.w, self.p.root, clamped)
+    }
 }
 
 fn mean(fs: impl Iterator<Item = Features>) -> Features {
-    let mut sum = [0.0; 3];
-    let mut n = 0usize;
-    for f in fs {
-        for i in 0..3 {
-            sum[i] += f[i];
+    let mut sum = Mean::default();
+    fs.for_each(|f| sum.add(f));
+    sum.mean()
+}
+
+/// A running mean of feature vectors, summed in the order they come.
+#[derive(Default)]
+struct Mean {
+    sum: Features,
+    n: usize,
+}
+
+impl Mean {
+    fn add(&mut self, f: Features) {
+        for (s, f) in self.sum.iter_mut().zip(f) {
+            *s += f;
         }
-        n += 1;
+        self.n += 1;
     }
-    if n > 0 {
-        sum.map(|s| s / n as f64)
-    } else {
-        sum
+
+    /// Zeros if nothing was added.
+    fn mean(&self) -> Features {
+        if self.n > 0 {
+            self.sum.map(|s| s / self.n as f64)
+        } else {
+            self.sum
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Windows of random transitions, each predicted alone with the scalar code and summed in
+    /// order: the lanes' mean (on the dispatched path) has the same bits.
+    #[test]
+    fn mean_predicted_has_the_bits_of_the_scalar_predictions() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let state = |rng: &mut ChaCha8Rng| MpcState {
+            d1: rng.random_range(-60.0..=50.0),
+            v1: rng.random_range(0.0..=15.0),
+            d2: rng.random_range(-60.0..=50.0),
+            v2: rng.random_range(0.0..=15.0),
+        };
+        for _ in 0..2_000 {
+            let ts: Vec<Transition> = (0..rng.random_range(0..=23))
+                .map(|_| Transition {
+                    x: state(&mut rng),
+                    u2: rng.random_range(-6.0..=3.0),
+                    next: state(&mut rng),
+                })
+                .collect();
+            let lw = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-3.0..=3.0));
+            let w = HumanWeights {
+                h_u: lw(&mut rng),
+                h_v: lw(&mut rng),
+                s: lw(&mut rng),
+            };
+            for root in [Root::Global, Root::Smallest] {
+                for prediction in [Prediction::Clamped, Prediction::Unclamped] {
+                    let p = Predictor { root, prediction };
+                    let got = mean_predicted(&sc, &w, p, ts.iter());
+                    let want = mean(ts.iter().map(|t| t.predicted_by(&sc, &w, p)));
+                    assert_eq!(
+                        got.map(f64::to_bits),
+                        want.map(f64::to_bits),
+                        "{ts:?} {w:?}"
+                    );
+                }
+            }
+        }
     }
 }

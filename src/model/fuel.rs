@@ -2,6 +2,8 @@
 //! `b0 + b1 v + b2 v^2 + b3 v^3 + max(a, 0) (c0 + c1 v + c2 v^2)` in ml/s, integrated exactly
 //! along `v(t) = v_k + a t` over a step or part of one.
 
+use crate::simd::Lane;
+
 /// Speed coefficients b0..b3.
 pub const B: [f64; 4] = [0.1569, 2.450e-2, -7.415e-4, 5.975e-5];
 /// Acceleration coefficients c0..c2.
@@ -9,8 +11,15 @@ pub const C: [f64; 3] = [0.07224, 9.681e-2, 1.075e-3];
 
 /// Instantaneous fuel rate (ml/s) at speed `v` and acceleration `a`.
 pub fn rate(v: f64, a: f64) -> f64 {
-    let speed = B[0] + v * (B[1] + v * (B[2] + v * B[3]));
-    speed + a.max(0.0) * (C[0] + v * (C[1] + v * C[2]))
+    rate_lanes(v, a)
+}
+
+/// [`rate`] of every lane, in the same operations.
+#[inline(always)]
+fn rate_lanes<L: Lane>(v: L, a: L) -> L {
+    let s = L::splat;
+    let speed = s(B[0]) + v * (s(B[1]) + v * (s(B[2]) + v * B[3]));
+    speed + a.max(s(0.0)) * (s(C[0]) + v * (s(C[1]) + v * C[2]))
 }
 
 /// Fuel (ml) used over `[0, tau]` with constant acceleration `a` from speed `v0`, in closed
@@ -34,12 +43,20 @@ pub const RIEMANN_POINTS: usize = 1000;
 /// speeds `v0 + i a dt / n`, `i = 1..=n`, `n = 1000`, each weighted `dt / n`. Its error
 /// against [`integral`] is O(1/n).
 pub fn right_riemann(v0: f64, a: f64, dt: f64) -> f64 {
+    right_riemann_lanes(v0, a, dt)
+}
+
+/// [`right_riemann`] of several steps at once, one per lane, with the same bits: the sum is
+/// two chains of 1000 dependent additions, so lanes make it nearly free.
+#[inline(always)]
+pub(crate) fn right_riemann_lanes<L: Lane>(v0: L, a: L, dt: f64) -> L {
     let h = dt / RIEMANN_POINTS as f64;
+    let ah = a * h;
     let mut v = v0;
-    let mut e = 0.0;
+    let mut e = L::splat(0.0);
     for _ in 0..RIEMANN_POINTS {
-        v += a * h;
-        e += rate(v, a) * h;
+        v += ah;
+        e += rate_lanes(v, a) * h;
     }
     e
 }
@@ -120,5 +137,27 @@ mod tests {
         }
         // constant speed: the sum is dt f(v0) up to rounding
         assert!((right_riemann(8.0, 0.0, 0.2) - 0.2 * rate(8.0, 0.0)).abs() < 1e-14);
+    }
+
+    #[test]
+    fn riemann_sums_across_lanes_have_the_bits_of_one_at_a_time() {
+        use crate::simd::{Fx, Lane, F4};
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..2_000 {
+            let v0: [f64; 4] = std::array::from_fn(|_| rng.random_range(0.0..=20.0));
+            let a: [f64; 4] = std::array::from_fn(|_| rng.random_range(-6.0..=3.0));
+            let got: F4 = right_riemann_lanes(Fx(v0), Fx(a), 0.2);
+            for i in 0..4 {
+                // The sum as written before the lanes, with the rate spelled out.
+                let (h, mut v, mut want) = (0.2 / 1000.0, v0[i], 0.0);
+                for _ in 0..1000 {
+                    v += a[i] * h;
+                    let speed = B[0] + v * (B[1] + v * (B[2] + v * B[3]));
+                    want += (speed + a[i].max(0.0) * (C[0] + v * (C[1] + v * C[2]))) * h;
+                }
+                assert_eq!(got.get(i).to_bits(), want.to_bits());
+                assert_eq!(right_riemann(v0[i], a[i], 0.2).to_bits(), want.to_bits());
+            }
+        }
     }
 }

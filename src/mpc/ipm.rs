@@ -35,10 +35,10 @@
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
 use super::kernel::{Eval, Kernel, Mat};
-use super::lane::{Lane, Mask};
 use super::problem::{clip, Multipliers, Problem, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
+use crate::simd::{Lane, Mask};
 
 /// How the interior-point iteration ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -1578,7 +1578,7 @@ mod tests {
     fn solve_staggered(
         problems: &[(Problem, Start)],
         set: &MpcSettings,
-        step: impl Fn(&mut Solver<crate::mpc::lane::F4>),
+        step: impl Fn(&mut Solver<crate::simd::F4>),
     ) -> Vec<IpmResult> {
         let mut solver = Solver::new(set);
         let mut out: Vec<Option<IpmResult>> = vec![None; problems.len()];
@@ -1611,8 +1611,8 @@ mod tests {
             .collect()
     }
 
-    struct Step<'a>(&'a mut Solver<crate::mpc::lane::F4>);
-    impl crate::mpc::dispatch::Wide for Step<'_> {
+    struct Step<'a>(&'a mut Solver<crate::simd::F4>);
+    impl crate::simd::Wide for Step<'_> {
         type Output = ();
         #[inline(always)]
         fn run(self) {
@@ -1644,10 +1644,8 @@ mod tests {
                     .map(|(p, s)| solve(p, set, &s.u0, s.warm.then_some(&s.mult)))
                     .collect();
                 // the widest path the CPU has, and the baseline one
-                let wide =
-                    solve_staggered(&probs, set, |s| crate::mpc::dispatch::with_widest(Step(s)));
-                let base =
-                    solve_staggered(&probs, set, |s| crate::mpc::dispatch::baseline(Step(s)));
+                let wide = solve_staggered(&probs, set, |s| crate::simd::with_widest(Step(s)));
+                let base = solve_staggered(&probs, set, |s| crate::simd::baseline(Step(s)));
                 for (j, w) in want.iter().enumerate() {
                     assert!(same_result(&wide[j], w), "problem {j} (dispatched)");
                     assert!(same_result(&base[j], w), "problem {j} (baseline)");

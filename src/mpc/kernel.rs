@@ -7,9 +7,9 @@
 //! commute): a lane's bits are those of its problem solved alone.
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
-use super::lane::Lane;
 use super::problem::{Problem, Trajectory, H, NC};
 use super::types::NU;
+use crate::simd::Lane;
 
 pub(crate) const V1MIN: usize = 0;
 pub(crate) const V1MAX: usize = H;

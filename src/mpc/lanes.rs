@@ -1,10 +1,10 @@
 //! Four MPCs that plan for four independent closed loops, their interior-point solves side
 //! by side across SIMD lanes: a lane whose solve ends gets its loop's next problem while
 //! the others go on. Every lane's solution is [`Mpc::step`]'s, bit for bit.
-use super::dispatch::{with_widest, Wide};
 use super::ipm::{Solver, Start};
-use super::lane::F4;
 use super::{Constraints, Mpc, MpcSolution, MpcState, MpcWeights, Problem, SolverKind};
+use crate::simd::F4;
+use crate::simd::{with_widest, Wide};
 
 /// Lanes of [`MpcLanes`]: one AVX register of `f64`. Eight lanes (two registers) ran
 /// slower (docs/performance.md).

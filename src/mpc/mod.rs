@@ -7,11 +7,10 @@
 //! - `sqp_clarabel`: SQP with Clarabel QPs (cross-check and fallback).
 //! - `elastic`: what "elastic" means and how the status of a solve is decided.
 //! - [`Mpc`]: the facade with warm starts along a closed loop.
-mod dispatch;
+
 pub mod elastic;
 mod ipm;
 mod kernel;
-mod lane;
 mod lanes;
 pub mod problem;
 pub mod settings;

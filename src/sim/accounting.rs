@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::model::{fuel, MpcState, Pair, Scenario};
+use crate::simd::{with_widest, Fx, Wide, F4};
 
 /// How a run's fuel, end and closest approach are counted (SPEC sec. 6).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -61,6 +62,51 @@ pub(super) struct Tally {
     pub(super) t_f: Option<f64>,
     /// Steps counted in the outcome.
     pub(super) steps: usize,
+    /// The authors' fuel sums not yet added to `energy`.
+    riemann: RiemannQueue,
+}
+
+/// Steps whose fuel is the authors' Riemann sum (speed after the step, input), queued so that
+/// four are summed at once across SIMD lanes and then added to the energy in step order: the
+/// bits are those of one sum after the other.
+#[derive(Debug, Clone, Copy, Default)]
+struct RiemannQueue {
+    v0: [f64; 4],
+    a: [f64; 4],
+    n: usize,
+}
+
+impl RiemannQueue {
+    fn push(&mut self, energy: &mut f64, dt: f64, v0: f64, a: f64) {
+        self.v0[self.n] = v0;
+        self.a[self.n] = a;
+        self.n += 1;
+        if self.n == 4 {
+            self.flush(energy, dt);
+        }
+    }
+
+    fn flush(&mut self, energy: &mut f64, dt: f64) {
+        if self.n == 0 {
+            return;
+        }
+        let sums = with_widest(RiemannSums(self, dt));
+        for e in &sums.0[..self.n] {
+            *energy += e;
+        }
+        *self = RiemannQueue::default();
+    }
+}
+
+struct RiemannSums<'a>(&'a RiemannQueue, f64);
+
+impl Wide for RiemannSums<'_> {
+    type Output = F4;
+    #[inline(always)]
+    fn run(self) -> F4 {
+        let RiemannSums(q, dt) = self;
+        fuel::right_riemann_lanes(Fx(q.v0), Fx(q.a), dt)
+    }
 }
 
 /// One step just taken: from `from` (relative `x`) at `t0 = k T` to `to` (relative `xn`)
@@ -85,6 +131,8 @@ pub(super) trait Books: Sync {
     fn on_open_step(&self, t: &mut Tally, sc: &Scenario, s: &Taken);
     /// Every step taken, open or settled, after [`Books::on_open_step`].
     fn on_step(&self, _t: &mut Tally, _sc: &Scenario, _s: &Taken) {}
+    /// Completes the tally once the run is over, before its outcome is read.
+    fn settle(&self, _t: &mut Tally, _sc: &Scenario) {}
     /// Whether the run is over after a step, at `pair`; `hdv_too` when a recorded
     /// trajectory goes on until the HDV has left.
     fn done(&self, t: &Tally, sc: &Scenario, pair: &Pair, hdv_too: bool) -> bool;
@@ -101,6 +149,7 @@ impl Books for SpecBooks {
             energy: 0.0,
             t_f: None,
             steps: 0,
+            riemann: RiemannQueue::default(),
         }
     }
 
@@ -129,12 +178,16 @@ struct AuthorsBooks;
 
 impl Books for AuthorsBooks {
     fn start(&self, sc: &Scenario, pair: &Pair) -> Tally {
-        Tally {
+        // `0 + e` is `e`: the first step's sum is queued like the others.
+        let mut t = Tally {
             d_min: f64::INFINITY,
-            energy: fuel::right_riemann(pair.cav.v, 0.0, sc.dt),
+            energy: 0.0,
             t_f: None,
             steps: 0,
-        }
+            riemann: RiemannQueue::default(),
+        };
+        t.riemann.push(&mut t.energy, sc.dt, pair.cav.v, 0.0);
+        t
     }
 
     fn on_open_step(&self, t: &mut Tally, sc: &Scenario, s: &Taken) {
@@ -145,9 +198,13 @@ impl Books for AuthorsBooks {
 
     fn on_step(&self, t: &mut Tally, sc: &Scenario, s: &Taken) {
         // Fuel from the post-step speed forward, D_min and the run go on until both left.
-        t.energy += fuel::right_riemann(s.to.cav.v, s.a1, sc.dt);
+        t.riemann.push(&mut t.energy, sc.dt, s.to.cav.v, s.a1);
         t.d_min = t.d_min.min(s.xn.d1.hypot(s.xn.d2));
         t.steps = s.k + 1;
+    }
+
+    fn settle(&self, t: &mut Tally, sc: &Scenario) {
+        t.riemann.flush(&mut t.energy, sc.dt);
     }
 
     fn done(&self, _t: &Tally, sc: &Scenario, pair: &Pair, _hdv_too: bool) -> bool {
@@ -160,5 +217,27 @@ pub(super) fn books(accounting: Accounting) -> &'static dyn Books {
     match accounting {
         Accounting::Spec => &SpecBooks,
         Accounting::Authors => &AuthorsBooks,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn queued_riemann_sums_add_up_as_one_after_the_other() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for n in 0..40 {
+            let (mut q, mut energy, mut want) = (RiemannQueue::default(), 0.0, 0.0);
+            for _ in 0..n {
+                let (v, a) = (rng.random_range(0.0..=15.0), rng.random_range(-6.0..=3.0));
+                q.push(&mut energy, 0.2, v, a);
+                want += fuel::right_riemann(v, a, 0.2);
+            }
+            q.flush(&mut energy, 0.2);
+            assert_eq!(energy.to_bits(), want.to_bits(), "{n} steps");
+        }
     }
 }

@@ -191,11 +191,13 @@ impl<'a> ClosedLoop<'a> {
                 0,
             ));
         }
+        self.books.settle(&mut self.tally, sc);
         let Tally {
             d_min,
             energy,
             t_f,
             steps,
+            ..
         } = self.tally;
         let exited = t_f.is_some();
         let t_f = t_f.unwrap_or(dt * self.settings.steps_max as f64);

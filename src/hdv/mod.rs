@@ -5,6 +5,8 @@
 //! minimiser (J2 is coercive when `h_u + T^2 h_v > 0`), which the vehicle then clamps
 //! (SPEC sec. 1). Used both for the simulated human (true weights) and by the estimators
 //! (estimated weights).
+pub(crate) mod lanes;
+
 use serde::{Deserialize, Serialize};
 
 use crate::model::cost::RangeError;
