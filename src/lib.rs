@@ -2,10 +2,10 @@
 //! Bayesian Optimization" at full scale, as a cached, resumable pipeline.
 //!
 //! Layers, with dependencies pointing one way (see STYLE.md):
-//! pure numerics (`model`, `mpc`, `hdv`, `estimate`, `sim`, `gp`, `bo`, `stats`; no IO)
+//! pure numerics (`simd`, `model`, `mpc`, `hdv`, `estimate`, `sim`, `gp`, `bo`, `stats`; no IO)
 //! <- generic pipeline engine (`pipeline`; knows nothing of vehicles)
 //! <- stage kinds (`stages`) and read-only analysis (`analysis`, `plot`) <- `cli`.
-// one audited exception: `mpc::dispatch` calls a function compiled for a wider instruction
+// one audited exception: `simd::dispatch` calls a function compiled for a wider instruction
 // set after checking that the CPU has it
 #![deny(unsafe_code)]
 #![warn(missing_debug_implementations)]

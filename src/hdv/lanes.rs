@@ -1,12 +1,14 @@
 //! The human's predicted action (SPEC sec. 3) at several states at once, one state per SIMD
 //! lane, for the estimators' predictions over their window (SPEC sec. 4), which are most of
 //! an evaluation's closed loop outside the MPC. Every lane does the scalar code's operations
-//! (`super`) in the same order; `cbrt`, `acos`, `sin_cos` and `ln` are the same calls, made
-//! lane by lane. A lane outside the common cases (the cubic's one real root, or its three
-//! distinct ones, all finite, and a finite candidate) is recomputed by the scalar code, so
-//! each lane's bits are the scalar result's.
+//! (`super`) in the same order; `acos`, `sin_cos` and `ln` are the same calls, made lane by
+//! lane, and `cbrt` is the same function over lanes (`simd::cbrt`). A lane outside the
+//! common cases (the cubic's one real root, or its three distinct ones, all finite, and a
+//! finite candidate) is recomputed by the scalar code, so each lane's bits are the scalar
+//! result's.
 use super::{best_response_with, respond_with, HumanWeights, Root};
 use crate::model::{MpcState, Scenario};
+use crate::simd::cbrt::cbrt;
 use crate::simd::{Lane, Mask};
 
 /// `MpcState` of every lane.
@@ -194,11 +196,11 @@ fn best_response<L: Lane>(
     let three = !one & !is_zero(p);
     let m = (-p / 3.0).sqrt() * 2.0;
     let arg = q * 3.0 / (p * m);
+    let root3 = cbrt(L::select(one, q.abs() * 0.5 + disc.sqrt(), L::splat(1.0)));
     let (mut big, mut sin, mut cos) = (L::splat(0.0), L::splat(0.0), L::splat(0.0));
     for i in 0..L::N {
         if one.test(i) {
-            let (q, disc) = (q.get(i), disc.get(i));
-            big.set(i, -q.signum() * (0.5 * q.abs() + disc.sqrt()).cbrt());
+            big.set(i, -q.get(i).signum() * root3.get(i));
         } else if three.test(i) {
             let (s, c) = (arg.get(i).clamp(-1.0, 1.0).acos() / 3.0).sin_cos();
             sin.set(i, s);

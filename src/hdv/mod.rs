@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::model::cost::RangeError;
 use crate::model::MpcState;
 use crate::model::{Scenario, Vehicle};
+use crate::simd::cbrt::cbrt;
 
 /// Which conflict point the simulated human measures the CAV's distance from (SPEC sec. 3).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -297,7 +298,7 @@ fn cubic_roots_unpolished(c3: f64, c2: f64, c1: f64, c0: f64) -> Roots {
         let q = (2.0 * b * b / 27.0 - c / 3.0) * b + d;
         let disc = 0.25 * q * q + p * p * p / 27.0;
         if disc > 0.0 {
-            let big = -q.signum() * (0.5 * q.abs() + disc.sqrt()).cbrt();
+            let big = -q.signum() * cbrt(0.5 * q.abs() + disc.sqrt());
             let small = if big != 0.0 { -p / (3.0 * big) } else { 0.0 };
             out.push(big + small - shift);
         } else if p == 0.0 {

@@ -2,6 +2,7 @@
 //! code: the [`Lane`] number type (`f64` is one computation, [`F4`] four) and the run-time
 //! choice of the widest instruction set ([`with_widest`]). The MPC's interior-point method,
 //! the human's best responses and the authors' fuel sums are written once over [`Lane`].
+pub(crate) mod cbrt;
 mod dispatch;
 mod lane;
 

@@ -1,0 +1,167 @@
+//! The correctly rounded cube root over lanes, for the human's cubic (`hdv`): the one-problem
+//! code and the lanes call this same function, so their bits agree on every machine; where
+//! the platform's `f64::cbrt` is correctly rounded (Rust's own libm is, CORE-MATH's), so is
+//! every result here bit for bit.
+//!
+//! Per lane: an estimate from the exponent's bits, three Halley steps, then the exact residual
+//! `x - y^3` in double-double arithmetic (Dekker's products, no FMA) gives the correction `e`
+//! to far below an ulp; `y + e` rounded is the correctly rounded root unless `y + e` lies
+//! within a safety margin of a rounding midpoint, which no argument reached in the tests. Zero,
+//! subnormal, infinite and NaN arguments, and those near-midpoint cases, take `f64::cbrt`.
+use super::{Lane, Mask};
+
+/// Veltkamp's splitting constant `2^27 + 1`.
+const SPLIT: f64 = 134_217_729.0;
+
+/// `a b = p + q` exactly (Dekker), from correctly rounded operations only.
+#[inline(always)]
+fn two_product<L: Lane>(a: L, b: L) -> (L, L) {
+    let p = a * b;
+    let split = |v: L| {
+        let c = v * SPLIT;
+        let hi = c - (c - v);
+        (hi, v - hi)
+    };
+    let ((ah, al), (bh, bl)) = (split(a), split(b));
+    (p, ah * bh - p + ah * bl + al * bh + al * bl)
+}
+
+/// The cube root of every lane, correctly rounded (see the module docs).
+#[inline(always)]
+pub(crate) fn cbrt<L: Lane>(x: L) -> L {
+    cbrt_counted(x).0
+}
+
+/// Arguments outside `(2^-900, 2^900)` in magnitude take `f64::cbrt`: there Halley's cubes,
+/// or the double-double residual's low parts, would leave the normal range.
+const RANGE: (f64, f64) = (
+    f64::from_bits((1023 - 900) << 52),
+    f64::from_bits((1023 + 900) << 52),
+);
+
+/// [`cbrt`] and the lanes that took `f64::cbrt`.
+#[inline(always)]
+fn cbrt_counted<L: Lane>(x: L) -> (L, L::M) {
+    let a = x.abs();
+    let mut y = L::splat(1.0);
+    let mut fallback = L::M::splat(false);
+    for i in 0..L::N {
+        let ai = a.get(i);
+        if ai > RANGE.0 && ai < RANGE.1 {
+            // The exponent divided by three, with a mantissa correction: ~3 % off.
+            y.set(i, f64::from_bits(ai.to_bits() / 3 + 0x2A9F_7893_782D_A1CE));
+        } else {
+            fallback = fallback.set_lane(i, true);
+        }
+    }
+    let a = L::select(fallback, L::splat(1.0), a);
+    for _ in 0..3 {
+        // Halley: y (y^3 + 2a) / (2 y^3 + a), cubic convergence: 3 % -> 4e-6 -> 1e-16.
+        let y3 = y * y * y;
+        // (the ratio first: y times the numerator would leave the normal range)
+        y *= (y3 + a * 2.0) / (y3 * 2.0 + a);
+    }
+    // a - y^3 = (a - r) - s - t up to t's rounding, with y^2 = p + q, y p = r + s,
+    // t = y q; `a - r` is exact (Sterbenz: r is within a few ulps of a).
+    let (p, q) = two_product(y, y);
+    let (r, s) = two_product(y, p);
+    let t = y * q;
+    let e = (a - r - s - t) / (p * 3.0);
+    let z = y + e;
+    // The rounding error of `y + e`, exactly (Knuth's two-sum).
+    let zb = z - y;
+    let err = (y - (z - zb)) + (e - zb);
+    let mut out = L::splat(0.0);
+    for i in 0..L::N {
+        let zi = z.get(i);
+        // Half the smaller spacing around `z`, less a margin of 2^-30 of it for the error
+        // of `e` (about 2^-50 of an ulp: the residual's roundings and the series' second
+        // term). Nearer a midpoint, `f64::cbrt` decides.
+        let below = zi - f64::from_bits(zi.to_bits().wrapping_sub(1));
+        let safe = 0.5 * below * (1.0 - 1.0 / (1u64 << 30) as f64);
+        // (false for a NaN error)
+        let decided = err.get(i).abs() < safe;
+        if !decided {
+            fallback = fallback.set_lane(i, true);
+        }
+        let xi = x.get(i);
+        out.set(
+            i,
+            if fallback.test(i) {
+                xi.cbrt()
+            } else if xi < 0.0 {
+                -zi
+            } else {
+                zi
+            },
+        );
+    }
+    (out, fallback)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simd::F4;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// `x` as the lanes see it and as one number: both against Rust's correctly rounded
+    /// `f64::cbrt`, and how many lanes needed it.
+    fn check(xs: [f64; 4]) {
+        let got = cbrt(crate::simd::Fx(xs));
+        for (i, &x) in xs.iter().enumerate() {
+            let want = x.cbrt();
+            assert_eq!(got.get(i).to_bits(), want.to_bits(), "cbrt({x:e}) lane");
+            assert_eq!(cbrt(x).to_bits(), want.to_bits(), "cbrt({x:e})");
+        }
+    }
+
+    #[test]
+    fn cube_roots_are_those_of_the_correctly_rounded_libm() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        // Every binade, random mantissas and signs.
+        for _ in 0..500_000 {
+            check(std::array::from_fn(|_| {
+                let bits = rng.random_range(1u64..0x7FF0_0000_0000_0000);
+                let x = f64::from_bits(bits);
+                if rng.random_bool(0.5) {
+                    -x
+                } else {
+                    x
+                }
+            }));
+        }
+        // The magnitudes of the human's cubic, cubes and their neighbours (exact roots),
+        // and the special values.
+        for _ in 0..200_000 {
+            check(std::array::from_fn(|_| {
+                10f64.powf(rng.random_range(-12.0..=12.0))
+            }));
+            let c = rng.random_range(1.0..=1e5f64).round();
+            let cube = c * c * c;
+            check([
+                cube,
+                f64::from_bits(cube.to_bits() + 1),
+                f64::from_bits(cube.to_bits() - 1),
+                -cube,
+            ]);
+        }
+        check([0.0, -0.0, f64::INFINITY, f64::NAN]);
+        check([f64::MIN_POSITIVE, 5e-324, -1e-310, f64::MAX]);
+        check([f64::NEG_INFINITY, 1.0, 8.0, -27.0]);
+    }
+
+    #[test]
+    fn the_fallback_is_only_for_the_extreme_and_special_arguments() {
+        let mut rng = ChaCha8Rng::seed_from_u64(29);
+        for _ in 0..200_000 {
+            let x = 10f64.powf(rng.random_range(-270.0..=270.0));
+            let (y, fallback) = cbrt_counted(F4::splat(x));
+            assert!(!fallback.any(), "cbrt({x:e}) fell back");
+            assert_eq!(y.get(0).to_bits(), x.cbrt().to_bits());
+        }
+        let (_, fallback) = cbrt_counted(crate::simd::Fx([0.0, 1e-300, 1e300, f64::NAN]));
+        assert!(fallback.all());
+    }
+}
