@@ -3,7 +3,7 @@
 //! the platform's `f64::cbrt` is correctly rounded (Rust's own libm is, CORE-MATH's), so is
 //! every result here bit for bit.
 //!
-//! Per lane: an estimate from the exponent's bits, three Halley steps, then the exact residual
+//! Per lane: an estimate from the exponent's bits, two Halley steps, then the exact residual
 //! `x - y^3` in double-double arithmetic (Dekker's products, no FMA) gives the correction `e`
 //! to far below an ulp; `y + e` rounded is the correctly rounded root unless `y + e` lies
 //! within a safety margin of a rounding midpoint, which no argument reached in the tests. Zero,
@@ -55,8 +55,9 @@ fn cbrt_counted<L: Lane>(x: L) -> (L, L::M) {
         }
     }
     let a = L::select(fallback, L::splat(1.0), a);
-    for _ in 0..3 {
-        // Halley: y (y^3 + 2a) / (2 y^3 + a), cubic convergence: 3 % -> 4e-6 -> 1e-16.
+    for _ in 0..2 {
+        // Halley: y (y^3 + 2a) / (2 y^3 + a), cubic convergence: 3.2 % -> 2.1e-5 -> 1.8e-14
+        // (the worst of 200k arguments); the residual's correction squares that away.
         let y3 = y * y * y;
         // (the ratio first: y times the numerator would leave the normal range)
         y *= (y3 + a * 2.0) / (y3 * 2.0 + a);
@@ -75,8 +76,8 @@ fn cbrt_counted<L: Lane>(x: L) -> (L, L::M) {
     for i in 0..L::N {
         let zi = z.get(i);
         // Half the smaller spacing around `z`, less a margin of 2^-30 of it for the error
-        // of `e` (about 2^-50 of an ulp: the residual's roundings and the series' second
-        // term). Nearer a midpoint, `f64::cbrt` decides.
+        // of `e` (under 2^-40 of an ulp: the residual's roundings, and the series' second
+        // term, y 1.8e-14^2 / 3). Nearer a midpoint, `f64::cbrt` decides.
         let below = zi - f64::from_bits(zi.to_bits().wrapping_sub(1));
         let safe = 0.5 * below * (1.0 - 1.0 / (1u64 << 30) as f64);
         // (false for a NaN error)
