@@ -82,13 +82,8 @@ impl Transition {
 
     /// [`Transition::predicted`] with the human's root and the clamp that `p` picks.
     pub fn predicted_by(&self, sc: &Scenario, w: &HumanWeights, p: Predictor) -> Features {
-        let u = match p.prediction {
-            Prediction::Clamped => hdv::respond_with(sc, &self.x, w, p.root),
-            // Without a minimiser (degenerate weights) the clamped answer is the only one.
-            Prediction::Unclamped => hdv::best_response_with(sc, &self.x, w, p.root)
-                .unwrap_or_else(|| hdv::respond_with(sc, &self.x, w, p.root)),
-        };
-        self.with_action(sc, u)
+        let clamped = p.prediction == Prediction::Clamped;
+        self.with_action(sc, hdv::predicted_action(sc, &self.x, w, p.root, clamped))
     }
 
     /// Features had the human applied `u` from `x` (the CAV where it was observed).

@@ -6,7 +6,7 @@
 //! common cases (the cubic's one real root, or its three distinct ones, all finite, and a
 //! finite candidate) is recomputed by the scalar code, so each lane's bits are the scalar
 //! result's.
-use super::{best_response_with, respond_with, HumanWeights, Root};
+use super::{predicted_action, HumanWeights, Root};
 use crate::model::{MpcState, Scenario};
 use crate::simd::cbrt::cbrt;
 use crate::simd::{Lane, Mask};
@@ -112,9 +112,7 @@ fn polish<L: Lane>(c3: f64, c2: L, c1: L, c0: L, mut y: L) -> L {
 }
 
 /// The predicted action of the human with weights `w` from each of `xs` (one per lane, at
-/// most `L::N`; missing lanes repeat the first state): [`respond_with`] when `clamped`, else
-/// the unclamped [`best_response_with`] with [`respond_with`] where there is none, as
-/// `estimate::Transition::predicted_by` does.
+/// most `L::N`; missing lanes repeat the first state): [`predicted_action`] of each.
 #[inline(always)]
 pub(crate) fn predicted_actions<L: Lane>(
     sc: &Scenario,
@@ -123,13 +121,7 @@ pub(crate) fn predicted_actions<L: Lane>(
     root: Root,
     clamped: bool,
 ) -> L {
-    let scalar = |x: &MpcState| {
-        if clamped {
-            respond_with(sc, x, w, root)
-        } else {
-            best_response_with(sc, x, w, root).unwrap_or_else(|| respond_with(sc, x, w, root))
-        }
-    };
+    let scalar = |x: &MpcState| predicted_action(sc, x, w, root, clamped);
     let mut out = L::splat(0.0);
     let curvature = w.h_u + sc.dt * sc.dt * w.h_v;
     let lanes = xs.len().min(L::N);
@@ -296,12 +288,7 @@ mod tests {
                 for clamped in [true, false] {
                     let got: F4 = predicted_actions(&sc, &xs, &w, root, clamped);
                     for (i, x) in xs.iter().enumerate() {
-                        let want = if clamped {
-                            respond_with(&sc, x, &w, root)
-                        } else {
-                            best_response_with(&sc, x, &w, root)
-                                .unwrap_or_else(|| respond_with(&sc, x, &w, root))
-                        };
+                        let want = predicted_action(&sc, x, &w, root, clamped);
                         assert_eq!(
                             got.get(i).to_bits(),
                             want.to_bits(),
@@ -344,7 +331,7 @@ mod tests {
             let got: f64 = predicted_actions(&sc, &[x], &w, Root::Global, true);
             assert_eq!(
                 got.to_bits(),
-                respond_with(&sc, &x, &w, Root::Global).to_bits()
+                crate::hdv::respond_with(&sc, &x, &w, Root::Global).to_bits()
             );
         }
     }

@@ -254,6 +254,23 @@ pub fn respond_with(sc: &Scenario, x: &MpcState, w: &HumanWeights, root: Root) -
     }
 }
 
+/// The action an estimator predicts for a human with weights `w` at `x` (SPEC sec. 4):
+/// [`respond_with`] when `clamped`, else the unclamped best response, with the clamped answer
+/// where there is no minimiser (degenerate weights).
+pub fn predicted_action(
+    sc: &Scenario,
+    x: &MpcState,
+    w: &HumanWeights,
+    root: Root,
+    clamped: bool,
+) -> f64 {
+    if clamped {
+        respond_with(sc, x, w, root)
+    } else {
+        best_response_with(sc, x, w, root).unwrap_or_else(|| respond_with(sc, x, w, root))
+    }
+}
+
 /// Up to three real roots of a polynomial of degree <= 3.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Roots {
