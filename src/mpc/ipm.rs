@@ -23,7 +23,8 @@
 //!
 //! Lanes ([`Solver`]): every lane runs its own solve, one iteration at a time in step with
 //! the others; a lane whose solve ended is loaded with the next problem while the others go
-//! on. Where the scalar method branches, a lane takes its branch through masks; a lane that
+//! on. A call steps, then checks the new iterates, so that a lane that converged is free
+//! before the next call. Where the scalar method branches, a lane takes its branch through masks; a lane that
 //! has finished keeps its result and is no longer read; starts and the rare inertia
 //! correction run lane by lane on the one-problem code. A lane's result is therefore bit for
 //! bit the one-problem result.
@@ -134,6 +135,11 @@ pub(crate) struct Solver<L: Lane> {
     delta_last: L,
     ls_fail: L,
     iter: L,
+    /// The current iterate's KKT error and complementarity sum, from [`Solver::check`].
+    err: L,
+    comp_sum: L,
+    /// Lanes loaded since the last check.
+    fresh: L::M,
     ended: Ended<L>,
     ws: Workspace<L>,
 }
@@ -332,6 +338,9 @@ impl<L: Lane> Solver<L> {
             delta_last: z,
             ls_fail: z,
             iter: z,
+            err: z,
+            comp_sum: z,
+            fresh: L::M::splat(false),
             ended: Ended {
                 live: L::M::splat(false),
                 out: [None; MAX_LANES],
@@ -424,6 +433,7 @@ impl<L: Lane> Solver<L> {
         self.ls_fail.set(l, 0.0);
         self.iter.set(l, 0.0);
         self.ended.live = self.ended.live.set_lane(l, true);
+        self.fresh = self.fresh.set_lane(l, true);
         if self.set.max_iter == 0 {
             self.ended.finish(
                 L::M::splat(false).set_lane(l, true),
@@ -571,7 +581,30 @@ impl<L: Lane> Solver<L> {
     /// One interior-point iteration of every live lane (see the module docs); a lane whose
     /// solve ends keeps its result for [`Solver::take`].
     #[inline(always)]
+    /// One interior-point iteration of every live lane: the check of the lanes loaded since
+    /// the last one, the step, and the check of the new iterates. A lane whose solve ends is
+    /// thus free before the next call, instead of riding along one more step (the check
+    /// first, as the one-problem method does, cost every solve a lane's whole iteration).
     pub(crate) fn iterate(&mut self) {
+        if (self.fresh & self.ended.live).any() {
+            self.check();
+        }
+        self.fresh = L::M::splat(false);
+        if !self.ended.live.any() {
+            return;
+        }
+        self.step();
+        if self.ended.live.any() {
+            self.check();
+        }
+    }
+
+    /// Residuals and convergence of every lane's current iterate (a lane checked already
+    /// gets the same bits again): ends the lanes that converged or whose residuals are not
+    /// finite, and keeps what the step reads (`rp`, `r_w`, the box distances, the error and
+    /// the complementarity).
+    #[inline(always)]
+    fn check(&mut self) {
         let Solver {
             set,
             k: p,
@@ -581,50 +614,25 @@ impl<L: Lane> Solver<L> {
             evs,
             cur_it,
             cur_ev,
-            nu,
-            delta_last,
-            ls_fail,
             iter,
+            err: err_out,
+            comp_sum: comp_out,
             ended: res,
             ws,
+            ..
         } = self;
         let (set, p, lo, hi) = (&*set, &*p, *lo, *hi);
+        let (it, ev) = (&its[*cur_it], &evs[*cur_ev]);
         let Workspace {
-            wmat,
-            chol,
             nw,
-            dirs,
-            corr,
             row_err,
             row_sum,
             rp,
-            v0,
-            v1,
-            v2,
             rd,
             jty,
-            rhs0,
-            rhs1,
-            rhs2,
-            sbox,
+            ..
         } = ws;
         let rho = set.elastic_penalty;
-        let n_comp = (2 * NC + 2 * NU) as f64;
-        let mu_min = set.tol / 10.0;
-        let z = L::splat(0.0);
-        let (it0, it1) = its.split_at_mut(1);
-        let (mut it, mut nxt) = if *cur_it == 0 {
-            (&mut it0[0], &mut it1[0])
-        } else {
-            (&mut it1[0], &mut it0[0])
-        };
-        let (ev0, ev1) = evs.split_at_mut(1);
-        let (mut ev, mut evt) = if *cur_ev == 0 {
-            (&mut ev0[0], &mut ev1[0])
-        } else {
-            (&mut ev1[0], &mut ev0[0])
-        };
-        let iter = &mut *iter;
         let it_at = *iter;
         // ---- residuals and convergence ----
         p.jt_mul_into(&ev.traj, &it.y, jty);
@@ -660,9 +668,69 @@ impl<L: Lane> Solver<L> {
             (it_at, 0),
             IpmOutcome::Converged,
         );
-        if !res.live.any() {
-            return;
-        }
+        (*err_out, *comp_out) = (err, comp_sum);
+    }
+
+    /// The step from the checked iterates: Newton directions, line search, duals.
+    #[inline(always)]
+    fn step(&mut self) {
+        let Solver {
+            set,
+            k: p,
+            lo,
+            hi,
+            its,
+            evs,
+            cur_it,
+            cur_ev,
+            nu,
+            delta_last,
+            ls_fail,
+            iter,
+            err,
+            comp_sum,
+            ended: res,
+            ws,
+            ..
+        } = self;
+        let (err, comp_sum) = (*err, *comp_sum);
+        let (set, p, lo, hi) = (&*set, &*p, *lo, *hi);
+        let Workspace {
+            wmat,
+            chol,
+            nw,
+            dirs,
+            corr,
+            row_sum,
+            rp,
+            v0,
+            v1,
+            v2,
+            jty,
+            rhs0,
+            rhs1,
+            rhs2,
+            sbox,
+            ..
+        } = ws;
+        let rho = set.elastic_penalty;
+        let n_comp = (2 * NC + 2 * NU) as f64;
+        let mu_min = set.tol / 10.0;
+        let z = L::splat(0.0);
+        let (it0, it1) = its.split_at_mut(1);
+        let (mut it, mut nxt) = if *cur_it == 0 {
+            (&mut it0[0], &mut it1[0])
+        } else {
+            (&mut it1[0], &mut it0[0])
+        };
+        let (ev0, ev1) = evs.split_at_mut(1);
+        let (mut ev, mut evt) = if *cur_ev == 0 {
+            (&mut ev0[0], &mut ev1[0])
+        } else {
+            (&mut ev1[0], &mut ev0[0])
+        };
+        let iter = &mut *iter;
+        let it_at = *iter;
         let mu_avg = comp_sum / n_comp;
 
         // ---- condensed Newton matrix with inertia correction ----
@@ -1328,26 +1396,49 @@ fn step_lengths<L: Lane>(nw: &Newton<L>, d: &Direction<L>, tau: L) -> (L, L) {
 }
 
 /// `sum ln(1 + alpha d_i / v_i)` over all barrier terms (slacks s, e and box distances), as
-/// 8 logarithms of products of 16 ratios, each product taken in 4 partial products
-/// ([`reduce4`]). Each ratio is at least `1 - tau >= ~1e-9` after the fraction-to-boundary
+/// 8 logarithms of products of 16 ratios, each product taken in 4 partial products (the
+/// order of [`reduce4`]). Each ratio is at least `1 - tau >= ~1e-9` after the fraction-to-boundary
 /// rule, so a product stays above 1e-144; one that overflowed (16 ratios above 1e19) would
 /// make the merit change non-finite and the line search would halve the step, which is the
 /// right answer to such a step.
+const _: () = assert!(NC % 8 == 0 && NU % 2 == 0, "the groups of barrier_log_change");
+
 #[inline(always)]
 fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L {
     let one = L::splat(1.0);
-    let mut r = [one; 2 * NC + 2 * NU + 8];
-    for i in 0..NC {
-        r[2 * i] = one + alpha * d.ds[i] * nw.inv_s[i];
-        r[2 * i + 1] = one + alpha * d.de[i] * nw.inv_e[i];
-    }
-    for i in 0..NU {
-        r[2 * NC + 2 * i] = one + alpha * d.dx[i] * nw.inv_dl[i];
-        r[2 * NC + 2 * i + 1] = one - alpha * d.dx[i] * nw.inv_du[i];
-    }
+    let s = |i: usize| one + alpha * d.ds[i] * nw.inv_s[i];
+    let e = |i: usize| one + alpha * d.de[i] * nw.inv_e[i];
+    let l = |i: usize| one + alpha * d.dx[i] * nw.inv_dl[i];
+    let u = |i: usize| one - alpha * d.dx[i] * nw.inv_du[i];
+    // the ratios in the order (s_0, e_0, s_1, e_1, ...), then (l_0, u_0, l_1, u_1, ...),
+    // padded with ones to 8 x 16: product k of a group of 16 takes its entries k, k + 4, ...
+    // Computed where they are multiplied (an array of the 128 ratios was built with shuffles).
+    let group = |acc: [L; 4]| (acc[0] * acc[1]) * (acc[2] * acc[3]);
     let mut total = L::splat(0.0);
-    for c in r.chunks_exact(16) {
-        total += reduce4(c, one, |a, b| a * b).ln();
+    for c in 0..NC / 8 {
+        let mut acc = [one; 4];
+        for m in 0..4 {
+            let i = 8 * c + 2 * m;
+            acc[0] = acc[0] * s(i);
+            acc[1] = acc[1] * e(i);
+            acc[2] = acc[2] * s(i + 1);
+            acc[3] = acc[3] * e(i + 1);
+        }
+        total += group(acc).ln();
+    }
+    for c in 0..NU.div_ceil(8) {
+        let mut acc = [one; 4];
+        for m in 0..4 {
+            let i = 8 * c + 2 * m;
+            if i >= NU {
+                break; // the padding: a product with 1 is exact
+            }
+            acc[0] = acc[0] * l(i);
+            acc[1] = acc[1] * u(i);
+            acc[2] = acc[2] * l(i + 1);
+            acc[3] = acc[3] * u(i + 1);
+        }
+        total += group(acc).ln();
     }
     total
 }
