@@ -1401,7 +1401,10 @@ fn step_lengths<L: Lane>(nw: &Newton<L>, d: &Direction<L>, tau: L) -> (L, L) {
 /// rule, so a product stays above 1e-144; one that overflowed (16 ratios above 1e19) would
 /// make the merit change non-finite and the line search would halve the step, which is the
 /// right answer to such a step.
-const _: () = assert!(NC % 8 == 0 && NU % 2 == 0, "the groups of barrier_log_change");
+const _: () = assert!(
+    NC % 8 == 0 && NU % 2 == 0,
+    "the groups of barrier_log_change"
+);
 
 #[inline(always)]
 fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L {
