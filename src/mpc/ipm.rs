@@ -1401,10 +1401,7 @@ fn step_lengths<L: Lane>(nw: &Newton<L>, d: &Direction<L>, tau: L) -> (L, L) {
 /// rule, so a product stays above 1e-144; one that overflowed (16 ratios above 1e19) would
 /// make the merit change non-finite and the line search would halve the step, which is the
 /// right answer to such a step.
-const _: () = assert!(
-    NC % 8 == 0 && NU % 2 == 0,
-    "the groups of barrier_log_change"
-);
+const _: () = assert!(NC.is_multiple_of(8) && NU.is_multiple_of(2));
 
 #[inline(always)]
 fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L {
@@ -1422,10 +1419,10 @@ fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L 
         let mut acc = [one; 4];
         for m in 0..4 {
             let i = 8 * c + 2 * m;
-            acc[0] = acc[0] * s(i);
-            acc[1] = acc[1] * e(i);
-            acc[2] = acc[2] * s(i + 1);
-            acc[3] = acc[3] * e(i + 1);
+            acc[0] *= s(i);
+            acc[1] *= e(i);
+            acc[2] *= s(i + 1);
+            acc[3] *= e(i + 1);
         }
         total += group(acc).ln();
     }
@@ -1436,10 +1433,10 @@ fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L 
             if i >= NU {
                 break; // the padding: a product with 1 is exact
             }
-            acc[0] = acc[0] * l(i);
-            acc[1] = acc[1] * u(i);
-            acc[2] = acc[2] * l(i + 1);
-            acc[3] = acc[3] * u(i + 1);
+            acc[0] *= l(i);
+            acc[1] *= u(i);
+            acc[2] *= l(i + 1);
+            acc[3] *= u(i + 1);
         }
         total += group(acc).ln();
     }
