@@ -578,13 +578,12 @@ fn select_all<L: Lane, const N: usize>(m: L::M, a: &[L; N], b: &[L; N]) -> [L; N
 }
 
 impl<L: Lane> Solver<L> {
-    /// One interior-point iteration of every live lane (see the module docs); a lane whose
-    /// solve ends keeps its result for [`Solver::take`].
-    #[inline(always)]
     /// One interior-point iteration of every live lane: the check of the lanes loaded since
-    /// the last one, the step, and the check of the new iterates. A lane whose solve ends is
-    /// thus free before the next call, instead of riding along one more step (the check
-    /// first, as the one-problem method does, cost every solve a lane's whole iteration).
+    /// the last one, the step, and the check of the new iterates. A lane whose solve ends
+    /// keeps its result for [`Solver::take`] and is thus free before the next call, instead
+    /// of riding along one more step (the check first, as the one-problem method does, cost
+    /// every solve a lane's whole iteration).
+    #[inline(always)]
     pub(crate) fn iterate(&mut self) {
         if (self.fresh & self.ended.live).any() {
             self.check();
