@@ -32,7 +32,7 @@ struct Case {
 }
 
 fn lw(rng: &mut ChaCha8Rng) -> f64 {
-    10f64.powf(rng.random_range(-2.0..2.0))
+    libm::pow(10f64, rng.random_range(-2.0..2.0))
 }
 
 fn bo_cases(seed: u64) -> Vec<Case> {

@@ -37,7 +37,7 @@ fn instances() -> Vec<Instance> {
             d2: rng.random_range(-65.0..-20.0),
             v2: rng.random_range(0.0..12.0),
         };
-        let mut lw = || 10f64.powf(rng.random_range(-2.0..2.0));
+        let mut lw = || libm::pow(10f64, rng.random_range(-2.0..2.0));
         let w = MpcWeights {
             a_u: lw(),
             a_v: lw(),

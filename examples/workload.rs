@@ -15,7 +15,7 @@ use mpcbo::mpc::{Mpc, MpcSettings};
 use mpcbo::sim::{simulate, BilinearTable, InitialState, SimSettings, Strategy};
 
 fn lw(rng: &mut ChaCha8Rng) -> f64 {
-    10f64.powf(rng.random_range(-2.0..2.0))
+    libm::pow(10f64, rng.random_range(-2.0..2.0))
 }
 
 fn table() -> BilinearTable {

@@ -14,6 +14,7 @@ pub mod analysis;
 pub mod bo;
 pub mod cli;
 pub mod estimate;
+mod float;
 pub mod gp;
 pub mod hdv;
 pub mod model;

@@ -5,6 +5,7 @@
 //! `h(z) = phi(z) (1 - u R(u))`, `u = -z`, with the Mills ratio `R(u) = Phi(-u) / phi(u)
 //! = sqrt(pi/2) erfcx(u / sqrt2)`; `1 - u R(u)` comes from `erfc` for `u < 10` and from its
 //! asymptotic series `sum_k (-1)^(k+1) (2k-1)!! / u^(2k)` beyond.
+use crate::float;
 use crate::gp::PredictionGradient;
 
 const LN_SQRT_2PI: f64 = 0.918_938_533_204_672_8;
@@ -12,7 +13,7 @@ const SQRT_HALF_PI: f64 = 1.253_314_137_315_500_3;
 
 /// Standard normal density.
 pub fn normal_pdf(z: f64) -> f64 {
-    (-0.5 * z * z - LN_SQRT_2PI).exp()
+    float::exp(-0.5 * z * z - LN_SQRT_2PI)
 }
 
 /// Standard normal distribution function, accurate in both tails.
@@ -23,8 +24,9 @@ pub fn normal_cdf(z: f64) -> f64 {
 /// `(1 - u R(u), R(u))` for `u >= 1` (see the module header).
 fn tail_terms(u: f64) -> (f64, f64) {
     if u < 10.0 {
-        let r =
-            SQRT_HALF_PI * (0.5 * u * u).exp() * libm::erfc(u * std::f64::consts::FRAC_1_SQRT_2);
+        let r = SQRT_HALF_PI
+            * float::exp(0.5 * u * u)
+            * libm::erfc(u * std::f64::consts::FRAC_1_SQRT_2);
         (1.0 - u * r, r)
     } else {
         // 1 - u R(u) = 1/u^2 - 3/u^4 + 15/u^6 - ... ; terms shrink while 2k - 1 < u^2.
@@ -43,11 +45,11 @@ pub fn log_h(z: f64) -> (f64, f64) {
     if z > -1.0 {
         let cdf = normal_cdf(z);
         let h = z * cdf + normal_pdf(z);
-        (h.ln(), cdf / h)
+        (float::ln(h), cdf / h)
     } else {
         let u = -z;
         let (q, r) = tail_terms(u);
-        (-0.5 * z * z - LN_SQRT_2PI + q.ln(), r / q)
+        (-0.5 * z * z - LN_SQRT_2PI + float::ln(q), r / q)
     }
 }
 
@@ -64,9 +66,9 @@ pub fn expected_improvement(mean: f64, sd: f64, best: f64) -> f64 {
 /// `ln EI`, finite wherever `sd > 0` (down to `z` of about `-1e150`).
 pub fn log_expected_improvement(mean: f64, sd: f64, best: f64) -> f64 {
     if sd <= 0.0 {
-        return (best - mean).max(0.0).ln();
+        return float::ln((best - mean).max(0.0));
     }
-    sd.ln() + log_h((best - mean) / sd).0
+    float::ln(sd) + log_h((best - mean) / sd).0
 }
 
 /// `ln EI` at a GP prediction and its gradient in the input.
@@ -75,7 +77,7 @@ pub fn log_expected_improvement_gradient(p: &PredictionGradient, best: f64) -> (
     if p.variance <= 0.0 {
         let imp = best - p.mean;
         return if imp > 0.0 {
-            (imp.ln(), p.d_mean.iter().map(|g| -g / imp).collect())
+            (float::ln(imp), p.d_mean.iter().map(|g| -g / imp).collect())
         } else {
             (f64::NEG_INFINITY, vec![0.0; d])
         };
@@ -90,7 +92,7 @@ pub fn log_expected_improvement_gradient(p: &PredictionGradient, best: f64) -> (
             dsd / sd + dlh * dz
         })
         .collect();
-    (sd.ln() + lh, grad)
+    (float::ln(sd) + lh, grad)
 }
 
 /// Standard normal quantile, by bisection of [`normal_cdf`] (100 halvings of [-40, 40] reach
@@ -129,10 +131,10 @@ mod tests {
             for _ in 0..n / 2 {
                 // Box-Muller, both outputs.
                 let (u1, u2): (f64, f64) = (1.0 - rng.random::<f64>(), rng.random::<f64>());
-                let r = (-2.0 * u1.ln()).sqrt();
+                let r = (-2.0 * float::ln(u1)).sqrt();
                 for z in [
-                    r * (std::f64::consts::TAU * u2).cos(),
-                    r * (std::f64::consts::TAU * u2).sin(),
+                    r * float::cos(std::f64::consts::TAU * u2),
+                    r * float::sin(std::f64::consts::TAU * u2),
                 ] {
                     let imp = (best - (mean + sd * z)).max(0.0);
                     sum += imp;
@@ -161,9 +163,9 @@ mod tests {
                 // more there; log-EI itself is checked against the series below.
                 let tol = if z > -5.0 { 1e-12 } else { 1e-6 };
                 assert!(
-                    (l - ei.ln()).abs() < tol * l.abs().max(1.0),
+                    (l - float::ln(ei)).abs() < tol * l.abs().max(1.0),
                     "z = {z}: {l} vs {}",
-                    ei.ln()
+                    float::ln(ei)
                 );
             }
             assert!(l.is_finite(), "z = {z}");
@@ -171,7 +173,7 @@ mod tests {
         // Far tail: h(z) ~ phi(z) / z^2 (1 - 3 / z^2); at z = -1e4 the relative correction is
         // 3e-8, well under the checked 1e-6.
         let z: f64 = -1e4;
-        let want = -0.5 * z * z - LN_SQRT_2PI - 2.0 * z.abs().ln();
+        let want = -0.5 * z * z - LN_SQRT_2PI - 2.0 * float::ln(z.abs());
         assert!((log_h(z).0 - want).abs() < 1e-6, "{} vs {want}", log_h(z).0);
         // Continuity at the branch points.
         for zb in [-1.0, -10.0] {
@@ -203,7 +205,7 @@ mod tests {
             .collect();
         let y: Vec<f64> = x
             .iter()
-            .map(|p| (5.0 * p[0]).sin() + (3.0 * p[1]).cos())
+            .map(|p| float::sin(5.0 * p[0]) + float::cos(3.0 * p[1]))
             .collect();
         let gp = Gp::fit(&GpSettings::default(), &domain, &x, &y, &mut rng).unwrap();
         let best = y.iter().cloned().fold(f64::INFINITY, f64::min);

@@ -3,6 +3,7 @@
 //! TRUE function minus the known optimum (for the noisy case the observations carry noise,
 //! the regret does not). Definitions as in Surjanovic & Bingham's Virtual Library of
 //! Simulation Experiments.
+use crate::float;
 use std::f64::consts::PI;
 
 use rand::{Rng, SeedableRng};
@@ -62,7 +63,7 @@ impl TestFunction {
             TestFunction::Branin | TestFunction::NoisyBranin => 0.397_887_357_729_738,
             TestFunction::SixHumpCamel => -1.031_628_453_489_877,
             TestFunction::GoldsteinPrice => 3.0,
-            TestFunction::LogGoldsteinPrice => 3f64.ln(),
+            TestFunction::LogGoldsteinPrice => float::ln(3f64),
             TestFunction::Rosenbrock => 0.0,
         }
     }
@@ -82,13 +83,13 @@ impl TestFunction {
         match self {
             TestFunction::Branin | TestFunction::NoisyBranin => {
                 let (bb, c, t) = (5.1 / (4.0 * PI * PI), 5.0 / PI, 1.0 / (8.0 * PI));
-                (b - bb * a * a + c * a - 6.0).powi(2) + 10.0 * (1.0 - t) * a.cos() + 10.0
+                (b - bb * a * a + c * a - 6.0).powi(2) + 10.0 * (1.0 - t) * float::cos(a) + 10.0
             }
             TestFunction::SixHumpCamel => {
                 (4.0 - 2.1 * a * a + a.powi(4) / 3.0) * a * a + a * b + (-4.0 + 4.0 * b * b) * b * b
             }
             TestFunction::GoldsteinPrice => goldstein_price(a, b),
-            TestFunction::LogGoldsteinPrice => goldstein_price(a, b).ln(),
+            TestFunction::LogGoldsteinPrice => float::ln(goldstein_price(a, b)),
             TestFunction::Rosenbrock => (1.0 - a).powi(2) + 100.0 * (b - a * a).powi(2),
         }
     }
@@ -108,7 +109,7 @@ fn goldstein_price(x: f64, y: f64) -> f64 {
 pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
+    (-2.0 * float::ln(u1)).sqrt() * float::cos(2.0 * PI * u2)
 }
 
 /// Outcome of one benchmark run.

@@ -3,6 +3,7 @@
 //! permutation of the digits (random digit scrambling), which keeps the low discrepancy
 //! while removing the correlations of plain Halton between dimensions. All randomness
 //! comes from the caller's RNG.
+use crate::float;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
@@ -27,7 +28,7 @@ impl ScrambledHalton {
             .iter()
             .map(|&b| {
                 // Enough digits to resolve 2^-53.
-                let depth = (53.0 / (b as f64).log2()).ceil() as usize;
+                let depth = (53.0 / float::log2(b as f64)).ceil() as usize;
                 let perms = (0..depth)
                     .map(|_| {
                         let mut p: Vec<u64> = (0..b).collect();

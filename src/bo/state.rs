@@ -2,6 +2,7 @@
 //! per-iteration records; the RNG of iteration `t` is `ChaCha8Rng::seed_from_u64(seed)` on
 //! stream `t + 1` (stream 0 draws the initial design), so it needs no stored position and a
 //! replay of the observations reproduces every later proposal.
+use crate::float;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -347,7 +348,7 @@ impl Bo {
                     .loo_residuals()
                     .iter()
                     .map(|l| {
-                        -0.5 * (2.0 * std::f64::consts::PI * l.variance).ln()
+                        -0.5 * float::ln(2.0 * std::f64::consts::PI * l.variance)
                             - 0.5 * l.residual * l.residual / l.variance
                     })
                     .sum(),
@@ -449,13 +450,13 @@ impl Bo {
             order.sort_by(|&a, &b| means[a].total_cmp(&means[b]));
             let centres = &order[..self.settings.local_centres.min(order.len())];
             let (ln_a, ln_b) = (
-                self.settings.local_sd[0].ln(),
-                self.settings.local_sd[1].ln(),
+                float::ln(self.settings.local_sd[0]),
+                float::ln(self.settings.local_sd[1]),
             );
             let d = self.bounds.len();
             for k in 0..self.settings.local_candidates {
                 let c = &self.records[centres[k % centres.len()]].x;
-                let sd = (ln_a + (ln_b - ln_a) * rng.random::<f64>()).exp();
+                let sd = float::exp(ln_a + (ln_b - ln_a) * rng.random::<f64>());
                 let u: Vec<f64> = (0..d)
                     .map(|i| {
                         let (l, h) = self.bounds[i];
@@ -794,7 +795,7 @@ mod tests {
             let mut bo = Bo::new(settings, vec![(0.0, 1.0), (0.0, 1.0)], 4).unwrap();
             while !bo.is_done() {
                 let x = bo.ask().unwrap();
-                let y = (4.0 * x[0] + 3.0 * x[1]).exp();
+                let y = float::exp(4.0 * x[0] + 3.0 * x[1]);
                 bo.tell(x, y).unwrap();
             }
             match bo.records()[12].warp {
@@ -820,7 +821,7 @@ mod tests {
             let mut bo = Bo::new(settings, vec![(0.0, 1.0), (0.0, 1.0)], 4).unwrap();
             while !bo.is_done() {
                 let x = bo.ask().unwrap();
-                let y = (4.0 * x[0] + 3.0 * x[1]).exp();
+                let y = float::exp(4.0 * x[0] + 3.0 * x[1]);
                 bo.tell(x, y).unwrap();
             }
             bo.records()[12].warp

@@ -3,6 +3,7 @@
 //! maximum likelihood of a normal model (the recipe of HEBO, Cowen-Rivers et al. 2022).
 //! It is monotone, so the ranking of observations (and the best point) is unchanged, while
 //! heavy upper tails (e.g. Goldstein-Price, Rosenbrock) stop dominating the GP fit.
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 use super::acquisition::normal_quantile;
@@ -22,14 +23,14 @@ pub const LAMBDA_RANGE: (f64, f64) = (-2.0, 2.0);
 pub fn yeo_johnson(v: f64, lambda: f64) -> f64 {
     if v >= 0.0 {
         if lambda.abs() < 1e-12 {
-            v.ln_1p()
+            float::log1p(v)
         } else {
-            (lambda * v.ln_1p()).exp_m1() / lambda
+            float::expm1(lambda * float::log1p(v)) / lambda
         }
     } else if (lambda - 2.0).abs() < 1e-12 {
-        -(-v).ln_1p()
+        -float::log1p(-v)
     } else {
-        -((2.0 - lambda) * (-v).ln_1p()).exp_m1() / (2.0 - lambda)
+        -float::expm1((2.0 - lambda) * float::log1p(-v)) / (2.0 - lambda)
     }
 }
 
@@ -39,11 +40,11 @@ fn profile_log_likelihood(v: &[f64], lambda: f64) -> f64 {
     let t: Vec<f64> = v.iter().map(|&x| yeo_johnson(x, lambda)).collect();
     let m = t.iter().sum::<f64>() / n;
     let var = t.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
-    let jac: f64 = v.iter().map(|&x| x.signum() * x.abs().ln_1p()).sum();
+    let jac: f64 = v.iter().map(|&x| x.signum() * float::log1p(x.abs())).sum();
     if var <= 0.0 || !var.is_finite() {
         return f64::NEG_INFINITY;
     }
-    -0.5 * n * var.ln() + (lambda - 1.0) * jac
+    -0.5 * n * float::ln(var) + (lambda - 1.0) * jac
 }
 
 impl YeoJohnson {
@@ -75,9 +76,9 @@ impl YeoJohnson {
 /// Box-Cox transform of `v > 0`.
 pub fn box_cox(v: f64, lambda: f64) -> f64 {
     if lambda.abs() < 1e-12 {
-        v.ln()
+        float::ln(v)
     } else {
-        (lambda * v.ln()).exp_m1() / lambda
+        float::expm1(lambda * float::ln(v)) / lambda
     }
 }
 
@@ -90,7 +91,7 @@ fn box_cox_log_likelihood(v: &[f64], lambda: f64) -> f64 {
     if var <= 0.0 || !var.is_finite() {
         return f64::NEG_INFINITY;
     }
-    -0.5 * n * var.ln() + (lambda - 1.0) * v.iter().map(|x| x.ln()).sum::<f64>()
+    -0.5 * n * float::ln(var) + (lambda - 1.0) * v.iter().map(|&x| float::ln(x)).sum::<f64>()
 }
 
 /// Maximiser of `ll` over [-2, 2]: grid of 41 values, then golden-section refinement around
@@ -174,14 +175,14 @@ impl Warp {
                     } else {
                         1.0 - w.lambda
                     };
-                    p * v.abs().ln_1p() - w.scale.ln()
+                    p * float::log1p(v.abs()) - float::ln(w.scale)
                 })
                 .sum(),
             Warp::BoxCox { lambda, scale } => y
                 .iter()
-                .map(|&x| (lambda - 1.0) * (x / scale).ln() - scale.ln())
+                .map(|&x| (lambda - 1.0) * float::ln(x / scale) - float::ln(scale))
                 .sum(),
-            Warp::LogShift { min, offset } => y.iter().map(|&x| -(x - min + offset).ln()).sum(),
+            Warp::LogShift { min, offset } => y.iter().map(|&x| -float::ln(x - min + offset)).sum(),
             Warp::NormalScores => f64::NAN,
         }
     }
@@ -193,7 +194,9 @@ impl Warp {
             Warp::BoxCox { lambda, scale } => {
                 y.iter().map(|&v| box_cox(v / scale, lambda)).collect()
             }
-            Warp::LogShift { min, offset } => y.iter().map(|&v| (v - min + offset).ln()).collect(),
+            Warp::LogShift { min, offset } => {
+                y.iter().map(|&v| float::ln(v - min + offset)).collect()
+            }
             Warp::NormalScores => {
                 let n = y.len();
                 y.iter()
@@ -218,14 +221,14 @@ pub fn fit_log_shift(y: &[f64]) -> Warp {
     let range = if max > min { max - min } else { 1.0 };
     let mut best = (f64::NEG_INFINITY, range);
     for i in 0..=36 {
-        let c = range * 10f64.powf(-4.0 + i as f64 / 6.0);
-        let t: Vec<f64> = y.iter().map(|v| (v - min + c).ln()).collect();
+        let c = range * float::pow(10f64, -4.0 + i as f64 / 6.0);
+        let t: Vec<f64> = y.iter().map(|v| float::ln(v - min + c)).collect();
         let m = t.iter().sum::<f64>() / n;
         let var = t.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
         if var <= 0.0 {
             continue;
         }
-        let ll = -0.5 * n * var.ln() - t.iter().sum::<f64>();
+        let ll = -0.5 * n * float::ln(var) - t.iter().sum::<f64>();
         if ll > best.0 {
             best = (ll, c);
         }
@@ -257,8 +260,8 @@ mod tests {
             (yeo_johnson(3.0, 1.0) - 3.0).abs() < 1e-12
                 && (yeo_johnson(-3.0, 1.0) + 3.0).abs() < 1e-12
         );
-        assert!((yeo_johnson(3.0, 0.0) - 4f64.ln()).abs() < 1e-12);
-        assert!((yeo_johnson(3.0, 1e-9) - 4f64.ln()).abs() < 1e-8);
+        assert!((yeo_johnson(3.0, 0.0) - float::ln(4f64)).abs() < 1e-12);
+        assert!((yeo_johnson(3.0, 1e-9) - float::ln(4f64)).abs() < 1e-8);
     }
 
     #[test]
@@ -277,7 +280,7 @@ mod tests {
                 .iter()
                 .map(|&v| {
                     let (a, b) = (w.apply_all(&[v + h]), w.apply_all(&[v - h]));
-                    ((a[0] - b[0]) / (2.0 * h)).ln()
+                    float::ln((a[0] - b[0]) / (2.0 * h))
                 })
                 .sum();
             let lj = w.log_jacobian(data);
@@ -295,7 +298,7 @@ mod tests {
         let z: Vec<f64> = (1..100)
             .map(|i| normal_quantile(i as f64 / 100.0))
             .collect();
-        let skewed: Vec<f64> = z.iter().map(|v| (1.5 * v).exp()).collect();
+        let skewed: Vec<f64> = z.iter().map(|v| float::exp(1.5 * v)).collect();
         let w = YeoJohnson::fit(&skewed);
         let t: Vec<f64> = skewed.iter().map(|&y| w.apply(y)).collect();
         let skew = |x: &[f64]| {

@@ -2,12 +2,13 @@
 //! `f = [u2^2, (v2' - v_max)^2, -ln(d1'^2 + d2'^2)]`, unweighted. The prediction replaces the
 //! observed `u2` by the clamped best response under the current estimate, from `x_k`, and
 //! keeps the observed `d1'`.
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 use crate::hdv::{self, HumanWeights, Root};
 use crate::model::MpcState;
 use crate::model::Scenario;
-use crate::simd::{with_widest, Lane, Wide, F4};
+use crate::simd::{with_widest, Fx, Lane, Wide};
 
 /// How an estimator's features enter its step (SPEC sec. 4).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -60,19 +61,32 @@ impl Default for Transition {
 /// Feature vector `[u^2, (v2' - v_max)^2, -ln(d1'^2 + d2'^2)]`.
 pub type Features = [f64; 3];
 
-fn features(sc: &Scenario, u2: f64, v2_next: f64, d1_next: f64, d2_next: f64) -> Features {
+/// The features of one transition per lane.
+#[inline(always)]
+fn features<L: Lane>(sc: &Scenario, u2: L, v2_next: L, d1_next: L, d2_next: L) -> [L; 3] {
     let dv = v2_next - sc.v_max;
     [
         u2 * u2,
         dv * dv,
-        -(d1_next * d1_next + d2_next * d2_next).ln(),
+        -float::ln(d1_next * d1_next + d2_next * d2_next),
     ]
+}
+
+/// Features had the human applied `u` from the state whose `v2`, `d2` are given, with the
+/// CAV's `d1'` where it was observed, one transition per lane.
+#[inline(always)]
+fn with_action<L: Lane>(sc: &Scenario, v2: L, d2: L, d1_next: L, u: L) -> [L; 3] {
+    let t = sc.dt;
+    let v2_next = v2 + u * t;
+    let d2_next = d2 + v2 * t + u * (0.5 * t * t);
+    features(sc, u, v2_next, d1_next, d2_next)
 }
 
 impl Transition {
     /// Features of what the human did.
     pub fn observed(&self, sc: &Scenario) -> Features {
-        features(sc, self.u2, self.next.v2, self.next.d1, self.next.d2)
+        let n = &self.next;
+        features(sc, self.u2, n.v2, n.d1, n.d2)
     }
 
     /// Features of what a human with weights `w` would have done from `x`.
@@ -88,10 +102,7 @@ impl Transition {
 
     /// Features had the human applied `u` from `x` (the CAV where it was observed).
     fn with_action(&self, sc: &Scenario, u: f64) -> Features {
-        let t = sc.dt;
-        let v2 = self.x.v2 + t * u;
-        let d2 = self.x.d2 + t * self.x.v2 + 0.5 * t * t * u;
-        features(sc, u, v2, self.next.d1, d2)
+        with_action(sc, self.x.v2, self.x.d2, self.next.d1, u)
     }
 }
 
@@ -107,8 +118,9 @@ pub struct Predictor {
     pub prediction: Prediction,
 }
 
-/// Mean predicted features under `w`: the predicted actions of four transitions at a time
-/// across SIMD lanes (`hdv::lanes`, the scalar bits), summed in the transitions' order.
+/// Mean predicted features under `w`: the predicted actions and features of four transitions
+/// at a time across SIMD lanes (`hdv::lanes`, the scalar bits), summed in the transitions'
+/// order.
 pub fn mean_predicted<'a>(
     sc: &Scenario,
     w: &HumanWeights,
@@ -118,17 +130,9 @@ pub fn mean_predicted<'a>(
     let mut sum = Mean::default();
     let mut chunk = [Transition::default(); 4];
     let mut n = 0;
-    let flush = |chunk: &[Transition], sum: &mut Mean| {
-        let xs: [MpcState; 4] = std::array::from_fn(|i| chunk[i.min(chunk.len() - 1)].x);
-        let u = with_widest(PredictedActions {
-            sc,
-            xs: &xs[..chunk.len()],
-            w,
-            p,
-        });
-        for (i, t) in chunk.iter().enumerate() {
-            sum.add(t.with_action(sc, u.get(i)));
-        }
+    let flush = |ts: &[Transition], sum: &mut Mean| {
+        let f = with_widest(PredictedFeatures { sc, ts, w, p });
+        f[..ts.len()].iter().for_each(|f| sum.add(*f));
     };
     for t in ts {
         chunk[n] = *t;
@@ -144,20 +148,38 @@ pub fn mean_predicted<'a>(
     sum.mean()
 }
 
-/// The predicted actions of up to four states, compiled for the widest instruction set.
-struct PredictedActions<'a> {
+/// The predicted features of up to four transitions (the lanes past them repeat the last),
+/// compiled for the widest instruction set.
+struct PredictedFeatures<'a> {
     sc: &'a Scenario,
-    xs: &'a [MpcState],
+    ts: &'a [Transition],
     w: &'a HumanWeights,
     p: Predictor,
 }
 
-impl Wide for PredictedActions<'_> {
-    type Output = F4;
+impl Wide for PredictedFeatures<'_> {
+    type Output = [Features; 4];
     #[inline(always)]
-    fn run(self) -> F4 {
+    fn run(self) -> [Features; 4] {
+        let t: [&Transition; 4] = std::array::from_fn(|i| &self.ts[i.min(self.ts.len() - 1)]);
+        let xs = t.map(|t| t.x);
         let clamped = self.p.prediction == Prediction::Clamped;
-        hdv::lanes::predicted_actions(self.sc, self.xs, self.w, self.p.root, clamped)
+        let u = hdv::lanes::predicted_actions(
+            self.sc,
+            &xs[..self.ts.len()],
+            self.w,
+            self.p.root,
+            clamped,
+        );
+        let lanes = |f: fn(&Transition) -> f64| Fx(t.map(f));
+        let f = with_action(
+            self.sc,
+            lanes(|t| t.x.v2),
+            lanes(|t| t.x.d2),
+            lanes(|t| t.next.d1),
+            u,
+        );
+        std::array::from_fn(|i| f.map(|v| v.get(i)))
     }
 }
 
@@ -218,7 +240,7 @@ mod tests {
                     next: state(&mut rng),
                 })
                 .collect();
-            let lw = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-3.0..=3.0));
+            let lw = |rng: &mut ChaCha8Rng| float::pow(10f64, rng.random_range(-3.0..=3.0));
             let w = HumanWeights {
                 h_u: lw(&mut rng),
                 h_v: lw(&mut rng),

@@ -3,6 +3,7 @@
 //! `theta <- clamp(theta + eta (mean f_pred - mean f_obs), lower, upper)` over the window,
 //! stopping once `max |delta log10 theta| < tol`; then theta is rescaled so that `s` equals the
 //! scenario's shared weight (scaling all weights does not change the human's choice).
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 use super::features::{mean_observed, mean_predicted, Prediction, Predictor, Weighting};
@@ -173,11 +174,11 @@ impl Irl {
             // The authors' `W ./ (W[3] / log10 s_0)` on the log10 weights: a power map (SPEC sec.
             // 9). At log10 s = 0 it is undefined; the estimate is then left as it is.
             Rescale::LogPower => {
-                let k = sc.s.log10() / self.theta[2].log10();
+                let k = float::log10(sc.s) / float::log10(self.theta[2]);
                 if k.is_finite() {
                     self.theta = [
-                        10f64.powf(self.theta[0].log10() * k),
-                        10f64.powf(self.theta[1].log10() * k),
+                        float::pow(10f64, float::log10(self.theta[0]) * k),
+                        float::pow(10f64, float::log10(self.theta[1]) * k),
                         sc.s,
                     ];
                 }
@@ -209,7 +210,7 @@ impl Irl {
                 };
                 let next =
                     (self.theta[i] + st.eta * scale * (pred[i] - obs[i])).clamp(st.lower, st.upper);
-                let change = next.log10() - self.theta[i].log10();
+                let change = float::log10(next) - float::log10(self.theta[i]);
                 change_max = change_max.max(change.abs());
                 change_sq += change * change;
                 self.theta[i] = next;
@@ -291,9 +292,9 @@ pub(crate) mod tests {
 
     fn log_err(irl: &Irl, truth: &HumanWeights) -> f64 {
         let w = irl.weights();
-        (w.h_u.log10() - truth.h_u.log10())
+        (float::log10(w.h_u) - float::log10(truth.h_u))
             .abs()
-            .max((w.h_v.log10() - truth.h_v.log10()).abs())
+            .max((float::log10(w.h_v) - float::log10(truth.h_v)).abs())
     }
 
     #[test]
@@ -302,8 +303,8 @@ pub(crate) mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         for _ in 0..50 {
             let truth = HumanWeights {
-                h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
-                h_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+                h_u: float::pow(10f64, rng.random_range(-2.0..2.0)),
+                h_v: float::pow(10f64, rng.random_range(-2.0..2.0)),
                 s: sc.s,
             };
             let data = human_data(&sc, &truth, random_start(&mut rng), 30);
@@ -372,7 +373,7 @@ pub(crate) mod tests {
     #[test]
     fn log_power_rescaling_by_hand() {
         let sc = Scenario::default();
-        let theta = [10.0, 10f64.powf(-0.5), 10f64.powf(3.3)];
+        let theta = [10.0, float::pow(10f64, -0.5), float::pow(10f64, 3.3)];
         let mut irl = Irl::with_model(
             &sc,
             IrlSettings::default(),
@@ -386,21 +387,21 @@ pub(crate) mod tests {
         irl.rescale(&sc);
         let w = irl.weights();
         assert!(
-            (w.h_u.log10() - 3.0 / 3.3).abs() < 1e-12,
+            (float::log10(w.h_u) - 3.0 / 3.3).abs() < 1e-12,
             "{}",
-            w.h_u.log10()
+            float::log10(w.h_u)
         );
         assert!(
-            (w.h_v.log10() + 1.5 / 3.3).abs() < 1e-12,
+            (float::log10(w.h_v) + 1.5 / 3.3).abs() < 1e-12,
             "{}",
-            w.h_v.log10()
+            float::log10(w.h_v)
         );
         assert_eq!(w.s, 1e3);
         let mut spec = Irl::new(&sc, IrlSettings::default());
         spec.theta = theta;
         spec.rescale(&sc);
-        assert!((spec.weights().h_u.log10() - 0.7).abs() < 1e-12);
-        assert!((spec.weights().h_v.log10() + 0.8).abs() < 1e-12);
+        assert!((float::log10(spec.weights().h_u) - 0.7).abs() < 1e-12);
+        assert!((float::log10(spec.weights().h_v) + 0.8).abs() < 1e-12);
     }
 
     #[test]
@@ -438,8 +439,8 @@ pub(crate) mod tests {
         let mut err_sum = [0.0; 4];
         for _ in 0..draws {
             let truth = HumanWeights {
-                h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
-                h_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+                h_u: float::pow(10f64, rng.random_range(-2.0..2.0)),
+                h_v: float::pow(10f64, rng.random_range(-2.0..2.0)),
                 s: sc.s,
             };
             let data = human_data(&sc, &truth, random_start(&mut rng), 150);

@@ -3,6 +3,7 @@
 //! `phi = pi/2 sigmoid(psi)`. Each step, up to `max_iter` iterations of
 //! `psi <- clamp(psi + eta e . (-sin phi, cos phi) pi/2 sigmoid'(psi), -5, 5)`, where `e` is the
 //! mismatch of the two features `[f_u + f_v, f_d]`; stop when phi moves less than `tol`.
+use crate::float;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
 
@@ -122,7 +123,7 @@ impl Svo {
 
     /// The human's weights under the current angle: `(cot phi, cot phi, s)`.
     pub fn human_weights(&self, sc: &Scenario) -> HumanWeights {
-        let cot = 1.0 / self.phi().tan();
+        let cot = 1.0 / float::tan(self.phi());
         HumanWeights {
             h_u: cot,
             h_v: cot,
@@ -132,7 +133,7 @@ impl Svo {
 
     /// The CAV's weights under the current angle: `cav_factor (tan phi, tan phi)`.
     pub fn cav_weights(&self) -> [f64; 2] {
-        let t = self.settings.cav_factor * self.phi().tan();
+        let t = self.settings.cav_factor * float::tan(self.phi());
         [t, t]
     }
 
@@ -156,7 +157,8 @@ impl Svo {
                 e = [w.h_u * e[0], w.s * e[1]];
             }
             let sig = sigmoid(self.psi);
-            let grad = (-phi.sin() * e[0] + phi.cos() * e[1]) * FRAC_PI_2 * sig * (1.0 - sig);
+            let grad =
+                (-float::sin(phi) * e[0] + float::cos(phi) * e[1]) * FRAC_PI_2 * sig * (1.0 - sig);
             self.psi = (self.psi + st.eta * grad).clamp(-st.psi_bound, st.psi_bound);
             if (self.phi() - phi).abs() < st.tol {
                 break;
@@ -191,7 +193,7 @@ mod tests {
 
     fn psi_of(phi: f64) -> f64 {
         let s = phi / FRAC_PI_2;
-        (s / (1.0 - s)).ln()
+        float::ln(s / (1.0 - s))
     }
 
     #[test]
@@ -207,7 +209,7 @@ mod tests {
             ..Default::default()
         });
         assert!((steep.phi() - 1.2).abs() < 1e-12);
-        assert!((steep.cav_weights()[1] - 0.7 * 1.2f64.tan()).abs() < 1e-9);
+        assert!((steep.cav_weights()[1] - 0.7 * float::tan(1.2f64)).abs() < 1e-9);
     }
 
     #[test]
@@ -218,8 +220,8 @@ mod tests {
         for _ in 0..n {
             let phi_true: f64 = rng.random_range(0.3..1.3);
             let truth = HumanWeights {
-                h_u: 1.0 / phi_true.tan(),
-                h_v: 1.0 / phi_true.tan(),
+                h_u: 1.0 / float::tan(phi_true),
+                h_v: 1.0 / float::tan(phi_true),
                 s: sc.s,
             };
             let w = data(&sc, &truth, &mut rng, 20);

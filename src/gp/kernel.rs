@@ -3,6 +3,7 @@
 //! squared exponential `exp(-r2 / 2)` and Matern 5/2 `(1 + sqrt5 r + 5 r^2 / 3) exp(-sqrt5 r)`
 //! (Rasmussen & Williams, eq. 4.9 and 4.17). Both are written with their derivative in `r2`,
 //! which gives the gradients in log-lengthscales and in inputs without a 1/r singularity.
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 /// Covariance function.
@@ -23,12 +24,12 @@ impl Kernel {
     pub fn value_and_slope(self, r2: f64) -> (f64, f64) {
         match self {
             Kernel::SquaredExponential => {
-                let k = (-0.5 * r2).exp();
+                let k = float::exp(-0.5 * r2);
                 (k, -0.5 * k)
             }
             Kernel::Matern52 => {
                 let r = r2.sqrt();
-                let e = (-SQRT5 * r).exp();
+                let e = float::exp(-SQRT5 * r);
                 let k = (1.0 + SQRT5 * r + 5.0 / 3.0 * r2) * e;
                 // dk/dr = -(5/3) r (1 + sqrt5 r) e, and dr/d(r2) = 1 / (2 r).
                 (k, -5.0 / 6.0 * (1.0 + SQRT5 * r) * e)
@@ -63,8 +64,10 @@ mod tests {
             }
         }
         // Matern 5/2 at r = 1: (1 + sqrt5 + 5/3) exp(-sqrt5).
-        let want = (1.0 + 5f64.sqrt() + 5.0 / 3.0) * (-(5f64.sqrt())).exp();
+        let want = (1.0 + 5f64.sqrt() + 5.0 / 3.0) * float::exp(-(5f64.sqrt()));
         assert!((Kernel::Matern52.value_and_slope(1.0).0 - want).abs() < 1e-15);
-        assert!((Kernel::SquaredExponential.value_and_slope(2.0).0 - (-1f64).exp()).abs() < 1e-15);
+        assert!(
+            (Kernel::SquaredExponential.value_and_slope(2.0).0 - float::exp(-1f64)).abs() < 1e-15
+        );
     }
 }

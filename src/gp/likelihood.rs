@@ -7,6 +7,7 @@
 //! With a constant mean, `m` is its generalised-least-squares value
 //! `(1' K^-1 y) / (1' K^-1 1)`, which maximises `log p` over `m`; by the envelope theorem the
 //! gradient at fixed `m` is then the gradient of the profiled likelihood.
+use crate::float;
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
 use super::kernel::scaled_r2;
@@ -117,9 +118,9 @@ pub fn log_marginal_likelihood(
             theta.len()
         )));
     }
-    let inv_l: Vec<f64> = theta[..d].iter().map(|t| (-t).exp()).collect();
-    let sf2 = theta[d].exp();
-    let sn2 = theta[d + 1].exp();
+    let inv_l: Vec<f64> = theta[..d].iter().map(|t| float::exp(-t)).collect();
+    let sf2 = float::exp(theta[d]);
+    let sn2 = float::exp(theta[d + 1]);
     let (corr, slopes) = correlation_and_slopes(kernel, xs, &inv_l);
     let f = factorise(&corr, sf2, sn2)?;
     let y = DVector::from_column_slice(ys);
@@ -131,10 +132,11 @@ pub fn log_marginal_likelihood(
             .l_dirty()
             .diagonal()
             .iter()
-            .map(|v| v.ln())
+            .map(|&v| float::ln(v))
             .sum::<f64>();
-    let value =
-        -0.5 * r.dot(&alpha) - 0.5 * log_det - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
+    let value = -0.5 * r.dot(&alpha)
+        - 0.5 * log_det
+        - 0.5 * n as f64 * float::ln(2.0 * std::f64::consts::PI);
     // W = a a' - K^-1; d log p = 1/2 sum_ab W_ab dK_ab.
     let kinv = inverse_from_columns(&lower_inverse_columns(f.chol.l_dirty()), n);
     let w = |a: usize, b: usize| alpha[a] * alpha[b] - kinv[a * n + b];
@@ -196,7 +198,7 @@ mod tests {
             .collect();
         let ys = xs
             .iter()
-            .map(|x| (6.0 * x[0]).sin() + x.iter().sum::<f64>() + 0.1 * rng.random::<f64>())
+            .map(|x| float::sin(6.0 * x[0]) + x.iter().sum::<f64>() + 0.1 * rng.random::<f64>())
             .collect();
         (xs, ys)
     }
@@ -210,17 +212,21 @@ mod tests {
         for a in 0..n {
             for b in 0..n {
                 let r2: f64 = (0..d)
-                    .map(|i| ((xs[a][i] - xs[b][i]) / theta[i].exp()).powi(2))
+                    .map(|i| ((xs[a][i] - xs[b][i]) / float::exp(theta[i])).powi(2))
                     .sum();
-                k[(a, b)] = theta[d].exp() * kernel.value_and_slope(r2).0
-                    + if a == b { theta[d + 1].exp() } else { 0.0 };
+                k[(a, b)] = float::exp(theta[d]) * kernel.value_and_slope(r2).0
+                    + if a == b {
+                        float::exp(theta[d + 1])
+                    } else {
+                        0.0
+                    };
             }
         }
         let r = DVector::from_iterator(n, ys.iter().map(|y| y - m));
         let kinv = k.clone().try_inverse().unwrap();
         -0.5 * (r.transpose() * kinv * &r)[0]
-            - 0.5 * k.determinant().ln()
-            - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln()
+            - 0.5 * float::ln(k.determinant())
+            - 0.5 * n as f64 * float::ln(2.0 * std::f64::consts::PI)
     }
 
     #[test]
@@ -228,7 +234,12 @@ mod tests {
         let (xs, ys) = data(12, 2, 1);
         for kernel in [Kernel::Matern52, Kernel::SquaredExponential] {
             for mean in [MeanKind::Zero, MeanKind::Constant] {
-                let theta = [(0.3f64).ln(), (0.7f64).ln(), (1.3f64).ln(), (0.05f64).ln()];
+                let theta = [
+                    float::ln(0.3f64),
+                    float::ln(0.7f64),
+                    float::ln(1.3f64),
+                    float::ln(0.05f64),
+                ];
                 let v = log_marginal_likelihood(kernel, mean, &xs, &ys, &theta).unwrap();
                 for j in 0..theta.len() {
                     let h = 1e-5;
@@ -266,7 +277,12 @@ mod tests {
                 noise_variance_prior: prior(-5.0, 1.0),
                 ..GpSettings::default()
             };
-            let theta = [(0.2f64).ln(), (1.5f64).ln(), (0.8f64).ln(), (0.02f64).ln()];
+            let theta = [
+                float::ln(0.2f64),
+                float::ln(1.5f64),
+                float::ln(0.8f64),
+                float::ln(0.02f64),
+            ];
             let v = log_posterior(&settings, &xs, &ys, &theta).unwrap();
             let ml = log_marginal_likelihood(kernel, settings.mean, &xs, &ys, &theta).unwrap();
             assert!(
@@ -293,7 +309,12 @@ mod tests {
     #[test]
     fn value_matches_the_definition_and_gls_mean_maximises_it() {
         let (xs, ys) = data(8, 2, 2);
-        let theta = [(0.4f64).ln(), (0.2f64).ln(), (2.0f64).ln(), (0.01f64).ln()];
+        let theta = [
+            float::ln(0.4f64),
+            float::ln(0.2f64),
+            float::ln(2.0f64),
+            float::ln(0.01f64),
+        ];
         let v = log_marginal_likelihood(Kernel::Matern52, MeanKind::Constant, &xs, &ys, &theta)
             .unwrap();
         let direct = direct_value(Kernel::Matern52, &xs, &ys, &theta, v.mean);

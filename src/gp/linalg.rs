@@ -86,6 +86,7 @@ pub(crate) fn lower_tr_matvec(linv: &[f64], n: usize, v: &[f64]) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::float;
 
     #[test]
     fn inverses_and_products_match_nalgebra() {
@@ -106,7 +107,7 @@ mod tests {
                 }
             }
         }
-        let k: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
+        let k: Vec<f64> = (0..n).map(|i| float::sin(i as f64)).collect();
         let v = lower_matvec(&linv, n, &k);
         let want_v = l
             .solve_lower_triangular(&nalgebra::DVector::from_vec(k.clone()))

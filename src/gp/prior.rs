@@ -3,6 +3,7 @@
 //! prior adds the normal log density `-1/2 ((theta_j - m) / s)^2 - ln s - 1/2 ln 2 pi` and
 //! its gradient `-(theta_j - m) / s^2` to the log marginal likelihood.
 use super::{GpSettings, LogNormalPrior};
+use crate::float;
 
 const LN_SQRT_2PI: f64 = 0.918_938_533_204_672_8;
 
@@ -15,7 +16,7 @@ pub fn log_prior(settings: &GpSettings, theta: &[f64]) -> (f64, Vec<f64>) {
     let mut add = |j: usize, p: Option<LogNormalPrior>| {
         if let Some(p) = p {
             let z = (theta[j] - p.mean) / p.sd;
-            value += -0.5 * z * z - p.sd.ln() - LN_SQRT_2PI;
+            value += -0.5 * z * z - float::ln(p.sd) - LN_SQRT_2PI;
             gradient[j] -= z / p.sd;
         }
     };
@@ -79,7 +80,7 @@ mod tests {
                 let mut t = [0.3, 0.7, -2.0];
                 t[j] = a + h * i as f64;
                 let w = if i == 0 || i == n { 0.5 } else { 1.0 };
-                integral += w * h * log_prior(s, &t).0.exp();
+                integral += w * h * float::exp(log_prior(s, &t).0);
                 let g = log_prior(s, &t).1;
                 assert!(g.iter().enumerate().all(|(k, v)| k == j || *v == 0.0));
                 assert_eq!(g[j] > 0.0, t[j] < p.mean, "slope at {}", t[j]);

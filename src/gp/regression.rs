@@ -4,6 +4,7 @@
 //! (Rasmussen & Williams, eq. 2.25-2.26), and closed-form leave-one-out residuals
 //! (ibid., eq. 5.12). Internally inputs live in the unit box of the domain and outputs are
 //! standardised; everything public is in the caller's units.
+use crate::float;
 use nalgebra::{Cholesky, DVector, Dyn};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -188,7 +189,7 @@ impl Gp {
             .map(|v| (v - scaling.y_mean) / scaling.y_sd)
             .collect();
 
-        let ln = |b: [f64; 2]| [b[0].ln(), b[1].ln()];
+        let ln = |b: [f64; 2]| [float::ln(b[0]), float::ln(b[1])];
         let (lb_l, lb_f, lb_n) = (
             ln(settings.lengthscale_bounds),
             ln(settings.signal_variance_bounds),
@@ -200,15 +201,15 @@ impl Gp {
         upper.extend([lb_f[1], lb_n[1]]);
         // Fixed start, then random starts in the typical part of the box.
         let mut starts = vec![{
-            let mut t = vec![(0.3f64).ln(); d];
-            t.extend([0.0, (1e-3f64).ln()]);
+            let mut t = vec![float::ln(0.3f64); d];
+            t.extend([0.0, float::ln(1e-3f64)]);
             t
         }];
         let narrow =
             |lo: f64, hi: f64, b: [f64; 2]| (lo.max(b[0]).min(b[1]), hi.min(b[1]).max(b[0]));
-        let rl = narrow((0.05f64).ln(), (2.0f64).ln(), lb_l);
-        let rf = narrow((0.2f64).ln(), (5.0f64).ln(), lb_f);
-        let rn = narrow(lb_n[0], (0.1f64).ln(), lb_n);
+        let rl = narrow(float::ln(0.05f64), float::ln(2.0f64), lb_l);
+        let rf = narrow(float::ln(0.2f64), float::ln(5.0f64), lb_f);
+        let rn = narrow(lb_n[0], float::ln(0.1f64), lb_n);
         for _ in 0..settings.restarts {
             let mut t: Vec<f64> = (0..d)
                 .map(|_| rl.0 + (rl.1 - rl.0) * rng.random::<f64>())
@@ -306,10 +307,10 @@ impl Gp {
             .lengthscales
             .iter()
             .zip(&scaling.span)
-            .map(|(l, s)| (l / s).ln())
+            .map(|(l, s)| float::ln(l / s))
             .collect();
-        theta.push((hyper.signal_variance / y2).ln());
-        theta.push((hyper.noise_variance / y2).ln());
+        theta.push(float::ln(hyper.signal_variance / y2));
+        theta.push(float::ln(hyper.noise_variance / y2));
         let mean_s = (hyper.mean - scaling.y_mean) / scaling.y_sd;
         Gp::build(
             settings.clone(),
@@ -333,8 +334,8 @@ impl Gp {
         mean_s: Option<f64>,
     ) -> Result<Gp, GpError> {
         let d = theta.len() - 2;
-        let inv_l: Vec<f64> = theta[..d].iter().map(|t| (-t).exp()).collect();
-        let (sf2, sn2) = (theta[d].exp(), theta[d + 1].exp());
+        let inv_l: Vec<f64> = theta[..d].iter().map(|t| float::exp(-t)).collect();
+        let (sf2, sn2) = (float::exp(theta[d]), float::exp(theta[d + 1]));
         let f = factorise(&correlation(settings.kernel, &xs, &inv_l), sf2, sn2)?;
         let ys = DVector::from_iterator(
             y.len(),
@@ -349,10 +350,10 @@ impl Gp {
                 .l_dirty()
                 .diagonal()
                 .iter()
-                .map(|v| v.ln())
+                .map(|&v| float::ln(v))
                 .sum::<f64>();
         let log_ml_s =
-            -0.5 * r.dot(&alpha) - 0.5 * log_det - 0.5 * n * (2.0 * std::f64::consts::PI).ln();
+            -0.5 * r.dot(&alpha) - 0.5 * log_det - 0.5 * n * float::ln(2.0 * std::f64::consts::PI);
         Ok(Gp {
             settings,
             x,
@@ -414,7 +415,7 @@ impl Gp {
     }
     /// Log marginal likelihood of the training outputs, in the caller's output units.
     pub fn log_marginal_likelihood(&self) -> f64 {
-        self.log_ml_s - self.y.len() as f64 * self.scaling.y_sd.ln()
+        self.log_ml_s - self.y.len() as f64 * float::ln(self.scaling.y_sd)
     }
     /// The fit's report (`None` for a GP rebuilt by [`Gp::from_parts`]).
     pub fn fit_report(&self) -> Option<&FitReport> {
@@ -519,7 +520,7 @@ mod tests {
     fn normal(rng: &mut ChaCha8Rng) -> f64 {
         let u1: f64 = 1.0 - rng.random::<f64>();
         let u2: f64 = rng.random::<f64>();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+        (-2.0 * float::ln(u1)).sqrt() * float::cos(2.0 * std::f64::consts::PI * u2)
     }
 
     fn points(n: usize, domain: &[(f64, f64)], rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
@@ -536,7 +537,9 @@ mod tests {
     fn branin(x: &[f64]) -> f64 {
         let pi = std::f64::consts::PI;
         let (b, c, t) = (5.1 / (4.0 * pi * pi), 5.0 / pi, 1.0 / (8.0 * pi));
-        (x[1] - b * x[0] * x[0] + c * x[0] - 6.0).powi(2) + 10.0 * (1.0 - t) * x[0].cos() + 10.0
+        (x[1] - b * x[0] * x[0] + c * x[0] - 6.0).powi(2)
+            + 10.0 * (1.0 - t) * float::cos(x[0])
+            + 10.0
     }
 
     const BRANIN_BOX: [(f64, f64); 2] = [(-5.0, 10.0), (0.0, 15.0)];
@@ -590,9 +593,12 @@ mod tests {
             ..GpSettings::default()
         };
         let gp = Gp::from_parts(&settings, &x, &y, &hyper).unwrap();
-        let (k11, k12) = (1.1, (-0.5f64).exp());
+        let (k11, k12) = (1.1, float::exp(-0.5f64));
         let det = k11 * k11 - k12 * k12;
-        let (ka, kb) = ((-0.25f64 * 0.25 / 2.0).exp(), (-0.75f64 * 0.75 / 2.0).exp());
+        let (ka, kb) = (
+            float::exp(-0.25f64 * 0.25 / 2.0),
+            float::exp(-0.75f64 * 0.75 / 2.0),
+        );
         let (ra, rb) = (1.0 - 0.5, -1.0 - 0.5);
         // K^-1 = [[k11, -k12], [-k12, k11]] / det.
         let (aa, ab) = ((k11 * ra - k12 * rb) / det, (-k12 * ra + k11 * rb) / det);
@@ -766,11 +772,11 @@ mod tests {
         // noise 1e-2 of the output variance holds them there, whatever the data say.
         let tight = fit(&GpSettings {
             lengthscale_prior: Some(LogNormalPrior {
-                mean: (0.5f64).ln(),
+                mean: float::ln(0.5f64),
                 sd: 0.01,
             }),
             noise_variance_prior: Some(LogNormalPrior {
-                mean: (1e-2f64).ln(),
+                mean: float::ln(1e-2f64),
                 sd: 0.01,
             }),
             ..GpSettings::default()

@@ -7,6 +7,7 @@
 //! finite candidate) is recomputed by the scalar code, so each lane's bits are the scalar
 //! result's.
 use super::{predicted_action, HumanWeights, Root};
+use crate::float;
 use crate::model::{MpcState, Scenario};
 use crate::simd::cbrt::cbrt;
 use crate::simd::{Lane, Mask};
@@ -52,7 +53,7 @@ impl<L: Lane> OneStep<L> {
         let r2 = self.a * self.a + y * y;
         let barrier = L::select(
             r2.gt(L::splat(0.0)),
-            r2.ln() * -self.w.s,
+            float::ln(r2) * -self.w.s,
             L::splat(f64::INFINITY),
         );
         u * self.w.h_u * u + dv * self.w.h_v * dv + barrier
@@ -194,7 +195,7 @@ fn best_response<L: Lane>(
         if one.test(i) {
             big.set(i, -q.get(i).signum() * root3.get(i));
         } else if three.test(i) {
-            let (s, c) = (arg.get(i).clamp(-1.0, 1.0).acos() / 3.0).sin_cos();
+            let (s, c) = float::sincos(float::acos(arg.get(i).clamp(-1.0, 1.0)) / 3.0);
             sin.set(i, s);
             cos.set(i, c);
         }
@@ -264,7 +265,7 @@ mod tests {
             if rng.random_bool(0.05) {
                 [0.0, 1e-300, 1e300, f64::MIN_POSITIVE][rng.random_range(0..4)]
             } else {
-                10f64.powf(rng.random_range(-3.0..=3.0))
+                float::pow(10f64, rng.random_range(-3.0..=3.0))
             }
         };
         let w = HumanWeights {

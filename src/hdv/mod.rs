@@ -7,6 +7,7 @@
 //! (estimated weights).
 pub(crate) mod lanes;
 
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 use crate::model::cost::RangeError;
@@ -134,7 +135,7 @@ impl OneStep {
         let dv = self.v2 + self.t * u - self.v_max;
         let r2 = self.a * self.a + y * y;
         let barrier = if r2 > 0.0 {
-            -self.w.s * r2.ln()
+            -self.w.s * float::ln(r2)
         } else {
             f64::INFINITY
         };
@@ -325,7 +326,7 @@ fn cubic_roots_unpolished(c3: f64, c2: f64, c1: f64, c0: f64) -> Roots {
             let arg = (3.0 * q / (p * m)).clamp(-1.0, 1.0);
             // t_k = m cos(theta - 2 pi k / 3), theta in [0, pi/3]: k = 0 is the largest root,
             // k = 1 the middle one, k = 2 the smallest (one sin_cos for all three).
-            let (sin, cos) = (arg.acos() / 3.0).sin_cos();
+            let (sin, cos) = float::sincos(float::acos(arg) / 3.0);
             let half_sqrt3 = 0.5 * 3f64.sqrt();
             out.push(m * cos - shift);
             out.push(m * (-0.5 * cos + half_sqrt3 * sin) - shift);
@@ -423,7 +424,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         for _ in 0..5000 {
             let roots: [f64; 3] = std::array::from_fn(|_| rng.random_range(-50.0..50.0));
-            let lead = 10f64.powf(rng.random_range(-6.0..6.0));
+            let lead = float::pow(10f64, rng.random_range(-6.0..6.0));
             let c = [
                 lead,
                 -lead * (roots[0] + roots[1] + roots[2]),
@@ -491,8 +492,8 @@ mod tests {
             v2: rng.random_range(0.0..14.0),
         };
         let w = HumanWeights {
-            h_u: 10f64.powf(rng.random_range(-3.0..3.0)),
-            h_v: 10f64.powf(rng.random_range(-3.0..3.0)),
+            h_u: float::pow(10f64, rng.random_range(-3.0..3.0)),
+            h_v: float::pow(10f64, rng.random_range(-3.0..3.0)),
             s: 1e3,
         };
         (x, w)

@@ -1,6 +1,7 @@
 //! The true costs of a closed-loop run (SPEC sec. 6): the evaluation cost
 //! `J = alpha t_f + beta E + lambda [D_min < r]` and the BO cost, which replaces the indicator
 //! by `sigmoid(-k (D_min - r))` (the paper's smoothing, `k = 100`).
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 /// Weights of the true cost. Defaults: `alpha = beta = 1`, `lambda = 1e3`, `sharpness = 100`.
@@ -87,9 +88,9 @@ impl CostWeights {
 /// The logistic function, evaluated without overflow for large |x|.
 pub fn sigmoid(x: f64) -> f64 {
     if x >= 0.0 {
-        1.0 / (1.0 + (-x).exp())
+        1.0 / (1.0 + float::exp(-x))
     } else {
-        let e = x.exp();
+        let e = float::exp(x);
         e / (1.0 + e)
     }
 }
@@ -107,7 +108,7 @@ mod tests {
         assert!((w.bo(9.0, 20.0, 10.0, 10.0) - 529.0).abs() < 1e-12);
         // 0.1 m inside: sigmoid(10) = 0.9999546
         let inside = w.bo(0.0, 0.0, 9.9, 10.0);
-        assert!((inside - 1e3 / (1.0 + (-10.0f64).exp())).abs() < 1e-9);
+        assert!((inside - 1e3 / (1.0 + float::exp(-10.0f64))).abs() < 1e-9);
         assert!(w.bo(0.0, 0.0, 40.0, 10.0) < 1e-300 + 1e-9);
         assert!(sigmoid(-800.0) >= 0.0 && sigmoid(800.0) == 1.0);
         assert!(w.validate().is_ok());

@@ -1,5 +1,6 @@
 //! Vehicles on their paths (SPEC sec. 1): clamped double-integrator dynamics and the geometry
 //! of the crossing (distances to the conflict point, separation, exits).
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 use super::Scenario;
@@ -64,7 +65,7 @@ impl Pair {
     /// Separation `D = sqrt(d1^2 + d2^2)` (SPEC sec. 1).
     pub fn separation(&self, sc: &Scenario) -> f64 {
         let x = self.relative(sc);
-        x.d1.hypot(x.d2)
+        float::hypot(x.d1, x.d2)
     }
 
     /// Whether the CAV has left its zone (strict: `p1 > length1`, SPEC sec. 6).

@@ -1445,6 +1445,7 @@ fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::float;
     use crate::mpc::problem::{Mat20, Vec20};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -1457,7 +1458,7 @@ mod tests {
             let tau = [0.99, 0.995, 1.0 - 1e-9, 1.0][case % 4];
             let a = [1.0, 0.7, 1e-3][case % 3];
             let v: Vec<f64> = (0..n)
-                .map(|_| 10f64.powf(rng.random_range(-12.0..2.0)))
+                .map(|_| float::pow(10f64, rng.random_range(-12.0..2.0)))
                 .collect();
             let dv: Vec<f64> = (0..n)
                 .map(|i| match rng.random_range(0..4) {
@@ -1465,7 +1466,9 @@ mod tests {
                     // ratio at the threshold a / tau
                     1 => -v[i] / (a / tau),
                     _ => {
-                        -rng.random_range(0.0..3.0) * v[i] * 10f64.powf(rng.random_range(-3.0..3.0))
+                        -rng.random_range(0.0..3.0)
+                            * v[i]
+                            * float::pow(10f64, rng.random_range(-3.0..3.0))
                     }
                 })
                 .collect();
@@ -1505,7 +1508,7 @@ mod tests {
         let mut nw = Newton::<f64>::zeroed();
         let mut d = Direction::<f64>::zeroed();
         for case in 0..2000 {
-            let pos = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-12.0..2.0));
+            let pos = |rng: &mut ChaCha8Rng| float::pow(10f64, rng.random_range(-12.0..2.0));
             for i in 0..NC {
                 nw.inv_s[i] = 1.0 / pos(&mut rng);
                 nw.inv_e[i] = 1.0 / pos(&mut rng);
@@ -1531,12 +1534,12 @@ mod tests {
             let alpha = [1.0, 0.5, 1e-3][case % 3];
             let mut want = 0.0;
             for i in 0..NC {
-                want += (alpha * d.ds[i] * nw.inv_s[i]).ln_1p();
-                want += (alpha * d.de[i] * nw.inv_e[i]).ln_1p();
+                want += float::log1p(alpha * d.ds[i] * nw.inv_s[i]);
+                want += float::log1p(alpha * d.de[i] * nw.inv_e[i]);
             }
             for i in 0..NU {
-                want += (alpha * d.dx[i] * nw.inv_dl[i]).ln_1p();
-                want += (-alpha * d.dx[i] * nw.inv_du[i]).ln_1p();
+                want += float::log1p(alpha * d.dx[i] * nw.inv_dl[i]);
+                want += float::log1p(-alpha * d.dx[i] * nw.inv_du[i]);
             }
             let got = barrier_log_change(&nw, &d, 1.0 * alpha);
             // each ratio 1 + r carries one rounding of its own, relative to the ratio
@@ -1599,7 +1602,7 @@ mod tests {
                 0 => f64::NAN,
                 1 => -0.0,
                 2 => 0.0,
-                _ => rng.random_range(-1.0..1.0) * 10f64.powf(rng.random_range(-8.0..8.0)),
+                _ => rng.random_range(-1.0..1.0) * float::pow(10f64, rng.random_range(-8.0..8.0)),
             };
             let a: [f64; NU] = std::array::from_fn(|_| val(&mut rng));
             let b: [f64; NU] = std::array::from_fn(|_| val(&mut rng));
@@ -1644,9 +1647,9 @@ mod tests {
                 let p = p.with_constraints(&variants[(i / 4) % 2]);
                 let warm = rng.random_range(0..2) == 0;
                 let mult = Multipliers {
-                    rows: std::array::from_fn(|_| 10f64.powf(rng.random_range(-6.0..1.0))),
-                    lower: std::array::from_fn(|_| 10f64.powf(rng.random_range(-6.0..0.0))),
-                    upper: std::array::from_fn(|_| 10f64.powf(rng.random_range(-6.0..0.0))),
+                    rows: std::array::from_fn(|_| float::pow(10f64, rng.random_range(-6.0..1.0))),
+                    lower: std::array::from_fn(|_| float::pow(10f64, rng.random_range(-6.0..0.0))),
+                    upper: std::array::from_fn(|_| float::pow(10f64, rng.random_range(-6.0..0.0))),
                 };
                 (p, Start { u0: u, warm, mult })
             })

@@ -9,6 +9,7 @@
 
 use super::problem::{Problem, Trajectory, H, NC};
 use super::types::NU;
+use crate::float;
 use crate::simd::Lane;
 
 pub(crate) const V1MIN: usize = 0;
@@ -275,7 +276,7 @@ impl<L: Lane> Kernel<L> {
                 + self.h_v * (e2 * e2);
             prod *= q[k] * self.gamma;
         }
-        f -= self.s * prod.ln();
+        f -= self.s * float::ln(prod);
         self.constraints_into(&out.traj, &mut out.c);
         out.f = self.obj_scale * f;
     }

@@ -18,6 +18,7 @@
 //! `(d1^2 + d2^2 - r^2) / r^2`. Every row reads `c_i(u) >= 0`.
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
+use crate::float;
 use nalgebra::{SMatrix, SVector};
 
 use super::types::{Constraints, MpcState, MpcWeights, NU};
@@ -248,7 +249,7 @@ impl Problem {
                 + w.h_u * u[H + k] * u[H + k]
                 + w.a_v * (tr.v1[k] - vm).powi(2)
                 + w.h_v * (tr.v2[k] - vm).powi(2)
-                - w.s * (self.gamma * q).ln();
+                - w.s * float::ln(self.gamma * q);
         }
         j
     }
@@ -460,10 +461,10 @@ pub(crate) mod tests {
             v2: rng.random_range(0.0..12.0),
         };
         let w = MpcWeights {
-            a_u: 10f64.powf(rng.random_range(-2.0..2.0)),
-            a_v: 10f64.powf(rng.random_range(-2.0..2.0)),
-            h_u: 10f64.powf(rng.random_range(-2.0..2.0)),
-            h_v: 10f64.powf(rng.random_range(-2.0..2.0)),
+            a_u: float::pow(10f64, rng.random_range(-2.0..2.0)),
+            a_v: float::pow(10f64, rng.random_range(-2.0..2.0)),
+            h_u: float::pow(10f64, rng.random_range(-2.0..2.0)),
+            h_v: float::pow(10f64, rng.random_range(-2.0..2.0)),
             s: 1000.0,
         };
         let mut u = [0.0; NU];
@@ -508,7 +509,7 @@ pub(crate) mod tests {
             let (p, u) = random_instance(&mut rng);
             let tr = p.trajectory(&u);
             // keep away from D ~ 0 where the log term's derivatives explode
-            if (0..H).any(|k| tr.d1[k].hypot(tr.d2[k]) < 2.0) {
+            if (0..H).any(|k| float::hypot(tr.d1[k], tr.d2[k]) < 2.0) {
                 continue;
             }
             checked += 1;
@@ -635,7 +636,7 @@ pub(crate) mod tests {
             for r in 0..NC {
                 v[r] = rng.random_range(-1.0..1.0);
                 y[r] = rng.random_range(0.0..10.0);
-                sigma[r] = 10f64.powf(rng.random_range(-3.0..3.0));
+                sigma[r] = float::pow(10f64, rng.random_range(-3.0..3.0));
             }
             let mut sbox = [0.0; NU];
             for s in sbox.iter_mut() {
@@ -646,7 +647,7 @@ pub(crate) mod tests {
             let jtv = Vec20::from_column_slice(&jtv);
             let jtv_dense = jm.transpose() * SVector::<f64, NC>::from_column_slice(&v);
             assert!((jtv - jtv_dense).amax() < 1e-12 * (1.0 + jtv_dense.amax()));
-            let dx: [f64; NU] = std::array::from_fn(|i| (i as f64 * 0.37).sin());
+            let dx: [f64; NU] = std::array::from_fn(|i| float::sin(i as f64 * 0.37));
             let mut jdx = [0.0; NC];
             kn.j_mul_into(&ev.traj, &dx, &mut jdx);
             let jdx_dense = jm * Vec20::from_column_slice(&dx);

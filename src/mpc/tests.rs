@@ -7,6 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::*;
+use crate::float;
 
 /// The brief's random ranges: d1 in [-50, 10], d2 in [-65, 10], v in [0, 12],
 /// log10 weights in [-2, 2], s = 1000.
@@ -17,7 +18,7 @@ fn random_case(rng: &mut ChaCha8Rng) -> (MpcState, MpcWeights) {
         d2: rng.random_range(-65.0..10.0),
         v2: rng.random_range(0.0..12.0),
     };
-    let mut lw = || 10f64.powf(rng.random_range(-2.0..2.0));
+    let mut lw = || float::pow(10f64, rng.random_range(-2.0..2.0));
     let w = MpcWeights {
         a_u: lw(),
         a_v: lw(),

@@ -1,6 +1,7 @@
 //! A run's accounting (SPEC sec. 6 and 9 (f)): what its outcome counts (fuel, D_min, the
 //! CAV's exit time) and when it stops, SPEC's or the authors' code's, behind one interface
 //! that the stepping kernel (`super::stepping`) calls at fixed points of every step.
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 use crate::model::{fuel, MpcState, Pair, Scenario};
@@ -154,7 +155,7 @@ impl Books for SpecBooks {
     }
 
     fn on_open_step(&self, t: &mut Tally, sc: &Scenario, s: &Taken) {
-        t.d_min = t.d_min.min(s.xn.d1.hypot(s.xn.d2));
+        t.d_min = t.d_min.min(float::hypot(s.xn.d1, s.xn.d2));
         t.steps = s.k + 1;
         let c = s.from.cav;
         if s.exits {
@@ -199,7 +200,7 @@ impl Books for AuthorsBooks {
     fn on_step(&self, t: &mut Tally, sc: &Scenario, s: &Taken) {
         // Fuel from the post-step speed forward, D_min and the run go on until both left.
         t.riemann.push(&mut t.energy, sc.dt, s.to.cav.v, s.a1);
-        t.d_min = t.d_min.min(s.xn.d1.hypot(s.xn.d2));
+        t.d_min = t.d_min.min(float::hypot(s.xn.d1, s.xn.d2));
         t.steps = s.k + 1;
     }
 

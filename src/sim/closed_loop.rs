@@ -254,6 +254,7 @@ fn admit<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::float;
     use crate::hdv::{self, HumanWeights};
     use crate::mpc::{MpcSolution, MpcState, MpcStatus, MpcWeights, NU};
     use crate::sim::outcome::First;
@@ -282,7 +283,7 @@ mod tests {
     }
 
     fn random_job(rng: &mut ChaCha8Rng, i: usize) -> Job {
-        let lw = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-2.0..2.0));
+        let lw = |rng: &mut ChaCha8Rng| float::pow(10f64, rng.random_range(-2.0..2.0));
         let strategy = match i % 4 {
             0 => Strategy::Known {
                 omega1: [lw(rng), lw(rng)],
@@ -632,10 +633,10 @@ mod tests {
         let map = linear_map;
         // linear_map by hand, with the map's input clamp to [-2, 2].
         let by_hand = |w: [f64; 2]| {
-            let l = w.map(|x| x.log10().clamp(-2.0, 2.0));
+            let l = w.map(|x| float::log10(x).clamp(-2.0, 2.0));
             [
-                10f64.powf(0.2 * l[0] - 0.1 * l[1]),
-                10f64.powf(0.5 + 0.1 * l[1]),
+                float::pow(10f64, 0.2 * l[0] - 0.1 * l[1]),
+                float::pow(10f64, 0.5 + 0.1 * l[1]),
             ]
         };
         let mut mpc = crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
@@ -654,7 +655,7 @@ mod tests {
                 v2: rng.random_range(5.0..12.0),
             };
             // Some true weights lie outside the map's input box, so that the clamp matters.
-            let truth = [(); 2].map(|_| 10f64.powf(rng.random_range(-3.0..3.0)));
+            let truth = [(); 2].map(|_| float::pow(10f64, rng.random_range(-3.0..3.0)));
             let mut run = |st: Strategy| {
                 simulate(&sc, &mut mpc, &st, Some(&map), &x0, truth, &settings).unwrap()
             };
@@ -754,7 +755,7 @@ mod tests {
         assert_eq!(o.steps, 50);
         assert!((o.energy - 9.86 * crate::model::fuel::rate(10.0, 0.0)).abs() < 1e-9);
         assert_eq!(o.first, First::Cav);
-        let d0 = (50.0f64).hypot(554.8);
+        let d0 = float::hypot(50.0f64, 554.8);
         assert!(o.d_min < d0 && o.d_min > 500.0);
     }
 
@@ -921,7 +922,7 @@ mod tests {
         use crate::sim::Preset;
         use crate::sim::{HdvBelief, MapInput};
         let mut job = random_job(rng, i);
-        let lw = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-2.0..2.0));
+        let lw = |rng: &mut ChaCha8Rng| float::pow(10f64, rng.random_range(-2.0..2.0));
         let input = |b: bool| {
             if b {
                 MapInput::Truth

@@ -22,7 +22,9 @@ pub mod throughput;
 /// `svo` runs by up to 18 % in t_f), so that such stages get new keys and a store never serves
 /// an artifact that the running build would not reproduce.
 /// 2: four-lane sums and 16-ratio barrier logarithms in the interior-point method.
-pub const CLOSED_LOOP_VERSION: u32 = 2;
+/// 3: the crate's own logarithm and the `libm` crate's other elementary functions
+/// (`crate::float`) instead of the platform's, whose bits depended on the CPU.
+pub const CLOSED_LOOP_VERSION: u32 = 3;
 
 pub use accounting::Accounting;
 pub use closed_loop::{simulate, simulate_each, simulate_many, Job, Run, SimError, LANES};

@@ -2,6 +2,7 @@
 //! measured state under the weights of the step, warm-started from the previous call, and a
 //! reset between runs. The game-theoretic MPC implements it; [`CruisePlanner`] is a simple
 //! reference planner for tests and for measuring the loop without the MPC.
+use crate::float;
 use crate::model::Scenario;
 use crate::mpc::{MpcSolution, MpcState, MpcStatus, MpcWeights, NU};
 
@@ -108,7 +109,7 @@ impl Planner for CruisePlanner {
         let conflict_ahead = x.d1 < 0.0;
         let close = (1..=self.lookahead).any(|k| {
             let t = k as f64 * sc.dt;
-            (x.d1 + t * x.v1).hypot(x.d2 + t * x.v2) < sc.r
+            float::hypot(x.d1 + t * x.v1, x.d2 + t * x.v2) < sc.r
         });
         if conflict_ahead && close && x.d2 < 0.0 {
             u1 = sc.a_min;

@@ -1,5 +1,6 @@
 //! Weight strategies (SPEC sec. 5): which CAV weights omega_1 and which HDV weights the MPC
 //! uses at each step, and which estimator runs for them.
+use crate::float;
 use serde::{Deserialize, Serialize};
 
 use super::map::WeightMap;
@@ -203,9 +204,9 @@ pub(crate) fn warm_up_weights(
 /// `10^map(clamp(log10 omega_2))`: the CAV weights the map gives for human weights `omega2`.
 fn read_map(map: Option<&dyn WeightMap>, omega2: [f64; 2], settings: &SimSettings) -> [f64; 2] {
     let [lo, hi] = settings.map_input_range;
-    let x = omega2.map(|w| w.log10().clamp(lo, hi));
+    let x = omega2.map(|w| float::log10(w).clamp(lo, hi));
     let map = map.expect("simulate checks that map strategies have a map");
-    map.log10_cav_weights(x).map(|l| 10f64.powf(l))
+    map.log10_cav_weights(x).map(|l| float::pow(10f64, l))
 }
 
 #[cfg(test)]
@@ -233,7 +234,9 @@ mod tests {
         };
         let est = Estimator::for_strategy(&sc, &Strategy::Bayopt, &s2);
         let w = weights(&sc, &Strategy::Bayopt, &est, Some(&map), [7.0, 7.0], &s2);
-        assert!((w.a_u.log10() + 1.5).abs() < 1e-12 && (w.a_v.log10() + 2.0).abs() < 1e-12);
+        assert!(
+            (float::log10(w.a_u) + 1.5).abs() < 1e-12 && (float::log10(w.a_v) + 2.0).abs() < 1e-12
+        );
         assert!((w.h_u - 1e-4).abs() < 1e-16 && (w.h_v - 1e4).abs() < 1e-9);
     }
 

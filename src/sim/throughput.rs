@@ -11,6 +11,7 @@
 //!
 //! It measures wall time, which is the only impure thing here: a result of the benchmark is
 //! the medians of interleaved repeats, and whether both paths gave the same bits.
+use crate::float;
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
@@ -32,8 +33,8 @@ pub struct Batch {
 
 /// The four batches of `n` loops each, drawn from `seed`.
 pub fn batches(seed: u64, n: usize) -> Vec<Batch> {
-    let lw = |rng: &mut ChaCha8Rng| 10f64.powf(rng.random_range(-2.0..=2.0));
-    let grid = |rng: &mut ChaCha8Rng| 10f64.powf(-2.0 + 0.5 * rng.random_range(0..9) as f64);
+    let lw = |rng: &mut ChaCha8Rng| float::pow(10f64, rng.random_range(-2.0..=2.0));
+    let grid = |rng: &mut ChaCha8Rng| float::pow(10f64, -2.0 + 0.5 * rng.random_range(0..9) as f64);
     let settings = |preset: Preset| SimSettings {
         model: preset.options(),
         ..SimSettings::default()

@@ -1,13 +1,13 @@
 //! The correctly rounded cube root over lanes, for the human's cubic (`hdv`): the one-problem
-//! code and the lanes call this same function, so their bits agree on every machine; where
-//! the platform's `f64::cbrt` is correctly rounded (Rust's own libm is, CORE-MATH's), so is
-//! every result here bit for bit.
+//! code and the lanes call this same function, so their bits agree on every machine; its
+//! fallback, the `libm` crate's port of CORE-MATH's cube root, is correctly rounded, and so is
+//! every result here.
 //!
 //! Per lane: an estimate from the exponent's bits, two Halley steps, then the exact residual
 //! `x - y^3` in double-double arithmetic (Dekker's products, no FMA) gives the correction `e`
 //! to far below an ulp; `y + e` rounded is the correctly rounded root unless `y + e` lies
 //! within a safety margin of a rounding midpoint, which no argument reached in the tests. Zero,
-//! subnormal, infinite and NaN arguments, and those near-midpoint cases, take `f64::cbrt`.
+//! subnormal, infinite and NaN arguments, and those near-midpoint cases, take `libm::cbrt`.
 use super::{Lane, Mask};
 
 /// Veltkamp's splitting constant `2^27 + 1`.
@@ -32,14 +32,14 @@ pub(crate) fn cbrt<L: Lane>(x: L) -> L {
     cbrt_counted(x).0
 }
 
-/// Arguments outside `(2^-900, 2^900)` in magnitude take `f64::cbrt`: there Halley's cubes,
+/// Arguments outside `(2^-900, 2^900)` in magnitude take `libm::cbrt`: there Halley's cubes,
 /// or the double-double residual's low parts, would leave the normal range.
 const RANGE: (f64, f64) = (
     f64::from_bits((1023 - 900) << 52),
     f64::from_bits((1023 + 900) << 52),
 );
 
-/// [`cbrt`] and the lanes that took `f64::cbrt`.
+/// [`cbrt`] and the lanes that took `libm::cbrt`.
 #[inline(always)]
 fn cbrt_counted<L: Lane>(x: L) -> (L, L::M) {
     let a = x.abs();
@@ -77,7 +77,7 @@ fn cbrt_counted<L: Lane>(x: L) -> (L, L::M) {
         let zi = z.get(i);
         // Half the smaller spacing around `z`, less a margin of 2^-30 of it for the error
         // of `e` (under 2^-40 of an ulp: the residual's roundings, and the series' second
-        // term, y 1.8e-14^2 / 3). Nearer a midpoint, `f64::cbrt` decides.
+        // term, y 1.8e-14^2 / 3). Nearer a midpoint, `libm::cbrt` decides.
         let below = zi - f64::from_bits(zi.to_bits().wrapping_sub(1));
         let safe = 0.5 * below * (1.0 - 1.0 / (1u64 << 30) as f64);
         // (false for a NaN error)
@@ -89,7 +89,7 @@ fn cbrt_counted<L: Lane>(x: L) -> (L, L::M) {
         out.set(
             i,
             if fallback.test(i) {
-                xi.cbrt()
+                libm::cbrt(xi)
             } else if xi < 0.0 {
                 -zi
             } else {
@@ -107,12 +107,12 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    /// `x` as the lanes see it and as one number: both against Rust's correctly rounded
-    /// `f64::cbrt`, and how many lanes needed it.
+    /// `x` as the lanes see it and as one number: both against the `libm` crate's correctly
+    /// rounded cube root (CORE-MATH's).
     fn check(xs: [f64; 4]) {
         let got = cbrt(crate::simd::Fx(xs));
         for (i, &x) in xs.iter().enumerate() {
-            let want = x.cbrt();
+            let want = libm::cbrt(x);
             assert_eq!(got.get(i).to_bits(), want.to_bits(), "cbrt({x:e}) lane");
             assert_eq!(cbrt(x).to_bits(), want.to_bits(), "cbrt({x:e})");
         }
@@ -137,7 +137,7 @@ mod tests {
         // and the special values.
         for _ in 0..200_000 {
             check(std::array::from_fn(|_| {
-                10f64.powf(rng.random_range(-12.0..=12.0))
+                libm::pow(10f64, rng.random_range(-12.0..=12.0))
             }));
             let c = rng.random_range(1.0..=1e5f64).round();
             let cube = c * c * c;
@@ -157,10 +157,10 @@ mod tests {
     fn the_fallback_is_only_for_the_extreme_and_special_arguments() {
         let mut rng = ChaCha8Rng::seed_from_u64(29);
         for _ in 0..200_000 {
-            let x = 10f64.powf(rng.random_range(-270.0..=270.0));
+            let x = libm::pow(10f64, rng.random_range(-270.0..=270.0));
             let (y, fallback) = cbrt_counted(F4::splat(x));
             assert!(!fallback.any(), "cbrt({x:e}) fell back");
-            assert_eq!(y.get(0).to_bits(), x.cbrt().to_bits());
+            assert_eq!(y.get(0).to_bits(), libm::cbrt(x).to_bits());
         }
         let (_, fallback) = cbrt_counted(crate::simd::Fx([0.0, 1e-300, 1e300, f64::NAN]));
         assert!(fallback.all());

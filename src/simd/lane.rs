@@ -7,7 +7,7 @@
 //! lane's number, in the same order, so a lane's bits equal the one-loop path's on every
 //! instruction set: additions, multiplications, divisions and square roots are correctly
 //! rounded in both, nothing is contracted into FMAs (Rust never contracts), and `ln` is the
-//! same libm call per lane. Control flow that differs between lanes is written with masks:
+//! crate's own, written over lanes ([`super::ln`]). Control flow that differs between lanes is written with masks:
 //! a lane whose branch is not taken keeps its value ([`Lane::select`]).
 use std::ops::{Add, AddAssign, BitAnd, BitOr, Div, Mul, MulAssign, Neg, Not, Sub, SubAssign};
 
@@ -48,8 +48,11 @@ pub(crate) trait Lane:
     fn set(&mut self, lane: usize, v: f64);
     fn sqrt(self) -> Self;
     fn abs(self) -> Self;
-    /// `f64::ln` of every lane (the same libm call as the one-loop path).
+    /// The crate's own logarithm of every lane ([`super::ln`]), the one-loop path's too.
     fn ln(self) -> Self;
+    /// `(k, m)` with `self = 2^k m`, `m` in `[sqrt(1/2), sqrt(2))`, of every lane holding a
+    /// positive normal number (the logarithm's reduction).
+    fn split_exponent(self) -> (Self, Self);
     /// `f64::max` / `f64::min` of every lane (a NaN operand yields the other one).
     fn max(self, o: Self) -> Self;
     fn min(self, o: Self) -> Self;
@@ -117,7 +120,11 @@ impl Lane for f64 {
     }
     #[inline(always)]
     fn ln(self) -> Self {
-        f64::ln(self)
+        super::ln(self)
+    }
+    #[inline(always)]
+    fn split_exponent(self) -> (Self, Self) {
+        super::ln::split_exponent(self)
     }
     #[inline(always)]
     fn max(self, o: Self) -> Self {
@@ -332,7 +339,12 @@ impl<const N: usize> Lane for Fx<N> {
     }
     #[inline(always)]
     fn ln(self) -> Self {
-        self.map(f64::ln)
+        super::ln(self)
+    }
+    #[inline(always)]
+    fn split_exponent(self) -> (Self, Self) {
+        let km = self.0.map(super::ln::split_exponent);
+        (Fx(km.map(|(k, _)| k)), Fx(km.map(|(_, m)| m)))
     }
     #[inline(always)]
     fn max(self, o: Self) -> Self {
@@ -415,7 +427,7 @@ mod tests {
                     same(a * 0.7, x * 0.7);
                     same(a.sqrt(), x.sqrt());
                     same(a.abs(), x.abs());
-                    same(a.ln(), x.ln());
+                    same(a.ln(), Lane::ln(x));
                     same(a.max(b), x.max(y));
                     same(a.min(b), x.min(y));
                     same(a.fmax(b), Lane::fmax(x, y));

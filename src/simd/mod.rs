@@ -5,8 +5,10 @@
 pub(crate) mod cbrt;
 mod dispatch;
 mod lane;
+mod ln;
 
 #[cfg(test)]
 pub(crate) use dispatch::baseline;
 pub(crate) use dispatch::{with_widest, Wide};
 pub(crate) use lane::{Fx, Lane, Mask, F4};
+pub(crate) use ln::ln;

@@ -8,6 +8,7 @@
 //!
 //! Tune on a population of its own (`sample_scenarios` with another `stream`), not on the
 //! evaluation's scenarios.
+use crate::float;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -146,13 +147,16 @@ impl Stage for BoConstant {
         let mut evals = Vec::new();
         while !bo.is_done() {
             let x = bo.ask().map_err(StageError::other)?;
-            let omega1 = [10f64.powf(x[0]), 10f64.powf(x[1])];
+            let omega1 = [float::pow(10f64, x[0]), float::pow(10f64, x[1])];
             let jobs: Vec<Job> = population
                 .iter()
                 .map(|s| Job {
                     strategy: Strategy::Known { omega1 },
                     x0: s.x0(),
-                    omega2_true: [10f64.powf(s.log10_h_u), 10f64.powf(s.log10_h_v)],
+                    omega2_true: [
+                        float::pow(10f64, s.log10_h_u),
+                        float::pow(10f64, s.log10_h_v),
+                    ],
                     settings: self.sim,
                 })
                 .collect();

@@ -1,6 +1,7 @@
 //! `bo_grid` (SPEC sec. 7.2): one Bayesian optimisation of the CAV weights per cell of a grid
 //! of human styles. A cell is one work unit; inside it every BO evaluation is the mean BO cost
 //! of the `known` strategy over the common initial conditions, run in parallel.
+use crate::float;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -261,7 +262,7 @@ impl Stage for BoGrid {
         // Cell (ix, iy): log10 h_u varies fastest.
         let (ix, iy) = (cell % self.grid.n, cell / self.grid.n);
         let log10_h = [self.grid.value(ix), self.grid.value(iy)];
-        let omega2 = [10f64.powf(log10_h[0]), 10f64.powf(log10_h[1])];
+        let omega2 = [float::pow(10f64, log10_h[0]), float::pow(10f64, log10_h[1])];
         let bounds = vec![(self.search.lo, self.search.hi); 2];
         let mut bo = Bo::new(self.bo.clone(), bounds, rng.random()).map_err(StageError::other)?;
         let planner = Mpc::new(self.scenario, self.mpc.clone());
@@ -269,7 +270,7 @@ impl Stage for BoGrid {
         let mut evals = Vec::new();
         while !bo.is_done() {
             let x = bo.ask().map_err(StageError::other)?;
-            let omega1 = [10f64.powf(x[0]), 10f64.powf(x[1])];
+            let omega1 = [float::pow(10f64, x[0]), float::pow(10f64, x[1])];
             let jobs: Vec<Job> = ics
                 .iter()
                 .map(|x0| Job {

@@ -1,6 +1,7 @@
 //! `evaluate` (SPEC sec. 7.4): every scenario run with every strategy. Work units are shards
 //! of scenarios; one row per (scenario, strategy) with the full outcome, solver statistics and
 //! the final estimate. A run that cannot be simulated is recorded with its error, not fatal.
+use crate::float;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -65,7 +66,7 @@ impl EvalStrategy {
         log10_h: [f64; 2],
         range: [f64; 2],
     ) -> Strategy {
-        let exp = |l: [f64; 2]| [10f64.powf(l[0]), 10f64.powf(l[1])];
+        let exp = |l: [f64; 2]| [float::pow(10f64, l[0]), float::pow(10f64, l[1])];
         match self {
             EvalStrategy::Bayopt => Strategy::Bayopt,
             EvalStrategy::Svo => Strategy::Svo,
@@ -212,7 +213,10 @@ impl Shards<'_> {
                 self.strategies.iter().map(|st| Job {
                     strategy: st.to_sim(map, constant, s.log10_h(), sim.map_input_range),
                     x0: s.x0(),
-                    omega2_true: [10f64.powf(s.log10_h_u), 10f64.powf(s.log10_h_v)],
+                    omega2_true: [
+                        float::pow(10f64, s.log10_h_u),
+                        float::pow(10f64, s.log10_h_v),
+                    ],
                     settings: sim,
                 })
             })

@@ -51,7 +51,8 @@ const OUTPUTS: [&str; 2] = ["log10_a_u", "log10_a_v"];
 
 impl Stage for GpMapStage {
     const KIND: &'static str = "gp_map";
-    const VERSION: u32 = 1;
+    /// 2: the GP's logarithms and exponentials from `crate::float`.
+    const VERSION: u32 = 2;
     const USES_SEED: bool = true;
     const INPUTS: &'static [&'static str] = &[CELLS];
 
@@ -277,13 +278,14 @@ pub struct LooRow {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::float;
     use crate::pipeline::table::{col_f64, TableBuilder};
     use crate::sim::WeightMap;
     use rand::SeedableRng;
 
     /// A smooth known map on a 5x5 grid, standing in for the BO results.
     fn f(u: f64, v: f64) -> [f64; 2] {
-        [0.5 * u - 0.2 * v * v, (u * v).sin()]
+        [0.5 * u - 0.2 * v * v, float::sin(u * v)]
     }
 
     fn cells() -> Vec<MapCellRow> {

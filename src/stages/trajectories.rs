@@ -4,6 +4,7 @@
 //! runs are those of `evaluate` with the same settings: same scenarios, map and strategies.
 //! `human_trajectories`: the closed loops of named human styles under an evaluation's
 //! recorded settings and map (the report's trajectory figure).
+use crate::float;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -303,7 +304,10 @@ impl Stage for HumanTrajectories {
         for (i, h) in self.humans.iter().enumerate() {
             for st in &self.strategies {
                 let strategy = st.to_sim(map, None, h.log10_h, settings.map_input_range);
-                let omega2 = [10f64.powf(h.log10_h[0]), 10f64.powf(h.log10_h[1])];
+                let omega2 = [
+                    float::pow(10f64, h.log10_h[0]),
+                    float::pow(10f64, h.log10_h[1]),
+                ];
                 let run = simulate(
                     &eval.scenario,
                     &mut mpc,

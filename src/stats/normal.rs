@@ -1,12 +1,13 @@
 //! The standard normal distribution: density, distribution and survival functions with full
 //! relative accuracy in the tails (p-values of large paired samples, Expected Improvement).
+use crate::float;
 
 /// 1/sqrt(2 pi).
 const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 
 /// Standard normal density.
 pub fn pdf(z: f64) -> f64 {
-    INV_SQRT_2PI * (-0.5 * z * z).exp()
+    INV_SQRT_2PI * float::exp(-0.5 * z * z)
 }
 
 /// Standard normal distribution function Phi(z).

@@ -76,7 +76,7 @@ fn report_trajectories(store: &Path) -> RecordBatch {
 
 /// The figure's altruistic human (scenario 0 of the stage's steps) by `mpcbo simulate`.
 fn simulated(p: &Proj, options: &[&str]) -> RecordBatch {
-    let h = format!("{0},{0}", 10f64.powf(-1.5));
+    let h = format!("{0},{0}", libm::pow(10f64, -1.5));
     let mut args = vec![
         "simulate",
         "--strategy",

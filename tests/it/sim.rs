@@ -247,3 +247,62 @@ fn bayopt_runs_with_the_authors_table() {
     let a_v = v["a_v"].as_f64().unwrap();
     assert!(a_v > 0.1 && a_v < 1e3, "{a_v}");
 }
+
+/// The lines of a batch of the evaluation's strategies under `authors-sim`, spread over
+/// starts and human weights by a golden-ratio sequence.
+fn evaluation_batch(n: usize) -> String {
+    let frac = |v: f64| v - v.floor();
+    (0..n)
+        .map(|i| {
+            let t = i as f64;
+            let strategy = if i % 2 == 0 { "svo" } else { "bayopt" };
+            let p2 = -35.0 + 10.0 * frac(t * 0.618_034);
+            let v2 = 8.0 + 4.0 * frac(t * 0.414_214);
+            let w = |g: f64| libm::pow(10.0, -2.0 + 4.0 * frac(t * g));
+            format!(
+                r#"{{"strategy":"{strategy}","p1":-30,"v1":10,"p2":{p2},"v2":{v2},"omega2":[{},{}],"model":"authors-sim"}}"#,
+                w(0.732_051),
+                w(0.236_068)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+        + "\n"
+}
+
+/// A result must not depend on which variant of an elementary function the platform's libm
+/// picks for the CPU: glibc picks FMA variants of `log`, `exp`, `sin` and others at run time,
+/// and its tunables can turn them off. With glibc's functions (the build before
+/// `crate::float`), 28 of such a batch's 120 loops ended differently with FMA off. (Where the
+/// libm is not glibc's or the CPU has no FMA, the two runs are alike and the test shows
+/// nothing.)
+#[test]
+fn results_do_not_depend_on_the_cpus_fma() {
+    let dir = tempfile::tempdir().unwrap();
+    let map = linear_table(dir.path());
+    let input = dir.path().join("in.jsonl");
+    std::fs::write(&input, evaluation_batch(120)).unwrap();
+    let run = |tunables: Option<&str>, name: &str| {
+        let out = dir.path().join(name);
+        let mut c = crate::common::mpcbo();
+        c.args(["simulate", "--input", input.to_str().unwrap()])
+            .args(["--map", map.to_str().unwrap(), "--threads", "1"])
+            .args(["--output", out.to_str().unwrap()]);
+        match tunables {
+            Some(t) => c.env("GLIBC_TUNABLES", t),
+            None => c.env_remove("GLIBC_TUNABLES"),
+        };
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", text(&o.stderr));
+        std::fs::read_to_string(out).unwrap()
+    };
+    let fma = run(None, "fma.jsonl");
+    assert_eq!(fma.lines().count(), 120);
+    let no_fma = run(Some("glibc.cpu.hwcaps=-AVX2,-FMA"), "no-fma.jsonl");
+    let changed = fma
+        .lines()
+        .zip(no_fma.lines())
+        .filter(|(a, b)| a != b)
+        .count();
+    assert_eq!(changed, 0, "{changed} of 120 loops changed with FMA off");
+}

@@ -1,5 +1,6 @@
 //! HTML pieces of the site: escaping, the page shell (inline style and script, a content
 //! security policy that allows no request), tables and small SVG charts.
+use crate::float;
 use std::fmt::Write as _;
 
 use crate::analysis::report::TextTable;
@@ -340,7 +341,7 @@ fn nice_step(raw: f64) -> f64 {
     if !(raw.is_finite() && raw > 0.0) {
         return 1.0;
     }
-    let p = 10f64.powf(raw.log10().floor());
+    let p = float::pow(10f64, float::log10(raw).floor());
     let m = raw / p;
     p * if m < 1.5 {
         1.0
