@@ -1,8 +1,8 @@
 //! The human's predicted action (SPEC sec. 3) at several states at once, one state per SIMD
 //! lane, for the estimators' predictions over their window (SPEC sec. 4), which are most of
 //! an evaluation's closed loop outside the MPC. Every lane does the scalar code's operations
-//! (`super`) in the same order; `acos`, `sin_cos` and `ln` are the same calls, made lane by
-//! lane, and `cbrt` is the same function over lanes (`simd::cbrt`). A lane outside the
+//! (`super`) in the same order; `acos` and `sincos` are the same calls (`crate::float`), made
+//! lane by lane, and `ln` and `cbrt` the same functions over lanes (`simd`). A lane outside the
 //! common cases (the cubic's one real root, or its three distinct ones, all finite, and a
 //! finite candidate) is recomputed by the scalar code, so each lane's bits are the scalar
 //! result's.

@@ -7,8 +7,9 @@
 //! lane's number, in the same order, so a lane's bits equal the one-loop path's on every
 //! instruction set: additions, multiplications, divisions and square roots are correctly
 //! rounded in both, nothing is contracted into FMAs (Rust never contracts), and `ln` is the
-//! crate's own, written over lanes ([`super::ln`]). Control flow that differs between lanes is written with masks:
-//! a lane whose branch is not taken keeps its value ([`Lane::select`]).
+//! crate's own, written over lanes ([`super::ln`]). Control flow that differs between lanes
+//! is written with masks: a lane whose branch is not taken keeps its value
+//! ([`Lane::select`]).
 use std::ops::{Add, AddAssign, BitAnd, BitOr, Div, Mul, MulAssign, Neg, Not, Sub, SubAssign};
 
 /// Lane masks: one truth value per lane.
