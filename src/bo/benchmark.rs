@@ -3,8 +3,9 @@
 //! TRUE function minus the known optimum (for the noisy case the observations carry noise,
 //! the regret does not). Definitions as in Surjanovic & Bingham's Virtual Library of
 //! Simulation Experiments.
-use crate::float;
 use std::f64::consts::PI;
+
+use crate::float;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -3,9 +3,10 @@
 //! permutation of the digits (random digit scrambling), which keeps the low discrepancy
 //! while removing the correlations of plain Halton between dimensions. All randomness
 //! comes from the caller's RNG.
-use crate::float;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+
+use crate::float;
 
 const PRIMES: [u64; 16] = [2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53];
 

@@ -2,7 +2,6 @@
 //! per-iteration records; the RNG of iteration `t` is `ChaCha8Rng::seed_from_u64(seed)` on
 //! stream `t + 1` (stream 0 draws the initial design), so it needs no stored position and a
 //! replay of the observations reproduces every later proposal.
-use crate::float;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -13,6 +12,7 @@ use super::{
     BoError, BoSettings, Incumbent, InitialDesign, OutputWarping, ReturnRule, ScrambledHalton,
     WarpSelection,
 };
+use crate::float;
 use crate::gp::optimize::{minimize_box, BoxOptions};
 use crate::gp::{Gp, GpHyperparameters};
 

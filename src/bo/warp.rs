@@ -3,8 +3,9 @@
 //! maximum likelihood of a normal model (the recipe of HEBO, Cowen-Rivers et al. 2022).
 //! It is monotone, so the ranking of observations (and the best point) is unchanged, while
 //! heavy upper tails (e.g. Goldstein-Price, Rosenbrock) stop dominating the GP fit.
-use crate::float;
 use serde::{Deserialize, Serialize};
+
+use crate::float;
 
 use super::acquisition::normal_quantile;
 use super::OutputWarping;

@@ -2,9 +2,9 @@
 //! `f = [u2^2, (v2' - v_max)^2, -ln(d1'^2 + d2'^2)]`, unweighted. The prediction replaces the
 //! observed `u2` by the clamped best response under the current estimate, from `x_k`, and
 //! keeps the observed `d1'`.
-use crate::float;
 use serde::{Deserialize, Serialize};
 
+use crate::float;
 use crate::hdv::{self, HumanWeights, Root};
 use crate::model::MpcState;
 use crate::model::Scenario;

@@ -3,11 +3,11 @@
 //! `theta <- clamp(theta + eta (mean f_pred - mean f_obs), lower, upper)` over the window,
 //! stopping once `max |delta log10 theta| < tol`; then theta is rescaled so that `s` equals the
 //! scenario's shared weight (scaling all weights does not change the human's choice).
-use crate::float;
 use serde::{Deserialize, Serialize};
 
 use super::features::{mean_observed, mean_predicted, Prediction, Predictor, Weighting};
 use super::Window;
+use crate::float;
 use crate::hdv::{HumanWeights, Root};
 use crate::model::cost::RangeError;
 use crate::model::Scenario;

@@ -3,13 +3,13 @@
 //! `phi = pi/2 sigmoid(psi)`. Each step, up to `max_iter` iterations of
 //! `psi <- clamp(psi + eta e . (-sin phi, cos phi) pi/2 sigmoid'(psi), -5, 5)`, where `e` is the
 //! mismatch of the two features `[f_u + f_v, f_d]`; stop when phi moves less than `tol`.
-use crate::float;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
 
 use super::features::{mean_observed, mean_predicted, Predictor};
 use super::features::{Prediction, Weighting};
 use super::Window;
+use crate::float;
 use crate::hdv::{HumanWeights, Root};
 use crate::model::cost::{sigmoid, RangeError};
 use crate::model::Scenario;

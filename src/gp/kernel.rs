@@ -3,8 +3,9 @@
 //! squared exponential `exp(-r2 / 2)` and Matern 5/2 `(1 + sqrt5 r + 5 r^2 / 3) exp(-sqrt5 r)`
 //! (Rasmussen & Williams, eq. 4.9 and 4.17). Both are written with their derivative in `r2`,
 //! which gives the gradients in log-lengthscales and in inputs without a 1/r singularity.
-use crate::float;
 use serde::{Deserialize, Serialize};
+
+use crate::float;
 
 /// Covariance function.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -7,8 +7,9 @@
 //! With a constant mean, `m` is its generalised-least-squares value
 //! `(1' K^-1 y) / (1' K^-1 1)`, which maximises `log p` over `m`; by the envelope theorem the
 //! gradient at fixed `m` is then the gradient of the profiled likelihood.
-use crate::float;
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
+
+use crate::float;
 
 use super::kernel::scaled_r2;
 use super::linalg::{inverse_from_columns, lower_inverse_columns};

@@ -3,6 +3,7 @@
 //! prior adds the normal log density `-1/2 ((theta_j - m) / s)^2 - ln s - 1/2 ln 2 pi` and
 //! its gradient `-(theta_j - m) / s^2` to the log marginal likelihood.
 use super::{GpSettings, LogNormalPrior};
+
 use crate::float;
 
 const LN_SQRT_2PI: f64 = 0.918_938_533_204_672_8;

@@ -4,11 +4,12 @@
 //! (Rasmussen & Williams, eq. 2.25-2.26), and closed-form leave-one-out residuals
 //! (ibid., eq. 5.12). Internally inputs live in the unit box of the domain and outputs are
 //! standardised; everything public is in the caller's units.
-use crate::float;
 use nalgebra::{Cholesky, DVector, Dyn};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+
+use crate::float;
 
 use super::kernel::scaled_r2;
 use super::likelihood::{correlation, factorise, log_posterior, mean_constant};

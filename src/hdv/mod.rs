@@ -7,9 +7,9 @@
 //! (estimated weights).
 pub(crate) mod lanes;
 
-use crate::float;
 use serde::{Deserialize, Serialize};
 
+use crate::float;
 use crate::model::cost::RangeError;
 use crate::model::MpcState;
 use crate::model::{Scenario, Vehicle};

@@ -1,8 +1,9 @@
 //! The true costs of a closed-loop run (SPEC sec. 6): the evaluation cost
 //! `J = alpha t_f + beta E + lambda [D_min < r]` and the BO cost, which replaces the indicator
 //! by `sigmoid(-k (D_min - r))` (the paper's smoothing, `k = 100`).
-use crate::float;
 use serde::{Deserialize, Serialize};
+
+use crate::float;
 
 /// Weights of the true cost. Defaults: `alpha = beta = 1`, `lambda = 1e3`, `sharpness = 100`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -1,7 +1,8 @@
 //! Vehicles on their paths (SPEC sec. 1): clamped double-integrator dynamics and the geometry
 //! of the crossing (distances to the conflict point, separation, exits).
-use crate::float;
 use serde::{Deserialize, Serialize};
+
+use crate::float;
 
 use super::Scenario;
 

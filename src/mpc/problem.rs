@@ -18,10 +18,10 @@
 //! `(d1^2 + d2^2 - r^2) / r^2`. Every row reads `c_i(u) >= 0`.
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
-use crate::float;
 use nalgebra::{SMatrix, SVector};
 
 use super::types::{Constraints, MpcState, MpcWeights, NU};
+use crate::float;
 use crate::model::Scenario;
 
 /// `v` limited to `[lo, hi]` without `f64::clamp`'s panics (NaN in, NaN or a bound out):

@@ -6,8 +6,9 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::*;
 use crate::float;
+
+use super::*;
 
 /// The brief's random ranges: d1 in [-50, 10], d2 in [-65, 10], v in [0, 12],
 /// log10 weights in [-2, 2], s = 1000.

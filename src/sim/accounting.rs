@@ -1,9 +1,9 @@
 //! A run's accounting (SPEC sec. 6 and 9 (f)): what its outcome counts (fuel, D_min, the
 //! CAV's exit time) and when it stops, SPEC's or the authors' code's, behind one interface
 //! that the stepping kernel (`super::stepping`) calls at fixed points of every step.
-use crate::float;
 use serde::{Deserialize, Serialize};
 
+use crate::float;
 use crate::model::{fuel, MpcState, Pair, Scenario};
 use crate::simd::{with_widest, Fx, Wide, F4};
 

@@ -1,11 +1,11 @@
 //! Weight strategies (SPEC sec. 5): which CAV weights omega_1 and which HDV weights the MPC
 //! uses at each step, and which estimator runs for them.
-use crate::float;
 use serde::{Deserialize, Serialize};
 
 use super::map::WeightMap;
 use super::settings::SimSettings;
 use crate::estimate::{Irl, Svo, Window};
+use crate::float;
 use crate::hdv::HumanWeights;
 use crate::model::cost::RangeError;
 use crate::model::Scenario;

@@ -11,7 +11,6 @@
 //!
 //! It measures wall time, which is the only impure thing here: a result of the benchmark is
 //! the medians of interleaved repeats, and whether both paths gave the same bits.
-use crate::float;
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
@@ -20,6 +19,7 @@ use rand_chacha::ChaCha8Rng;
 use super::{
     simulate_each, simulate_many, BilinearTable, InitialState, Job, SimSettings, Strategy,
 };
+use crate::float;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::sim::Preset;

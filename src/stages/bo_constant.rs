@@ -8,7 +8,6 @@
 //!
 //! Tune on a population of its own (`sample_scenarios` with another `stream`), not on the
 //! evaluation's scenarios.
-use crate::float;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -17,6 +16,7 @@ use super::bo_grid::{trace_row, Evaluation, SearchBox};
 use super::common::validate_science;
 use super::evaluate::{read_scenarios, ScenarioRow};
 use crate::bo::{Bo, BoSettings};
+use crate::float;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::pipeline::table::{batch_to_rows, rows_to_batch, TableSpec, Tables};

@@ -1,7 +1,6 @@
 //! `bo_grid` (SPEC sec. 7.2): one Bayesian optimisation of the CAV weights per cell of a grid
 //! of human styles. A cell is one work unit; inside it every BO evaluation is the mean BO cost
 //! of the `known` strategy over the common initial conditions, run in parallel.
-use crate::float;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -9,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use super::common::{check_axis, validate_science, Axis};
 use super::sample::InitialConditionRow;
 use crate::bo::{Bo, BoSettings};
+use crate::float;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::pipeline::table::{rows_to_batch, TableSpec, Tables};

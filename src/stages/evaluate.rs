@@ -1,12 +1,12 @@
 //! `evaluate` (SPEC sec. 7.4): every scenario run with every strategy. Work units are shards
 //! of scenarios; one row per (scenario, strategy) with the full outcome, solver statistics and
 //! the final estimate. A run that cannot be simulated is recorded with its error, not fatal.
-use crate::float;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::common::validate_science;
 use super::gp_map::load_map;
+use crate::float;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::pipeline::table::{rows_to_batch, TableSpec, Tables};

@@ -4,7 +4,6 @@
 //! runs are those of `evaluate` with the same settings: same scenarios, map and strategies.
 //! `human_trajectories`: the closed loops of named human styles under an evaluation's
 //! recorded settings and map (the report's trajectory figure).
-use crate::float;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -14,6 +13,7 @@ use super::evaluate::{
     Shards, CONSTANT, MAP, SCENARIOS,
 };
 use super::statistics::{read_runs, EVALUATION};
+use crate::float;
 use crate::model::Scenario;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::pipeline::table::{rows_to_batch, TableSpec, Tables};

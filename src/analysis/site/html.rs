@@ -1,9 +1,9 @@
 //! HTML pieces of the site: escaping, the page shell (inline style and script, a content
 //! security policy that allows no request), tables and small SVG charts.
-use crate::float;
 use std::fmt::Write as _;
 
 use crate::analysis::report::TextTable;
+use crate::float;
 
 /// `s` with `& < > " '` escaped, for text and attribute values.
 pub fn esc(s: &str) -> String {
