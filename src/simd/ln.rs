@@ -63,7 +63,7 @@ pub(crate) fn ln<L: Lane>(x: L) -> L {
     let f = m - 1.0;
     let s = f / (f + 2.0);
     let z = s * s;
-    // Estrin's scheme: a quarter of Horner's chain of dependent operations
+    // Estrin's scheme: three levels of dependent operations instead of Horner's seven
     let (z2, c) = (z * z, &ATANH);
     let z4 = z2 * z2;
     let (p01, p23) = (z * c[1] + c[0], z * c[3] + c[2]);
