@@ -1245,6 +1245,50 @@ mod tests {
         assert!(steps > 5000 && iterations > 20000 && not_solved > 0);
     }
 
+    /// The same on thousands of loops (issue 18), with the MPC: the three models and their
+    /// variants (accounting, warm-up, a noisy or late human), every strategy and map input,
+    /// runs from one step to the step limit. The lanes on two threads against one loop at a
+    /// time.
+    #[test]
+    fn lanes_equal_one_loop_runs_on_thousands_of_loops() {
+        use crate::sim::{Accounting, Preset};
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let jobs: Vec<Job> = (0..2400).map(|i| random_job_any(&mut rng, i)).collect();
+        let mpc = crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
+        let single = simulate_each(&sc, &mut mpc.clone(), Some(&linear_map), &jobs);
+        let many = many_on(2, &sc, &mpc, &linear_map, &jobs);
+        assert_eq!(many.len(), jobs.len());
+        for (i, (a, b)) in many.iter().zip(&single).enumerate() {
+            assert_same(a, b, i);
+        }
+        // What the sample covers: every strategy under each model's MPC rows, both
+        // accountings, failed runs, and runs that end at every stage.
+        let mut kinds = std::collections::BTreeMap::<String, usize>::new();
+        for j in &jobs {
+            let rows = crate::mpc::Constraints::of(&j.settings.model.mpc);
+            let preset = Preset::ALL
+                .into_iter()
+                .find(|p| crate::mpc::Constraints::of(&p.options().mpc) == rows);
+            let key = format!("{preset:?} {}", strategy_kind(&j.strategy));
+            *kinds.entry(key).or_default() += 1;
+        }
+        assert_eq!(kinds.len(), 3 * 8, "{kinds:?}");
+        assert!(kinds.values().all(|&n| n >= 40), "{kinds:?}");
+        let authors = jobs
+            .iter()
+            .filter(|j| j.settings.model.accounting == Accounting::Authors)
+            .count();
+        assert!(authors > 600 && authors < 1800, "{authors}");
+        let ok: Vec<&Run> = single.iter().filter_map(|r| r.as_ref().ok()).collect();
+        assert!(ok.len() < jobs.len() && ok.len() > 2200, "{}", ok.len());
+        assert!(ok.iter().any(|r| r.outcome.steps == 1));
+        assert!(ok.iter().filter(|r| r.outcome.exited).count() > 300);
+        assert!(ok.iter().any(|r| r.outcome.steps == 300));
+        let steps: usize = ok.iter().map(|r| r.outcome.steps).sum();
+        assert!(steps > 80_000, "{steps} steps");
+    }
+
     /// Jobs of the MPC test and their longest run (steps).
     const MPC_JOBS: usize = 200;
     const MPC_STEPS: usize = 300;
