@@ -19,7 +19,8 @@
 //! Globalisation: backtracking on an L1 merit function of the barrier problem;
 //! fraction-to-boundary on primal and dual steps (tending to 1 with the KKT error).
 //! Warm start: previous primal and dual solution shifted by one step (see `Mpc::step`), small
-//! barrier parameter, duals floored.
+//! barrier parameter, duals floored; under the two-sided HDV speed row, the shifted plan's
+//! human speeds are clipped inside it ([`hdv_speeds_inside`]).
 //!
 //! Lanes ([`Solver`]): every lane runs its own solve, one iteration at a time in step with
 //! the others; a lane whose solve ended is loaded with the next problem while the others go
@@ -36,7 +37,7 @@
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
 use super::kernel::{Eval, Kernel, Mat};
-use super::problem::{clip, Multipliers, Problem, NC};
+use super::problem::{clip, Multipliers, Problem, H, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
 use crate::simd::{Lane, Mask};
@@ -234,6 +235,35 @@ struct Workspace<L> {
     sbox: [L; NU],
 }
 
+/// The plan `x` with its human accelerations clipped (within `[lo, hi]`) so that the
+/// predicted human speeds stay inside the two-sided HDV speed row, by a margin of
+/// `1e-3 v_max`; `None` when the box does not allow all of them inside.
+///
+/// Why: under that row (the authors' BO model), 38 % of the shifted plans predict the human
+/// outside it, and every such solve ended feasible. A violated row's elastic pair starts at
+/// `e w ~ rho |c|`, so the barrier target starts at 0.3 to 16 and the solve took 12.3
+/// iterations against 5.1 (docs/performance.md). Clipping only the plans that it makes
+/// feasible keeps the elastic solves' start, where clipping them too tripled the solves at
+/// the iteration limit.
+fn hdv_speeds_inside(k: &Kernel<f64>, x: &[f64; NU], (lo, hi): (f64, f64)) -> Option<[f64; NU]> {
+    let m = 1e-3 * k.v_max;
+    let (floor, ceiling) = (k.v2_floor + m, k.v_max - m);
+    let mut y = *x;
+    let mut v2 = k.v2;
+    for j in H..NU {
+        y[j] = clip(
+            clip(y[j], (floor - v2) / k.dt, (ceiling - v2) / k.dt),
+            lo,
+            hi,
+        );
+        v2 += y[j] * k.dt;
+        if !(v2 > k.v2_floor && v2 < k.v_max) {
+            return None;
+        }
+    }
+    Some(y)
+}
+
 /// The start of a solve (scaled problem), or `None` when no finite start exists.
 fn initial_point(
     k: &Kernel<f64>,
@@ -253,6 +283,9 @@ fn initial_point(
         let v = start.u0[i];
         clip(if v.is_finite() { v } else { 0.0 }, lo + push, hi - push)
     });
+    if warm.is_some() && k.v2_two_sided {
+        x = hdv_speeds_inside(k, &x, (lo + push, hi - push)).unwrap_or(x);
+    }
     let mut ev = k.eval(&x);
     if !ev.finite() {
         // D = 0 somewhere along the start: braking changes the timing of both vehicles

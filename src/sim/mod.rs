@@ -24,7 +24,9 @@ pub mod throughput;
 /// 2: four-lane sums and 16-ratio barrier logarithms in the interior-point method.
 /// 3: the crate's own logarithm and the `libm` crate's other elementary functions
 /// (`crate::float`) instead of the platform's, whose bits depended on the CPU.
-pub const CLOSED_LOOP_VERSION: u32 = 3;
+/// 4: warm starts under the two-sided HDV speed row clip the plan's human speeds inside it
+/// (only `hdv_speed_bound: both` changes; SPEC's and `authors-sim`'s bits are version 3's).
+pub const CLOSED_LOOP_VERSION: u32 = 4;
 
 pub use accounting::Accounting;
 pub use closed_loop::{simulate, simulate_each, simulate_many, Job, Run, SimError, LANES};
