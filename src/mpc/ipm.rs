@@ -239,12 +239,10 @@ struct Workspace<L> {
 /// predicted human speeds stay inside the two-sided HDV speed row, by a margin of
 /// `1e-3 v_max`; `None` when the box does not allow all of them inside.
 ///
-/// Why: under that row (the authors' BO model), 38 % of the shifted plans predict the human
-/// outside it, and every such solve ended feasible. A violated row's elastic pair starts at
-/// `e w ~ rho |c|`, so the barrier target starts at 0.3 to 16 and the solve took 12.3
-/// iterations against 5.1 (docs/performance.md). Clipping only the plans that it makes
-/// feasible keeps the elastic solves' start, where clipping them too tripled the solves at
-/// the iteration limit.
+/// Why: a shifted plan that predicts the human outside the row starts that row's elastic
+/// pair at `e w ~ rho |c|`, far from the central path, and such solves took more than twice
+/// the iterations though they end feasible. A plan the box cannot bring inside (an elastic
+/// solve) keeps its start: clipping those too stalled more of them (docs/performance.md).
 fn hdv_speeds_inside(k: &Kernel<f64>, x: &[f64; NU], (lo, hi): (f64, f64)) -> Option<[f64; NU]> {
     let m = 1e-3 * k.v_max;
     let (floor, ceiling) = (k.v2_floor + m, k.v_max - m);
@@ -1482,6 +1480,72 @@ mod tests {
     use crate::mpc::problem::{Mat20, Vec20};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn clipped_plans_keep_the_two_sided_hdv_row_or_are_refused() {
+        use crate::mpc::{problem::RowKind, Constraints};
+        let both = Constraints {
+            hdv_speed_ceiling: true,
+            ..Constraints::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(18);
+        let (mut clipped, mut refused, mut unchanged) = (0, 0, 0);
+        for _ in 0..2000 {
+            let (p, mut u) = crate::mpc::problem::tests::random_instance(&mut rng);
+            let mut p = p.with_constraints(&both);
+            // half: humans up to beyond the limit, so that some plans cannot be brought
+            // inside; half: gentle plans, most of them inside already
+            let wild = rng.random_bool(0.5);
+            if wild {
+                p.state.v2 = rng.random_range(-2.0..p.v_max + 4.0);
+            }
+            for v in u[H..].iter_mut() {
+                *v *= if wild { 3.0 } else { 0.1 };
+            }
+            let (lo, hi) = relaxed_box(p.a_min, p.a_max);
+            let k = Kernel::of(&p);
+            let hdv_rows = |u: &[f64; NU]| {
+                let c = p.constraints(u);
+                (0..NC)
+                    .filter(|&i| RowKind::of_row(i).0 == RowKind::HdvSpeedMin)
+                    .map(|i| c[i])
+                    .fold(f64::INFINITY, f64::min)
+            };
+            match hdv_speeds_inside(&k, &u, (lo, hi)) {
+                Some(y) => {
+                    // the problem's own rows (not the clip's recursion) are met
+                    assert!(hdv_rows(&y) > 0.0, "{:?} -> {:?}", u, y);
+                    assert!(y.iter().all(|&a| (lo..=hi).contains(&a)));
+                    assert_eq!(y[..H], u[..H], "the CAV's plan is kept");
+                    if y == u {
+                        unchanged += 1;
+                    } else {
+                        clipped += 1;
+                    }
+                }
+                None => {
+                    // refused only when even the extreme plans leave the row
+                    let mut brake = u;
+                    let mut full = u;
+                    brake[H..].fill(lo);
+                    full[H..].fill(hi);
+                    let tr_brake = p.trajectory(&brake);
+                    let tr_full = p.trajectory(&full);
+                    assert!(
+                        tr_brake.v2.iter().any(|&v| v >= p.v_max)
+                            || tr_full.v2.iter().any(|&v| v <= p.v2_floor),
+                        "refused a plan the box can bring inside: v2 = {}",
+                        p.state.v2
+                    );
+                    refused += 1;
+                }
+            }
+        }
+        assert!(
+            clipped > 100 && refused > 100 && unchanged > 10,
+            "{clipped} {refused} {unchanged}"
+        );
+    }
 
     #[test]
     fn step_from_ratio_matches_dividing_every_component() {
