@@ -1524,16 +1524,14 @@ mod tests {
                     }
                 }
                 None => {
-                    // refused only when even the extreme plans leave the row
-                    let mut brake = u;
-                    let mut full = u;
+                    // refused only when no acceleration in the box brings the first
+                    // predicted speed inside (from there on, the clip always can)
+                    let (mut brake, mut full) = (u, u);
                     brake[H..].fill(lo);
                     full[H..].fill(hi);
-                    let tr_brake = p.trajectory(&brake);
-                    let tr_full = p.trajectory(&full);
                     assert!(
-                        tr_brake.v2.iter().any(|&v| v >= p.v_max)
-                            || tr_full.v2.iter().any(|&v| v <= p.v2_floor),
+                        p.trajectory(&brake).v2[0] >= p.v_max
+                            || p.trajectory(&full).v2[0] <= p.v2_floor,
                         "refused a plan the box can bring inside: v2 = {}",
                         p.state.v2
                     );
