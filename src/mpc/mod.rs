@@ -152,8 +152,13 @@ impl Mpc {
         self.conclude(&p, u0, warm, res)
     }
 
-    /// The solution from the solver's result: the Clarabel fallback when the dense solver
-    /// ended without one, the status, and the warm-start memory for the next step.
+    /// The solution from the solver's result: when a warm dense solve ended without one, the
+    /// dense solve from a cold start; then, if that failed too, the Clarabel fallback; the
+    /// status, and the warm-start memory for the next step.
+    ///
+    /// Why the cold retry first: most warm solves that stall (the penalised merit once its
+    /// penalty has risen) converge cold, and a cold solve costs a fraction of the Clarabel
+    /// fallback (measured in docs/performance.md).
     pub(crate) fn conclude(
         &mut self,
         p: &Problem,
@@ -162,7 +167,19 @@ impl Mpc {
         mut res: IpmResult,
     ) -> MpcSolution {
         let set = &self.settings;
-        if res.outcome != IpmOutcome::Converged && set.fallback && set.solver == SolverKind::Dense {
+        let dense = set.solver == SolverKind::Dense;
+        if res.outcome != IpmOutcome::Converged && dense && warm.is_some() {
+            let cold = ipm::solve(p, set, &[0.0; NU], None);
+            if cold.outcome == IpmOutcome::Converged {
+                res = IpmResult {
+                    iterations: res.iterations + cold.iterations,
+                    ..cold
+                };
+            } else {
+                res.iterations += cold.iterations;
+            }
+        }
+        if res.outcome != IpmOutcome::Converged && set.fallback && dense {
             let first = res.iterations;
             let alt = sqp_clarabel::solve(&mut self.qp, p, set, u0, warm);
             if alt.outcome == IpmOutcome::Converged || res.outcome == IpmOutcome::NumericalError {

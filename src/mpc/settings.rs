@@ -33,7 +33,8 @@ pub struct MpcSettings {
     /// width). Default 1e-3.
     pub bound_push: f64,
     /// When the default solver ends without a solution (max_iterations or numerical_error),
-    /// retry with Clarabel SQP from the same start. Default true.
+    /// and its cold retry of a warm start did too, retry with Clarabel SQP from the same
+    /// start. Default true.
     pub fallback: bool,
     /// Use Mehrotra's second-order corrector in the interior-point direction. Default true.
     pub mehrotra_corrector: bool,

@@ -361,6 +361,54 @@ fn warm_started_steps_converge_to_kkt_points_in_fewer_iterations() {
     );
 }
 
+/// A warm solve that fails (here: infinite box multipliers, so the first KKT error is not
+/// finite) is retried cold before the Clarabel fallback: the answer is the cold solve's,
+/// bit for bit, with its iterations; a failed cold solve is not retried.
+#[test]
+fn failed_warm_solves_are_retried_cold_before_the_fallback() {
+    let sc = Scenario::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    let poisoned = Multipliers {
+        lower: [f64::INFINITY; NU],
+        ..Default::default()
+    };
+    let mut solved = 0;
+    for _ in 0..30 {
+        let (x, w) = random_case(&mut rng);
+        let mut a = Mpc::new(sc, MpcSettings::default());
+        let mut b = Mpc::new(sc, MpcSettings::default());
+        let cold = a.solve_from(&x, &w, &[0.0; NU]);
+        let plan: [f64; NU] = std::array::from_fn(|_| rng.random_range(-3.0..3.0));
+        let retried = b.solve_warm(&x, &w, &plan, &poisoned);
+        assert_eq!(retried.u.map(f64::to_bits), cold.u.map(f64::to_bits));
+        assert_eq!(retried.status, cold.status);
+        assert_eq!(retried.iterations, cold.iterations);
+        solved += usize::from(cold.status == MpcStatus::Solved);
+    }
+    assert!(solved >= 10, "{solved} of 30 cases solved");
+    // a cold solve that fails goes to the fallback at once: its iterations are the 2 of the
+    // interior-point method and the fallback's own (a cold retry would add 2 more)
+    let set = MpcSettings {
+        max_iter: 2,
+        ..Default::default()
+    };
+    let mut fallbacks = 0;
+    for _ in 0..10 {
+        let (x, w) = random_case(&mut rng);
+        let mut c = Mpc::new(sc, set.clone());
+        let failed = c.solve_from(&x, &w, &[0.0; NU]);
+        let p = c.problem(&x, &w);
+        let mut qp = sqp_clarabel::QpCache::default();
+        let alt = sqp_clarabel::solve(&mut qp, &p, &set, &[0.0; NU], None);
+        if alt.outcome == IpmOutcome::Converged {
+            assert_eq!(failed.u.map(f64::to_bits), alt.u.map(f64::to_bits));
+            assert_eq!(failed.iterations, 2 + alt.iterations);
+            fallbacks += 1;
+        }
+    }
+    assert!(fallbacks >= 5, "{fallbacks} of 10 fallbacks converged");
+}
+
 #[test]
 fn shift_moves_inputs_and_multipliers_one_step() {
     let mut u = [0.0; NU];

@@ -26,7 +26,9 @@ pub mod throughput;
 /// (`crate::float`) instead of the platform's, whose bits depended on the CPU.
 /// 4: warm starts under the two-sided HDV speed row clip the plan's human speeds inside it
 /// (only `hdv_speed_bound: both` changes; SPEC's and `authors-sim`'s bits are version 3's).
-pub const CLOSED_LOOP_VERSION: u32 = 4;
+/// 5: a warm interior-point solve that ends without a solution is retried from a cold start
+/// before the Clarabel fallback (`Mpc::conclude`).
+pub const CLOSED_LOOP_VERSION: u32 = 5;
 
 pub use accounting::Accounting;
 pub use closed_loop::{simulate, simulate_each, simulate_many, Job, Run, SimError, LANES};
