@@ -118,7 +118,7 @@ impl Mpc {
                 let (u0, m0) = shift(&u, &m);
                 (u0, Some(m0))
             }
-            None => ([0.0; NU], None),
+            None => (COLD_START, None),
         }
     }
 
@@ -169,15 +169,12 @@ impl Mpc {
         let set = &self.settings;
         let dense = set.solver == SolverKind::Dense;
         if res.outcome != IpmOutcome::Converged && dense && warm.is_some() {
-            let cold = ipm::solve(p, set, &[0.0; NU], None);
+            let cold = ipm::solve(p, set, &COLD_START, None);
+            let spent = res.iterations + cold.iterations;
             if cold.outcome == IpmOutcome::Converged {
-                res = IpmResult {
-                    iterations: res.iterations + cold.iterations,
-                    ..cold
-                };
-            } else {
-                res.iterations += cold.iterations;
+                res = cold;
             }
+            res.iterations = spent;
         }
         if res.outcome != IpmOutcome::Converged && set.fallback && dense {
             let first = res.iterations;
@@ -198,6 +195,9 @@ impl Mpc {
         sol
     }
 }
+
+/// The primal start of a solve without a warm start: no acceleration.
+const COLD_START: [f64; NU] = [0.0; NU];
 
 /// Warm start for the next step: inputs and multipliers shifted by one step (the new last
 /// input is 0, the new last row keeps the old last multiplier; the box multipliers of the new
