@@ -71,6 +71,13 @@ impl IpmResult {
 
 const KAPPA_SIGMA: f64 = 1e10;
 const ARMIJO: f64 = 1e-4;
+/// Margin of the filter's acceptance (Wächter & Biegler 2006, eq. 18: `gamma_theta`,
+/// `gamma_phi`).
+const FILTER_GAMMA: f64 = 1e-5;
+/// Largest infeasibility `sum |c + e - s|` the filter accepts.
+const FILTER_THETA_MAX: f64 = 0.1;
+/// A row whose smallest value over the box exceeds this can never turn active.
+const FAR_ROW: f64 = 1e-3;
 
 /// The box the barrier works on: relaxed by a relative 1e-12 (as Ipopt's
 /// bound_relax_factor): near a bound `x - a_min` would otherwise fall below the rounding of
@@ -303,6 +310,10 @@ fn initial_point(
         zu: [0.0; NU],
     };
     let s_floor = mu0.sqrt().min(1e-1);
+    let lowest = match warm {
+        Some(_) => k.row_lower_bounds(lo, hi),
+        None => [f64::NEG_INFINITY; NC],
+    };
     for i in 0..NC {
         let c = ev.c[i];
         // warm: the central-path slack of the previous multiplier; cold: a fixed floor
@@ -312,7 +323,12 @@ fn initial_point(
         };
         it.s[i] = c.max(floor);
         it.e[i] = (-c).max(0.0) + mu0 / rho;
+        // A row that no plan in the box brings near its bound starts on the central path of
+        // the final barrier parameter: at the floor, its `s y` (slack up to ~1e3) was the
+        // largest term of the error at every check of the commonest warm solve, and
+        // falling 100x per step it set the solve's length (docs/performance.md).
         let y = match warm {
+            Some(_) if lowest[i] > FAR_ROW => (set.tol / 10.0 / it.s[i]).min(set.warm_dual_floor),
             Some(m) => m.rows[i].max(set.warm_dual_floor),
             None => mu0 / it.s[i],
         };
@@ -924,8 +940,17 @@ impl<L: Lane> Solver<L> {
             let rpt1 = sum4(&row_sum[..NC]);
             dphi_t +=
                 alpha * rho * de_sum + *nu * (rpt1 - rp1) - mu * barrier_log_change(nw, d, alpha);
+            // Armijo on the penalised merit, or the filter of the current iterate alone: less
+            // infeasibility, or a lower barrier objective by a margin of it (Wächter &
+            // Biegler 2006, eq. 18). Why the second: near a far row's central start, the
+            // safety rows' curvature raised the penalised infeasibility of full steps
+            // twentyfold while the objective fell, and the merit cut them to 1/16 for tens
+            // of iterations (the Maratos effect, docs/performance.md).
+            let phi_t = dphi_t - *nu * (rpt1 - rp1);
+            let filter = rpt1.le(L::splat(FILTER_THETA_MAX))
+                & (rpt1.le(rp1 * (1.0 - FILTER_GAMMA)) | phi_t.le(-(rp1 * FILTER_GAMMA)));
             let ok = dphi_t.is_finite()
-                & (dphi_t.le(alpha * ARMIJO * dphi_neg) | (dphi_nonneg & dphi_t.le(z)));
+                & (dphi_t.le(alpha * ARMIJO * dphi_neg) | (dphi_nonneg & dphi_t.le(z)) | filter);
             accepted = accepted | (searching & ok);
             searching = searching & !ok;
             if !searching.any() {

@@ -106,6 +106,33 @@ impl<L: Lane> Eval<L> {
 }
 
 impl Kernel<f64> {
+    /// The smallest value each scaled row takes over the box `[lo, hi]^NU`, up to rounding.
+    /// Speeds and distances increase with every input (SPEC sec. 1 dynamics, condensed),
+    /// so the all-`lo` and all-`hi` plans bound each of them; a speed row is monotone or
+    /// (two-sided) concave in its speed, and a safety row's smallest value is at the point
+    /// of the distances' box nearest the conflict.
+    pub fn row_lower_bounds(&self, lo: f64, hi: f64) -> [f64; NC] {
+        let (a, b) = (self.trajectory(&[lo; NU]), self.trajectory(&[hi; NU]));
+        let vm = self.v_max;
+        let r2 = self.r * self.r;
+        // distance of the interval [l, h] from 0
+        let gap = |l: f64, h: f64| (l.max(0.0)).max(-h);
+        let mut m = [0.0; NC];
+        for k in 0..H {
+            m[V1MIN + k] = a.v1[k] / vm;
+            m[V1MAX + k] = (vm - b.v1[k]) / vm;
+            m[V2MIN + k] = if self.v2_two_sided {
+                let row = |v: f64| (v - self.v2_floor) * (vm - v) / (vm * vm);
+                row(a.v2[k]).min(row(b.v2[k]))
+            } else {
+                (a.v2[k] - self.v2_floor) / vm
+            };
+            let (g1, g2) = (gap(a.d1[k], b.d1[k]), gap(a.d2[k], b.d2[k]));
+            m[SAFE + k] = (g1 * g1 + g2 * g2 - self.safety_r2) / r2;
+        }
+        m
+    }
+
     /// The kernel of one problem.
     pub fn of(p: &Problem) -> Self {
         Kernel {

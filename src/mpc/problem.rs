@@ -478,6 +478,66 @@ pub(crate) mod tests {
         (a - b).abs() / (1.0 + a.abs().max(b.abs()))
     }
 
+    /// The rows' lower bounds over the box (what decides a warm start's far rows) against
+    /// brute force: no plan in the box goes below them, and the plans that attain them do.
+    #[test]
+    fn row_lower_bounds_hold_over_the_box_and_are_attained() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let variants = [
+            Constraints::default(),
+            Constraints {
+                hdv_speed_floor: 1.0,
+                hdv_speed_ceiling: true,
+                safety_margin: Some(4.0),
+            },
+            Constraints {
+                hdv_speed_floor: -30.0,
+                hdv_speed_ceiling: false,
+                safety_margin: None,
+            },
+        ];
+        let mut far = 0;
+        for n in 0..300 {
+            let (p0, _) = random_instance(&mut rng);
+            let p = p0.with_constraints(&variants[n % variants.len()]);
+            let k = Kernel::of(&p);
+            let bound = k.row_lower_bounds(p.a_min, p.a_max);
+            let tol = |b: f64| 1e-12 * (1.0 + b.abs());
+            for _ in 0..200 {
+                let mut u = [0.0; NU];
+                for v in u.iter_mut() {
+                    *v = match rng.random_range(0..4) {
+                        0 => p.a_min,
+                        1 => p.a_max,
+                        _ => rng.random_range(p.a_min..p.a_max),
+                    };
+                }
+                let c = k.constraints_of(&k.trajectory(&u));
+                for i in 0..NC {
+                    assert!(
+                        c[i] >= bound[i] - tol(bound[i]),
+                        "row {i}: {} < {}",
+                        c[i],
+                        bound[i]
+                    );
+                }
+            }
+            // the speed rows' bounds are the all-a_min or all-a_max plan's rows
+            let (lo, hi) = (
+                k.constraints_of(&k.trajectory(&[p.a_min; NU])),
+                k.constraints_of(&k.trajectory(&[p.a_max; NU])),
+            );
+            for j in 0..H {
+                assert_eq!(bound[V1MIN + j], lo[V1MIN + j]);
+                assert_eq!(bound[V1MAX + j], hi[V1MAX + j]);
+                assert_eq!(bound[V2MIN + j], lo[V2MIN + j].min(hi[V2MIN + j]));
+            }
+            far += bound.iter().filter(|b| **b > 1e-3).count();
+        }
+        // most rows of these states are far: the test covers the start's case
+        assert!(far > 300 * NC / 4, "{far}");
+    }
+
     #[test]
     fn trajectory_matches_condensed_affine_maps() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);

@@ -27,7 +27,8 @@ pub struct MpcSettings {
     pub mu_init: f64,
     /// Barrier parameter at a warm start. Default 1e-5.
     pub mu_warm: f64,
-    /// Smallest multiplier kept from a warm start. Default 1e-3.
+    /// Smallest multiplier kept from a warm start, except for rows that no plan in the box
+    /// brings near their bound (those start central). Default 1e-3.
     pub warm_dual_floor: f64,
     /// Relative push of a start into the interior of the acceleration box (fraction of its
     /// width). Default 1e-3.

@@ -28,7 +28,9 @@ pub mod throughput;
 /// (only `hdv_speed_bound: both` changes; SPEC's and `authors-sim`'s bits are version 3's).
 /// 5: a warm interior-point solve that ends without a solution is retried from a cold start
 /// before the Clarabel fallback (`Mpc::conclude`).
-pub const CLOSED_LOOP_VERSION: u32 = 5;
+/// 6: warm starts put the duals of rows that cannot turn active on the central path, and the
+/// line search also accepts the filter's steps (`mpc::ipm`).
+pub const CLOSED_LOOP_VERSION: u32 = 6;
 
 pub use accounting::Accounting;
 pub use closed_loop::{simulate, simulate_each, simulate_many, Job, Run, SimError, LANES};
