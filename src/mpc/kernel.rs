@@ -113,22 +113,13 @@ impl Kernel<f64> {
     /// of the distances' box nearest the conflict.
     pub fn row_lower_bounds(&self, lo: f64, hi: f64) -> [f64; NC] {
         let (a, b) = (self.trajectory(&[lo; NU]), self.trajectory(&[hi; NU]));
-        let vm = self.v_max;
-        let r2 = self.r * self.r;
+        let (ca, cb) = (self.constraints_of(&a), self.constraints_of(&b));
+        let mut m: [f64; NC] = std::array::from_fn(|i| ca[i].min(cb[i]));
         // distance of the interval [l, h] from 0
         let gap = |l: f64, h: f64| (l.max(0.0)).max(-h);
-        let mut m = [0.0; NC];
         for k in 0..H {
-            m[V1MIN + k] = a.v1[k] / vm;
-            m[V1MAX + k] = (vm - b.v1[k]) / vm;
-            m[V2MIN + k] = if self.v2_two_sided {
-                let row = |v: f64| (v - self.v2_floor) * (vm - v) / (vm * vm);
-                row(a.v2[k]).min(row(b.v2[k]))
-            } else {
-                (a.v2[k] - self.v2_floor) / vm
-            };
             let (g1, g2) = (gap(a.d1[k], b.d1[k]), gap(a.d2[k], b.d2[k]));
-            m[SAFE + k] = (g1 * g1 + g2 * g2 - self.safety_r2) / r2;
+            m[SAFE + k] = (g1 * g1 + g2 * g2 - self.safety_r2) / (self.r * self.r);
         }
         m
     }
