@@ -21,7 +21,8 @@ pub(crate) fn classify(p: &Problem, set: &MpcSettings, res: &IpmResult) -> MpcSo
         sol.iterations = res.iterations;
         return sol;
     }
-    let max_violation = p.max_violation(&res.u);
+    let tr = p.trajectory(&res.u);
+    let max_violation = p.max_violation_of(&res.u, &tr);
     let status = match res.outcome {
         IpmOutcome::Converged if max_violation <= set.feasibility_tol => MpcStatus::Solved,
         IpmOutcome::Converged => MpcStatus::Elastic,
@@ -29,7 +30,7 @@ pub(crate) fn classify(p: &Problem, set: &MpcSettings, res: &IpmResult) -> MpcSo
     };
     MpcSolution {
         u: res.u,
-        objective: p.objective(&res.u),
+        objective: p.objective_of(&res.u, &tr),
         status,
         max_violation,
         iterations: res.iterations,

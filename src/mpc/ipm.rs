@@ -150,6 +150,8 @@ pub(crate) struct Solver<L: Lane> {
     fresh: L::M,
     ended: Ended<L>,
     ws: Workspace<L>,
+    /// The start of the lane being loaded, before it goes into its lane.
+    start: (Iterate<f64>, Eval<f64>),
 }
 
 impl<L: Lane> std::fmt::Debug for Solver<L> {
@@ -269,13 +271,15 @@ fn hdv_speeds_inside(k: &Kernel<f64>, x: &[f64; NU], (lo, hi): (f64, f64)) -> Op
     Some(y)
 }
 
-/// The start of a solve (scaled problem), or `None` when no finite start exists.
+/// The start of a solve (scaled problem) into `it` and `ev` (every entry is overwritten:
+/// no copies of either per solve); false when no finite start exists.
 fn initial_point(
     k: &Kernel<f64>,
     set: &MpcSettings,
     (lo, hi): (f64, f64),
     start: &Start,
-) -> Option<(Iterate<f64>, Eval<f64>)> {
+    (it, ev): (&mut Iterate<f64>, &mut Eval<f64>),
+) -> bool {
     let rho = set.elastic_penalty;
     let push = set.bound_push * (hi - lo);
     let warm = start.warm.then_some(&start.mult);
@@ -284,31 +288,23 @@ fn initial_point(
     } else {
         set.mu_init
     };
-    let mut x: [f64; NU] = std::array::from_fn(|i| {
-        let v = start.u0[i];
-        clip(if v.is_finite() { v } else { 0.0 }, lo + push, hi - push)
-    });
-    if warm.is_some() && k.v2_two_sided {
-        x = hdv_speeds_inside(k, &x, (lo + push, hi - push)).unwrap_or(x);
+    for (x, v) in it.x.iter_mut().zip(&start.u0) {
+        *x = clip(if v.is_finite() { *v } else { 0.0 }, lo + push, hi - push);
     }
-    let mut ev = k.eval(&x);
-    if !ev.finite() {
-        // D = 0 somewhere along the start: braking changes the timing of both vehicles
-        x = [lo + push; NU];
-        ev = k.eval(&x);
-        if !ev.finite() {
-            return None;
+    if warm.is_some() && k.v2_two_sided {
+        if let Some(x) = hdv_speeds_inside(k, &it.x, (lo + push, hi - push)) {
+            it.x = x;
         }
     }
-    let mut it = Iterate {
-        x,
-        s: [0.0; NC],
-        e: [0.0; NC],
-        y: [0.0; NC],
-        w: [0.0; NC],
-        zl: [0.0; NU],
-        zu: [0.0; NU],
-    };
+    k.eval_into(&it.x, ev);
+    if !ev.finite() {
+        // D = 0 somewhere along the start: braking changes the timing of both vehicles
+        it.x = [lo + push; NU];
+        k.eval_into(&it.x, ev);
+        if !ev.finite() {
+            return false;
+        }
+    }
     let s_floor = mu0.sqrt().min(1e-1);
     let lowest = match warm {
         Some(_) => k.row_lower_bounds(lo, hi),
@@ -336,7 +332,7 @@ fn initial_point(
         it.w[i] = rho - it.y[i];
     }
     for i in 0..NU {
-        let (dl, du) = (x[i] - lo, hi - x[i]);
+        let (dl, du) = (it.x[i] - lo, hi - it.x[i]);
         match warm {
             Some(m) => {
                 it.zl[i] = m.lower[i].max(set.warm_dual_floor);
@@ -348,7 +344,7 @@ fn initial_point(
             }
         }
     }
-    Some((it, ev))
+    true
 }
 
 /// Lane `l` of `dst` set to the values of `src`.
@@ -362,15 +358,7 @@ fn set_lane<L: Lane, const N: usize>(dst: &mut [L; N], l: usize, src: &[f64; N])
 impl<L: Lane> Solver<L> {
     pub(crate) fn new(set: &MpcSettings) -> Self {
         let z = L::splat(0.0);
-        let it = Iterate {
-            x: [z; NU],
-            s: [z; NC],
-            e: [z; NC],
-            y: [z; NC],
-            w: [z; NC],
-            zl: [z; NU],
-            zu: [z; NU],
-        };
+        let it = Iterate::zeroed();
         let ev = Eval::zeroed();
         Solver {
             set: set.clone(),
@@ -421,6 +409,7 @@ impl<L: Lane> Solver<L> {
                 rhs2: [z; NU],
                 sbox: [z; NU],
             },
+            start: (Iterate::zeroed(), Eval::zeroed()),
         }
     }
 
@@ -453,10 +442,11 @@ impl<L: Lane> Solver<L> {
             return;
         }
         let k = Kernel::of(p);
-        let Some((it, ev)) = initial_point(&k, &self.set, (lo, hi), start) else {
+        let (it, ev) = (&mut self.start.0, &mut self.start.1);
+        if !initial_point(&k, &self.set, (lo, hi), start, (it, ev)) {
             self.ended.out[l] = Some(IpmResult::failed(lo, 0));
             return;
-        };
+        }
         self.k.set_lane(l, &k);
         let dst = &mut self.its[self.cur_it];
         set_lane(&mut dst.x, l, &it.x);
@@ -616,6 +606,21 @@ struct Iterate<L> {
     w: [L; NC],
     zl: [L; NU],
     zu: [L; NU],
+}
+
+impl<L: Lane> Iterate<L> {
+    fn zeroed() -> Self {
+        let z = L::splat(0.0);
+        Iterate {
+            x: [z; NU],
+            s: [z; NC],
+            e: [z; NC],
+            y: [z; NC],
+            w: [z; NC],
+            zl: [z; NU],
+            zu: [z; NU],
+        }
+    }
 }
 
 /// `a` in the lanes of `m`, else `b`, for every entry.

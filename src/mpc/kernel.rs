@@ -268,12 +268,18 @@ impl<L: Lane> Kernel<L> {
     }
 
     /// Scaled objective, its gradient and the scaled rows at `u`, in O(H).
-    #[inline(always)]
+    #[cfg(test)]
     pub fn eval(&self, u: &[L; NU]) -> Eval<L> {
         let mut ev = Eval::zeroed();
-        self.eval_value_into(u, &mut ev);
-        self.gradient_into(u, &ev.traj, &ev.q, &mut ev.grad);
+        self.eval_into(u, &mut ev);
         ev
+    }
+
+    /// [`Kernel::eval`] into `out` (every entry is overwritten).
+    #[inline(always)]
+    pub fn eval_into(&self, u: &[L; NU], out: &mut Eval<L>) {
+        self.eval_value_into(u, out);
+        self.gradient_into(u, &out.traj, &out.q, &mut out.grad);
     }
 
     /// Like [`Kernel::eval`] without the gradient (line searches), into `out` (its `grad` is

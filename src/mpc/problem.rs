@@ -239,7 +239,8 @@ impl Problem {
         self.objective_of(u, &tr)
     }
 
-    fn objective_of(&self, u: &[f64; NU], tr: &Trajectory) -> f64 {
+    /// [`Problem::objective`] of `u` with its trajectory `tr`.
+    pub(crate) fn objective_of(&self, u: &[f64; NU], tr: &Trajectory) -> f64 {
         let w = &self.weights;
         let vm = self.v_max;
         let mut j = 0.0;
@@ -378,7 +379,11 @@ impl Problem {
     /// Largest violation of the hard constraints, in physical units: acceleration bounds
     /// (m/s^2), speed bounds (m/s), safety `r - D` (m). 0 when feasible.
     pub fn max_violation(&self, u: &[f64; NU]) -> f64 {
-        let tr = self.trajectory(u);
+        self.max_violation_of(u, &self.trajectory(u))
+    }
+
+    /// [`Problem::max_violation`] of `u` with its trajectory `tr`.
+    pub(crate) fn max_violation_of(&self, u: &[f64; NU], tr: &Trajectory) -> f64 {
         let mut v: f64 = 0.0;
         for &a in u.iter() {
             v = v.max(self.a_min - a).max(a - self.a_max);
