@@ -1076,7 +1076,10 @@ impl<L: Lane> Chol<L> {
     pub(crate) fn factor(&mut self, a: &Mat<L>) -> L::M {
         let Chol { l, inv_diag } = self;
         let mut ok = L::M::splat(true);
-        for j in 0..NU {
+        // two columns at a time (NU is even): the rows below share the loads of both rows of
+        // the factor, and every entry keeps its own order of subtractions (k ascending)
+        for j in (0..NU).step_by(2) {
+            let j1 = j + 1;
             let mut d = a[j][j];
             for k in 0..j {
                 d -= l[j][k] * l[j][k];
@@ -1089,29 +1092,57 @@ impl<L: Lane> Chol<L> {
             l[j][j] = ljj;
             let inv = L::splat(1.0) / ljj;
             inv_diag[j] = inv;
-            let (top, bottom) = l.split_at_mut(j + 1);
-            let rj = &top[j];
-            // two rows at a time: independent dependency chains that share the loads of row j
+            let mut v = a[j1][j];
+            for k in 0..j {
+                v -= l[j1][k] * l[j][k];
+            }
+            l[j1][j] = v * inv;
+            let mut d = a[j1][j1];
+            for k in 0..j1 {
+                d -= l[j1][k] * l[j1][k];
+            }
+            ok = ok & d.is_finite() & d.gt(L::splat(0.0));
+            if !ok.any() {
+                return ok;
+            }
+            let ljj = d.sqrt();
+            l[j1][j1] = ljj;
+            let inv1 = L::splat(1.0) / ljj;
+            inv_diag[j1] = inv1;
+            let (top, bottom) = l.split_at_mut(j1 + 1);
+            let (rj, rj1) = (&top[j], &top[j1]);
+            // two rows at a time: independent dependency chains that share the loads
             let mut pairs = bottom.chunks_exact_mut(2);
-            let mut i = j + 1;
+            let mut i = j1 + 1;
             for pair in &mut pairs {
                 let (ra, rb) = pair.split_at_mut(1);
                 let (ra, rb) = (&mut ra[0], &mut rb[0]);
                 let (mut va, mut vb) = (a[i][j], a[i + 1][j]);
+                let (mut wa, mut wb) = (a[i][j1], a[i + 1][j1]);
                 for k in 0..j {
-                    va -= ra[k] * rj[k];
-                    vb -= rb[k] * rj[k];
+                    let (ta, tb) = (ra[k], rb[k]);
+                    va -= ta * rj[k];
+                    vb -= tb * rj[k];
+                    wa -= ta * rj1[k];
+                    wb -= tb * rj1[k];
                 }
                 ra[j] = va * inv;
                 rb[j] = vb * inv;
+                wa -= ra[j] * rj1[j];
+                wb -= rb[j] * rj1[j];
+                ra[j1] = wa * inv1;
+                rb[j1] = wb * inv1;
                 i += 2;
             }
             for ri in pairs.into_remainder() {
-                let mut v = a[i][j];
+                let (mut v, mut w) = (a[i][j], a[i][j1]);
                 for k in 0..j {
                     v -= ri[k] * rj[k];
+                    w -= ri[k] * rj1[k];
                 }
                 ri[j] = v * inv;
+                w -= ri[j] * rj1[j];
+                ri[j1] = w * inv1;
             }
         }
         ok
@@ -1128,48 +1159,74 @@ impl<L: Lane> Chol<L> {
         x0: &mut [L; NU],
         x1: &mut [L; NU],
     ) {
+        let (l, inv) = (&self.l, &self.inv_diag);
         let mut y0 = [L::splat(0.0); NU];
         let mut y1 = [L::splat(0.0); NU];
-        for i in 0..NU {
-            let (mut v0, mut v1) = (b0[i], b1[i]);
-            let ri = &self.l[i];
+        // forward, two rows at a time (they share the loads of y); every entry keeps its
+        // order of subtractions
+        for i in (0..NU).step_by(2) {
+            let (ra, rb) = (&l[i], &l[i + 1]);
+            let (mut a0, mut a1) = (b0[i], b1[i]);
+            let (mut c0, mut c1) = (b0[i + 1], b1[i + 1]);
             for k in 0..i {
-                v0 -= ri[k] * y0[k];
-                v1 -= ri[k] * y1[k];
+                let (u0, u1) = (y0[k], y1[k]);
+                a0 -= ra[k] * u0;
+                a1 -= ra[k] * u1;
+                c0 -= rb[k] * u0;
+                c1 -= rb[k] * u1;
             }
-            y0[i] = v0 * self.inv_diag[i];
-            y1[i] = v1 * self.inv_diag[i];
+            y0[i] = a0 * inv[i];
+            y1[i] = a1 * inv[i];
+            c0 -= rb[i] * y0[i];
+            c1 -= rb[i] * y1[i];
+            y0[i + 1] = c0 * inv[i + 1];
+            y1[i + 1] = c1 * inv[i + 1];
         }
-        for i in (0..NU).rev() {
-            let (xi0, xi1) = (y0[i] * self.inv_diag[i], y1[i] * self.inv_diag[i]);
-            x0[i] = xi0;
-            x1[i] = xi1;
-            let ri = &self.l[i];
-            for k in 0..i {
-                y0[k] -= ri[k] * xi0;
-                y1[k] -= ri[k] * xi1;
+        // backward, two rows at a time: row `hi`'s update of each entry before row `lo`'s
+        for lo in (0..NU).step_by(2).rev() {
+            let hi = lo + 1;
+            let (rh, rl) = (&l[hi], &l[lo]);
+            let (h0, h1) = (y0[hi] * inv[hi], y1[hi] * inv[hi]);
+            x0[hi] = h0;
+            x1[hi] = h1;
+            y0[lo] -= rh[lo] * h0;
+            y1[lo] -= rh[lo] * h1;
+            let (g0, g1) = (y0[lo] * inv[lo], y1[lo] * inv[lo]);
+            x0[lo] = g0;
+            x1[lo] = g1;
+            for k in 0..lo {
+                y0[k] = (y0[k] - rh[k] * h0) - rl[k] * g0;
+                y1[k] = (y1[k] - rh[k] * h1) - rl[k] * g1;
             }
         }
     }
 
-    /// Solves `L L^T x = b` into `x`.
+    /// Solves `L L^T x = b` into `x`, two rows at a time as [`Chol::solve2_into`].
     #[inline(always)]
     pub(crate) fn solve_into(&self, b: &[L; NU], x: &mut [L; NU]) {
+        let (l, inv) = (&self.l, &self.inv_diag);
         let mut y = [L::splat(0.0); NU];
-        for i in 0..NU {
-            let mut v = b[i];
-            let ri = &self.l[i];
+        for i in (0..NU).step_by(2) {
+            let (ra, rb) = (&l[i], &l[i + 1]);
+            let (mut a, mut c) = (b[i], b[i + 1]);
             for k in 0..i {
-                v -= ri[k] * y[k];
+                a -= ra[k] * y[k];
+                c -= rb[k] * y[k];
             }
-            y[i] = v * self.inv_diag[i];
+            y[i] = a * inv[i];
+            c -= rb[i] * y[i];
+            y[i + 1] = c * inv[i + 1];
         }
-        for i in (0..NU).rev() {
-            let xi = y[i] * self.inv_diag[i];
-            x[i] = xi;
-            let ri = &self.l[i];
-            for k in 0..i {
-                y[k] -= ri[k] * xi;
+        for lo in (0..NU).step_by(2).rev() {
+            let hi = lo + 1;
+            let (rh, rl) = (&l[hi], &l[lo]);
+            let h = y[hi] * inv[hi];
+            x[hi] = h;
+            y[lo] -= rh[lo] * h;
+            let g = y[lo] * inv[lo];
+            x[lo] = g;
+            for k in 0..lo {
+                y[k] = (y[k] - rh[k] * h) - rl[k] * g;
             }
         }
     }
