@@ -273,6 +273,7 @@ fn hdv_speeds_inside(k: &Kernel<f64>, x: &[f64; NU], (lo, hi): (f64, f64)) -> Op
 
 /// The start of a solve (scaled problem) into `it` and `ev` (every entry is overwritten:
 /// no copies of either per solve); false when no finite start exists.
+#[inline(always)]
 fn initial_point(
     k: &Kernel<f64>,
     set: &MpcSettings,
@@ -432,6 +433,7 @@ impl<L: Lane> Solver<L> {
     /// constants and constraint rows of the other live lanes' problems. A problem without a
     /// usable box, with non-finite inputs or without a finite start ends at once with a
     /// numerical error; with `max_iter = 0`, at the start.
+    #[inline(always)]
     pub(crate) fn load(&mut self, l: usize, p: &Problem, start: &Start) {
         debug_assert!(!self.busy(l) && l < L::N);
         let (lo, hi) = relaxed_box(p.a_min, p.a_max);

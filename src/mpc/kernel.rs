@@ -111,6 +111,7 @@ impl Kernel<f64> {
     /// so the all-`lo` and all-`hi` plans bound each of them; a speed row is monotone or
     /// (two-sided) concave in its speed, and a safety row's smallest value is at the point
     /// of the distances' box nearest the conflict.
+    #[inline(always)]
     pub fn row_lower_bounds(&self, lo: f64, hi: f64) -> [f64; NC] {
         let (a, b) = (self.trajectory(&[lo; NU]), self.trajectory(&[hi; NU]));
         let (ca, cb) = (self.constraints_of(&a), self.constraints_of(&b));

@@ -85,7 +85,7 @@ impl MpcLanes {
             mult: warm.unwrap_or_default(),
         };
         self.rows = Some(mpc.constraints);
-        self.solver.load(lane, &p, &start);
+        with_widest(Load(&mut self.solver, lane, &p, &start));
         self.running[lane] = Some((p, start));
         None
     }
@@ -138,5 +138,16 @@ impl Wide for Iteration<'_> {
     #[inline(always)]
     fn run(self) {
         self.0.iterate()
+    }
+}
+
+/// The start of one lane's solve, compiled per instruction set.
+struct Load<'a>(&'a mut Solver<F4>, usize, &'a Problem, &'a Start);
+
+impl Wide for Load<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.0.load(self.1, self.2, self.3)
     }
 }
