@@ -1082,34 +1082,18 @@ impl<L: Lane> Chol<L> {
         // the factor, and every entry keeps its own order of subtractions (k ascending)
         for j in (0..NU).step_by(2) {
             let j1 = j + 1;
-            let mut d = a[j][j];
-            for k in 0..j {
-                d -= l[j][k] * l[j][k];
-            }
-            ok = ok & d.is_finite() & d.gt(L::splat(0.0));
-            if !ok.any() {
+            let Some(inv) = Self::pivot(l, a, j, &mut ok) else {
                 return ok;
-            }
-            let ljj = d.sqrt();
-            l[j][j] = ljj;
-            let inv = L::splat(1.0) / ljj;
+            };
             inv_diag[j] = inv;
             let mut v = a[j1][j];
             for k in 0..j {
                 v -= l[j1][k] * l[j][k];
             }
             l[j1][j] = v * inv;
-            let mut d = a[j1][j1];
-            for k in 0..j1 {
-                d -= l[j1][k] * l[j1][k];
-            }
-            ok = ok & d.is_finite() & d.gt(L::splat(0.0));
-            if !ok.any() {
+            let Some(inv1) = Self::pivot(l, a, j1, &mut ok) else {
                 return ok;
-            }
-            let ljj = d.sqrt();
-            l[j1][j1] = ljj;
-            let inv1 = L::splat(1.0) / ljj;
+            };
             inv_diag[j1] = inv1;
             let (top, bottom) = l.split_at_mut(j1 + 1);
             let (rj, rj1) = (&top[j], &top[j1]);
@@ -1148,6 +1132,23 @@ impl<L: Lane> Chol<L> {
             }
         }
         ok
+    }
+
+    /// The diagonal entry `j` of the factor from row `j`'s entries left of it, and its
+    /// reciprocal; `None` once no lane of `ok` is positive definite.
+    #[inline(always)]
+    fn pivot(l: &mut Mat<L>, a: &Mat<L>, j: usize, ok: &mut L::M) -> Option<L> {
+        let mut d = a[j][j];
+        for k in 0..j {
+            d -= l[j][k] * l[j][k];
+        }
+        *ok = *ok & d.is_finite() & d.gt(L::splat(0.0));
+        if !ok.any() {
+            return None;
+        }
+        let ljj = d.sqrt();
+        l[j][j] = ljj;
+        Some(L::splat(1.0) / ljj)
     }
 
     /// Solves `L L^T x = b` for two right-hand sides at once into `x0`, `x1`: the same
