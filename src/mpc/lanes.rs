@@ -85,8 +85,8 @@ impl MpcLanes {
             mult: warm.unwrap_or_default(),
         };
         self.rows = Some(mpc.constraints);
-        with_widest(Load(&mut self.solver, lane, &p, &start));
-        self.running[lane] = Some((p, start));
+        let (p, start) = self.running[lane].insert((p, start));
+        with_widest(Load(&mut self.solver, lane, p, start));
         None
     }
 
@@ -102,10 +102,12 @@ impl MpcLanes {
             if run.is_none() || self.solver.busy(lane) {
                 continue;
             }
-            if let (Some((p, s)), Some(res)) = (run.take(), self.solver.take(lane)) {
+            // concluded in place: the problem and start are not copied out first
+            if let (Some((p, s)), Some(res)) = (run.as_ref(), self.solver.take(lane)) {
                 let warm = s.warm.then_some(&s.mult);
-                ready.push((lane, self.mpcs[lane].conclude(&p, &s.u0, warm, res)));
+                ready.push((lane, self.mpcs[lane].conclude(p, &s.u0, warm, res)));
             }
+            *run = None;
         }
         if self.running.iter().any(Option::is_some) {
             return;
