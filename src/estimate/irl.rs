@@ -193,6 +193,8 @@ impl Irl {
         }
         let st = &self.settings;
         let obs = mean_observed(sc, window.iter());
+        // log10 of the estimate, carried from one iteration to the next
+        let mut log_theta = self.theta.map(float::log10);
         let mut iters = 0;
         while iters < st.max_iter {
             iters += 1;
@@ -210,10 +212,12 @@ impl Irl {
                 };
                 let next =
                     (self.theta[i] + st.eta * scale * (pred[i] - obs[i])).clamp(st.lower, st.upper);
-                let change = float::log10(next) - float::log10(self.theta[i]);
+                let log_next = float::log10(next);
+                let change = log_next - log_theta[i];
                 change_max = change_max.max(change.abs());
                 change_sq += change * change;
                 self.theta[i] = next;
+                log_theta[i] = log_next;
             }
             let change = match self.stop {
                 StopNorm::Max => change_max,
