@@ -1078,11 +1078,15 @@ impl<L: Lane> Chol<L> {
     pub(crate) fn factor(&mut self, a: &Mat<L>) -> L::M {
         let Chol { l, inv_diag } = self;
         let mut ok = L::M::splat(true);
+        // `a[i][i] - l[i][0]^2 - l[i][1]^2 - ...`, each square subtracted as soon as its entry
+        // is known (k ascending, the order of the inner product it replaces): as a loop of
+        // its own at the pivot, this reduction was compiled into half-scalar code
+        let mut diag: [L; NU] = std::array::from_fn(|i| a[i][i]);
         // two columns at a time (NU is even): the rows below share the loads of both rows of
         // the factor, and every entry keeps its own order of subtractions (k ascending)
         for j in (0..NU).step_by(2) {
             let j1 = j + 1;
-            let Some(inv) = Self::pivot(l, a, j, &mut ok) else {
+            let Some(inv) = Self::pivot(l, diag[j], j, &mut ok) else {
                 return ok;
             };
             inv_diag[j] = inv;
@@ -1091,7 +1095,8 @@ impl<L: Lane> Chol<L> {
                 v -= l[j1][k] * l[j][k];
             }
             l[j1][j] = v * inv;
-            let Some(inv1) = Self::pivot(l, a, j1, &mut ok) else {
+            diag[j1] -= l[j1][j] * l[j1][j];
+            let Some(inv1) = Self::pivot(l, diag[j1], j1, &mut ok) else {
                 return ok;
             };
             inv_diag[j1] = inv1;
@@ -1118,6 +1123,8 @@ impl<L: Lane> Chol<L> {
                 wb -= rb[j] * rj1[j];
                 ra[j1] = wa * inv1;
                 rb[j1] = wb * inv1;
+                diag[i] = (diag[i] - ra[j] * ra[j]) - ra[j1] * ra[j1];
+                diag[i + 1] = (diag[i + 1] - rb[j] * rb[j]) - rb[j1] * rb[j1];
                 i += 2;
             }
             for ri in pairs.into_remainder() {
@@ -1129,19 +1136,16 @@ impl<L: Lane> Chol<L> {
                 ri[j] = v * inv;
                 w -= ri[j] * rj1[j];
                 ri[j1] = w * inv1;
+                diag[i] = (diag[i] - ri[j] * ri[j]) - ri[j1] * ri[j1];
             }
         }
         ok
     }
 
-    /// The diagonal entry `j` of the factor from row `j`'s entries left of it, and its
+    /// The diagonal entry `j` of the factor from what is left of `a[j][j]` (`d`), and its
     /// reciprocal; `None` once no lane of `ok` is positive definite.
     #[inline(always)]
-    fn pivot(l: &mut Mat<L>, a: &Mat<L>, j: usize, ok: &mut L::M) -> Option<L> {
-        let mut d = a[j][j];
-        for k in 0..j {
-            d -= l[j][k] * l[j][k];
-        }
+    fn pivot(l: &mut Mat<L>, d: L, j: usize, ok: &mut L::M) -> Option<L> {
         *ok = *ok & d.is_finite() & d.gt(L::splat(0.0));
         if !ok.any() {
             return None;

@@ -377,8 +377,10 @@ impl<const N: usize> Lane for Fx<N> {
     }
     #[inline(always)]
     fn is_finite(self) -> Mx<N> {
-        // |x| < inf is false for NaN and for both infinities
-        self.abs().cmp(Fx::splat(f64::INFINITY), |a, b| a < b)
+        // `x - x` is +0 for a finite `x` and NaN for NaN and both infinities. (`|x| < inf`
+        // gave the same mask, but LLVM turned it into a class test that it lowered lane by
+        // lane in integer code, with its `and`s and `or`s.)
+        (self - self).cmp(Fx::splat(0.0), |a, b| a <= b)
     }
     #[inline(always)]
     fn select(m: Mx<N>, a: Self, b: Self) -> Self {
