@@ -522,23 +522,36 @@ fn max4<L: Lane>(v: &[L]) -> L {
 
 /// `max(0, max_i(-dv_i / v_i))` from the reciprocals `inv_v = 1 / v` (with `NEG`, of `+dv_i`:
 /// the upper box distance moves by `-dx`). Multiplications only (the reciprocals are computed
-/// once per iteration) and branch-free over 4 partial maxima.
+/// once per iteration) and branch-free over 4 partial maxima. Without `NEG` it takes the
+/// smallest `dv_i / v_i` from -0 by the mirrored rule and negates it: the same bits as the
+/// largest `-dv_i / v_i` from +0 (negation is exact and mirrors every comparison, signed
+/// zeros and NaN included), without negating every product.
 #[inline(always)]
 fn max_ratio<const NEG: bool, L: Lane>(inv_v: &[L], dv: &[L]) -> L {
-    let ratio = |d: L, x: L| if NEG { d * x } else { -d * x };
-    let mut acc = [L::splat(0.0); 4];
+    let better = |acc: L, p: L| {
+        if NEG {
+            acc.fmax(p)
+        } else {
+            acc.fmin(p)
+        }
+    };
+    let mut acc = [L::splat(if NEG { 0.0 } else { -0.0 }); 4];
     let mut vc = inv_v.chunks_exact(4);
     let mut dc = dv.chunks_exact(4);
     for (x, d) in (&mut vc).zip(&mut dc) {
         for k in 0..4 {
-            acc[k] = acc[k].fmax(ratio(d[k], x[k]));
+            acc[k] = better(acc[k], d[k] * x[k]);
         }
     }
-    let mut m = acc[0].fmax(acc[1]).fmax(acc[2].fmax(acc[3]));
+    let mut m = better(better(acc[0], acc[1]), better(acc[2], acc[3]));
     for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
-        m = m.fmax(ratio(*d, *x));
+        m = better(m, *d * *x);
     }
-    m
+    if NEG {
+        m
+    } else {
+        -m
+    }
 }
 
 /// Largest step in (0, 1] keeping every component at least `(1 - tau)` of its value, from the

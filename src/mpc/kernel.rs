@@ -17,6 +17,30 @@ pub(crate) const V1MAX: usize = H;
 pub(crate) const V2MIN: usize = 2 * H;
 pub(crate) const SAFE: usize = 3 * H;
 
+/// `i + j - 1` and `(i - 1/2)(j - 1/2)` of entry `(i, j)` of a block of the condensed matrix,
+/// computed at compile time with the `f64` operations the loop did (all exact).
+const LIN: [[f64; H]; H] = index_table(false);
+const CST: [[f64; H]; H] = index_table(true);
+
+const fn index_table(cst: bool) -> [[f64; H]; H] {
+    let mut t = [[0.0; H]; H];
+    let mut i = 0;
+    while i < H {
+        let mut j = 0;
+        while j < H {
+            let (fi, fj) = (i as f64, j as f64);
+            t[i][j] = if cst {
+                (fi - 0.5) * (fj - 0.5)
+            } else {
+                fi + fj - 1.0
+            };
+            j += 1;
+        }
+        i += 1;
+    }
+    t
+}
+
 /// 20x20 matrix of lanes, `m[i][j]` = row i, column j.
 pub(crate) type Mat<L> = [[L; NU]; NU];
 
@@ -440,9 +464,7 @@ impl<L: Lane> Kernel<L> {
         for j in 0..H {
             for i in j..H {
                 let m = i;
-                let (fi, fj) = (i as f64, j as f64);
-                let lin = fi + fj - 1.0;
-                let cst = (fi - 0.5) * (fj - 0.5);
+                let (lin, cst) = (LIN[i][j], CST[i][j]);
                 let d1 = (p2[m] - p1[m] * lin + p0[m] * cst) * t4 + bb1[m] * t2;
                 let d2 = (n2[m] - n1[m] * lin + n0[m] * cst) * t4 + bb2[m] * t2;
                 let off = (m2[m] - m1[m] * lin + m0[m] * cst) * t4;

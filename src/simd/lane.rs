@@ -59,6 +59,8 @@ pub(crate) trait Lane:
     fn min(self, o: Self) -> Self;
     /// `if o > self { o } else { self }` per lane (the interior point's NaN-blind max).
     fn fmax(self, o: Self) -> Self;
+    /// `if o < self { o } else { self }` per lane: [`Lane::fmax`] mirrored.
+    fn fmin(self, o: Self) -> Self;
     fn gt(self, o: Self) -> Self::M;
     fn ge(self, o: Self) -> Self::M;
     fn lt(self, o: Self) -> Self::M;
@@ -138,6 +140,14 @@ impl Lane for f64 {
     #[inline(always)]
     fn fmax(self, o: Self) -> Self {
         if o > self {
+            o
+        } else {
+            self
+        }
+    }
+    #[inline(always)]
+    fn fmin(self, o: Self) -> Self {
+        if o < self {
             o
         } else {
             self
@@ -360,6 +370,10 @@ impl<const N: usize> Lane for Fx<N> {
         self.zip(o, <f64 as Lane>::fmax)
     }
     #[inline(always)]
+    fn fmin(self, o: Self) -> Self {
+        self.zip(o, <f64 as Lane>::fmin)
+    }
+    #[inline(always)]
     fn gt(self, o: Self) -> Mx<N> {
         self.cmp(o, |a, b| a > b)
     }
@@ -434,6 +448,7 @@ mod tests {
                     same(a.max(b), x.max(y));
                     same(a.min(b), x.min(y));
                     same(a.fmax(b), Lane::fmax(x, y));
+                    same(a.fmin(b), Lane::fmin(x, y));
                     same(a.clip(b, F4::splat(2.0)), Lane::clip(x, y, 2.0));
                     assert_eq!(a.gt(b).test(k), x > y);
                     assert_eq!(a.ge(b).test(k), x >= y);

@@ -53,7 +53,9 @@ pub(super) fn split_exponent(x: f64) -> (f64, f64) {
 #[inline(always)]
 pub(crate) fn ln<L: Lane>(x: L) -> L {
     let (zero, inf) = (L::splat(0.0), L::splat(f64::INFINITY));
-    let positive = x.gt(zero) & x.lt(inf);
+    // `x > 0 & x < inf` in this form: as two compares, LLVM turned it into a class test that
+    // it lowered lane by lane in integer code
+    let positive = x.gt(zero) & x.is_finite();
     // subnormals scaled by 2^54 (exact) into the normal range; the other non-positive-finite
     // arguments replaced by 1, their results set at the end
     let sub = x.lt(L::splat(f64::MIN_POSITIVE)) & positive;
