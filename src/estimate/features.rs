@@ -128,14 +128,15 @@ pub fn mean_predicted<'a>(
     ts: impl Iterator<Item = &'a Transition>,
 ) -> Features {
     let mut sum = Mean::default();
-    let mut chunk = [Transition::default(); 4];
+    let first = Transition::default();
+    let mut chunk = [&first; 4];
     let mut n = 0;
-    let flush = |ts: &[Transition], sum: &mut Mean| {
+    let flush = |ts: &[&Transition], sum: &mut Mean| {
         let f = with_widest(PredictedFeatures { sc, ts, w, p });
         f[..ts.len()].iter().for_each(|f| sum.add(*f));
     };
     for t in ts {
-        chunk[n] = *t;
+        chunk[n] = t;
         n += 1;
         if n == chunk.len() {
             flush(&chunk, &mut sum);
@@ -152,7 +153,7 @@ pub fn mean_predicted<'a>(
 /// compiled for the widest instruction set.
 struct PredictedFeatures<'a> {
     sc: &'a Scenario,
-    ts: &'a [Transition],
+    ts: &'a [&'a Transition],
     w: &'a HumanWeights,
     p: Predictor,
 }
@@ -161,7 +162,7 @@ impl Wide for PredictedFeatures<'_> {
     type Output = [Features; 4];
     #[inline(always)]
     fn run(self) -> [Features; 4] {
-        let t: [&Transition; 4] = std::array::from_fn(|i| &self.ts[i.min(self.ts.len() - 1)]);
+        let t: [&Transition; 4] = std::array::from_fn(|i| self.ts[i.min(self.ts.len() - 1)]);
         let xs = t.map(|t| t.x);
         let clamped = self.p.prediction == Prediction::Clamped;
         let u = hdv::lanes::predicted_actions(

@@ -190,17 +190,18 @@ fn best_response<L: Lane>(
     let m = (-p / 3.0).sqrt() * 2.0;
     let arg = q * 3.0 / (p * m);
     let root3 = cbrt(L::select(one, q.abs() * 0.5 + disc.sqrt(), L::splat(1.0)));
-    let (mut big, mut sin, mut cos) = (L::splat(0.0), L::splat(0.0), L::splat(0.0));
-    for i in 0..L::N {
-        if one.test(i) {
-            big.set(i, -q.get(i).signum() * root3.get(i));
-        } else if three.test(i) {
-            let (s, c) = float::sincos(float::acos(arg.get(i).clamp(-1.0, 1.0)) / 3.0);
-            sin.set(i, s);
-            cos.set(i, c);
+    let zero = L::splat(0.0);
+    let big = L::select(one, -q.signum() * root3, zero);
+    let (mut sin, mut cos) = (zero, zero);
+    if three.any() {
+        for i in 0..L::N {
+            if three.test(i) {
+                let (s, c) = float::sincos(float::acos(arg.get(i).clamp(-1.0, 1.0)) / 3.0);
+                sin.set(i, s);
+                cos.set(i, c);
+            }
         }
     }
-    let zero = L::splat(0.0);
     let small = L::select(is_zero(big), zero, -p / (big * 3.0));
     let single = big + small - shift;
     let half_sqrt3 = 0.5 * 3f64.sqrt();

@@ -39,22 +39,24 @@ const RANGE: (f64, f64) = (
     f64::from_bits((1023 + 900) << 52),
 );
 
-/// [`cbrt`] and the lanes that took `libm::cbrt`.
+/// [`cbrt`] and the lanes that took `libm::cbrt`. Branch-free but for the start's integer
+/// division and the rare fallback: branches per lane made LLVM compile the whole root lane by
+/// lane.
 #[inline(always)]
 fn cbrt_counted<L: Lane>(x: L) -> (L, L::M) {
     let a = x.abs();
-    let mut y = L::splat(1.0);
-    let mut fallback = L::M::splat(false);
-    for i in 0..L::N {
-        let ai = a.get(i);
-        if ai > RANGE.0 && ai < RANGE.1 {
-            // The exponent divided by three, with a mantissa correction: ~3 % off.
-            y.set(i, f64::from_bits(ai.to_bits() / 3 + 0x2A9F_7893_782D_A1CE));
-        } else {
-            fallback = fallback.set_lane(i, true);
-        }
-    }
+    // (NaN is in no range)
+    let mut fallback = !(a.gt(L::splat(RANGE.0)) & a.lt(L::splat(RANGE.1)));
     let a = L::select(fallback, L::splat(1.0), a);
+    // The exponent divided by three, with a mantissa correction: ~3 % off.
+    let mut y = a;
+    for i in 0..L::N {
+        y.set(
+            i,
+            f64::from_bits(a.get(i).to_bits() / 3 + 0x2A9F_7893_782D_A1CE),
+        );
+    }
+    let mut y = L::select(fallback, L::splat(1.0), y);
     for _ in 0..2 {
         // Halley: y (y^3 + 2a) / (2 y^3 + a), cubic convergence: 3.2 % -> 2.1e-5 -> 1.8e-14
         // (the worst of 200k arguments); the residual's correction squares that away.
@@ -72,30 +74,22 @@ fn cbrt_counted<L: Lane>(x: L) -> (L, L::M) {
     // The rounding error of `y + e`, exactly (Knuth's two-sum).
     let zb = z - y;
     let err = (y - (z - zb)) + (e - zb);
-    let mut out = L::splat(0.0);
-    for i in 0..L::N {
-        let zi = z.get(i);
-        // Half the smaller spacing around `z`, less a margin of 2^-30 of it for the error
-        // of `e` (under 2^-40 of an ulp: the residual's roundings, and the series' second
-        // term, y 1.8e-14^2 / 3). Nearer a midpoint, `libm::cbrt` decides.
-        let below = zi - f64::from_bits(zi.to_bits().wrapping_sub(1));
-        let safe = 0.5 * below * (1.0 - 1.0 / (1u64 << 30) as f64);
-        // (false for a NaN error)
-        let decided = err.get(i).abs() < safe;
-        if !decided {
-            fallback = fallback.set_lane(i, true);
-        }
-        let xi = x.get(i);
-        out.set(
-            i,
+    // Half the smaller spacing around `z`, less a margin of 2^-30 of it for the error of `e`
+    // (under 2^-40 of an ulp: the residual's roundings, and the series' second term,
+    // y 1.8e-14^2 / 3). Nearer a midpoint, `libm::cbrt` decides. `z` is a positive normal
+    // number here, and `z (1 - 2^-53)` rounds to the float below it, so `below` is exactly
+    // the spacing below `z`.
+    let below = z - z * (1.0 - f64::EPSILON / 2.0);
+    let safe = below * 0.5 * (1.0 - 1.0 / (1u64 << 30) as f64);
+    // (false for a NaN error)
+    fallback = fallback | !err.abs().lt(safe);
+    let mut out = L::select(x.lt(L::splat(0.0)), -z, z);
+    if fallback.any() {
+        for i in 0..L::N {
             if fallback.test(i) {
-                libm::cbrt(xi)
-            } else if xi < 0.0 {
-                -zi
-            } else {
-                zi
-            },
-        );
+                out.set(i, libm::cbrt(x.get(i)));
+            }
+        }
     }
     (out, fallback)
 }
@@ -151,6 +145,21 @@ mod tests {
         check([0.0, -0.0, f64::INFINITY, f64::NAN]);
         check([f64::MIN_POSITIVE, 5e-324, -1e-310, f64::MAX]);
         check([f64::NEG_INFINITY, 1.0, 8.0, -27.0]);
+    }
+
+    #[test]
+    fn the_spacing_below_a_positive_normal_number_from_one_product() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        // (from 2^-1021: at 2^-1022 the product is a tie that rounds back to `z`; the roots
+        // here are above 2^-300)
+        let powers = (2..2046u64).map(|e| f64::from_bits(e << 52));
+        let near = powers.clone().map(|x| f64::from_bits(x.to_bits() + 1));
+        let random = (0..200_000)
+            .map(|_| f64::from_bits(rng.random_range(2u64 << 52..0x7FF0_0000_0000_0000)));
+        for z in powers.chain(near).chain(random) {
+            let below = z - f64::from_bits(z.to_bits() - 1);
+            assert_eq!(z - z * (1.0 - f64::EPSILON / 2.0), below, "{z:e}");
+        }
     }
 
     #[test]

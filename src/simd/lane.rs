@@ -49,6 +49,7 @@ pub(crate) trait Lane:
     fn set(&mut self, lane: usize, v: f64);
     fn sqrt(self) -> Self;
     fn abs(self) -> Self;
+    fn signum(self) -> Self;
     /// The crate's own logarithm of every lane ([`super::ln`]), the one-loop path's too.
     fn ln(self) -> Self;
     /// `(k, m)` with `self = 2^k m`, `m` in `[sqrt(1/2), sqrt(2))`, of every lane holding a
@@ -120,6 +121,10 @@ impl Lane for f64 {
     #[inline(always)]
     fn abs(self) -> Self {
         f64::abs(self)
+    }
+    #[inline(always)]
+    fn signum(self) -> Self {
+        f64::signum(self)
     }
     #[inline(always)]
     fn ln(self) -> Self {
@@ -349,6 +354,10 @@ impl<const N: usize> Lane for Fx<N> {
         self.map(f64::abs)
     }
     #[inline(always)]
+    fn signum(self) -> Self {
+        self.map(f64::signum)
+    }
+    #[inline(always)]
     fn ln(self) -> Self {
         super::ln(self)
     }
@@ -444,6 +453,7 @@ mod tests {
                     same(a * 0.7, x * 0.7);
                     same(a.sqrt(), x.sqrt());
                     same(a.abs(), x.abs());
+                    same(a.signum(), x.signum());
                     same(a.ln(), Lane::ln(x));
                     same(a.max(b), x.max(y));
                     same(a.min(b), x.min(y));
