@@ -403,7 +403,9 @@ impl<const N: usize> Lane for Fx<N> {
         // `x - x` is +0 for a finite `x` and NaN for NaN and both infinities. (`|x| < inf`
         // gave the same mask, but LLVM turned it into a class test that it lowered lane by
         // lane in integer code, with its `and`s and `or`s.)
-        (self - self).cmp(Fx::splat(0.0), |a, b| a <= b)
+        #[allow(clippy::eq_op)] // `x - x` is the test, not a zero
+        let d = self - self;
+        d.cmp(Fx::splat(0.0), |a, b| a <= b)
     }
     #[inline(always)]
     fn select(m: Mx<N>, a: Self, b: Self) -> Self {
