@@ -307,30 +307,39 @@ fn initial_point(
         }
     }
     let s_floor = mu0.sqrt().min(1e-1);
-    let lowest = match warm {
-        Some(_) => k.row_lower_bounds(lo, hi),
-        None => [f64::NEG_INFINITY; NC],
-    };
-    for i in 0..NC {
-        let c = ev.c[i];
-        // warm: the central-path slack of the previous multiplier; cold: a fixed floor
-        let floor = match warm {
-            Some(m) => (mu0 / m.rows[i].max(set.warm_dual_floor)).min(s_floor),
-            None => s_floor,
-        };
-        it.s[i] = c.max(floor);
-        it.e[i] = (-c).max(0.0) + mu0 / rho;
-        // A row that no plan in the box brings near its bound starts on the central path of
-        // the final barrier parameter: at the floor, its `s y` (slack up to ~1e3) was the
-        // largest term of the error at every check of the commonest warm solve, and
-        // falling 100x per step it set the solve's length (docs/performance.md).
-        let y = match warm {
-            Some(_) if lowest[i] > FAR_ROW => (set.tol / 10.0 / it.s[i]).min(set.warm_dual_floor),
-            Some(m) => m.rows[i].max(set.warm_dual_floor),
-            None => mu0 / it.s[i],
-        };
-        it.y[i] = y.min(0.5 * rho);
-        it.w[i] = rho - it.y[i];
+    // one loop per case, so that the compiler can take four rows at a time
+    let e_of = |c: f64| (-c).max(0.0) + mu0 / rho;
+    match warm {
+        Some(m) => {
+            let lowest = k.row_lower_bounds(lo, hi);
+            for i in 0..NC {
+                let c = ev.c[i];
+                // the central-path slack of the previous multiplier
+                it.s[i] = c.max((mu0 / m.rows[i].max(set.warm_dual_floor)).min(s_floor));
+                it.e[i] = e_of(c);
+                // A row that no plan in the box brings near its bound starts on the central
+                // path of the final barrier parameter: at the floor, its `s y` (slack up to
+                // ~1e3) was the largest term of the error at every check of the commonest
+                // warm solve, and falling 100x per step it set the solve's length
+                // (docs/performance.md).
+                let y = if lowest[i] > FAR_ROW {
+                    (set.tol / 10.0 / it.s[i]).min(set.warm_dual_floor)
+                } else {
+                    m.rows[i].max(set.warm_dual_floor)
+                };
+                it.y[i] = y.min(0.5 * rho);
+                it.w[i] = rho - it.y[i];
+            }
+        }
+        None => {
+            for i in 0..NC {
+                let c = ev.c[i];
+                it.s[i] = c.max(s_floor);
+                it.e[i] = e_of(c);
+                it.y[i] = (mu0 / it.s[i]).min(0.5 * rho);
+                it.w[i] = rho - it.y[i];
+            }
+        }
     }
     for i in 0..NU {
         let (dl, du) = (it.x[i] - lo, hi - it.x[i]);

@@ -460,14 +460,20 @@ impl<L: Lane> Kernel<L> {
         let (bb1, _, _) = suffix(&b1);
         let (bb2, _, _) = suffix(&b2);
         // every entry depends on (i, j) only through max(i, j), i + j and (i - 1/2)(j - 1/2):
-        // each block is symmetric, so compute i >= j and mirror
-        for j in 0..H {
-            for i in j..H {
-                let m = i;
+        // each block is symmetric, so compute i >= j and mirror (row by row, so that the
+        // suffix sums at max(i, j) = i are loaded once per row)
+        for i in 0..H {
+            let (p, n, o) = (
+                (p0[i], p1[i], p2[i]),
+                (n0[i], n1[i], n2[i]),
+                (m0[i], m1[i], m2[i]),
+            );
+            let (c1, c2) = (bb1[i], bb2[i]);
+            for j in 0..=i {
                 let (lin, cst) = (LIN[i][j], CST[i][j]);
-                let d1 = (p2[m] - p1[m] * lin + p0[m] * cst) * t4 + bb1[m] * t2;
-                let d2 = (n2[m] - n1[m] * lin + n0[m] * cst) * t4 + bb2[m] * t2;
-                let off = (m2[m] - m1[m] * lin + m0[m] * cst) * t4;
+                let d1 = (p.2 - p.1 * lin + p.0 * cst) * t4 + c1 * t2;
+                let d2 = (n.2 - n.1 * lin + n.0 * cst) * t4 + c2 * t2;
+                let off = (o.2 - o.1 * lin + o.0 * cst) * t4;
                 wm[i][j] = d1;
                 wm[j][i] = d1;
                 wm[H + i][H + j] = d2;
