@@ -134,7 +134,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 let solve_us = t.elapsed().as_secs_f64() * 1e6;
                 serde_json::json!({
                     "line": lineno,
-                    "objective": sol.objective,
+                    "objective": mpc.problem(&x, &w).objective(&sol.u),
                     "u": sol.u.to_vec(),
                     "status": sol.status.as_str(),
                     "max_violation": sol.max_violation,

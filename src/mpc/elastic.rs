@@ -30,7 +30,6 @@ pub(crate) fn classify(p: &Problem, set: &MpcSettings, res: &IpmResult) -> MpcSo
     };
     MpcSolution {
         u: res.u,
-        objective: p.objective_of(&res.u, &tr),
         status,
         max_violation,
         iterations: res.iterations,
@@ -47,7 +46,6 @@ pub(crate) fn fallback_solution(p: &Problem) -> MpcSolution {
     }
     MpcSolution {
         u,
-        objective: p.objective(&u),
         status: MpcStatus::NumericalError,
         max_violation: p.max_violation(&u),
         iterations: 0,

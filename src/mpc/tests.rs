@@ -112,7 +112,7 @@ fn dense_solutions_satisfy_kkt_and_agree_with_clarabel_sqp() {
         {
             sqp_kkt_ok += 1;
         }
-        if rel_diff(a.objective, b.objective) <= 1e-6 && a.status == b.status {
+        if rel_diff(p.objective(&a.u), p.objective(&b.u)) <= 1e-6 && a.status == b.status {
             agree += 1;
         } else {
             // both must be verified local optima of the elastic problem
@@ -519,7 +519,9 @@ fn constraint_variants_solve_to_kkt_points_of_their_own_problem() {
                 }
             }
             let b = sqp.solve_from(&x, &w, &[0.0; NU]);
-            if b.status == MpcStatus::Solved && rel_diff(a.objective, b.objective) <= 1e-6 {
+            if b.status == MpcStatus::Solved
+                && rel_diff(p.objective(&a.u), p.objective(&b.u)) <= 1e-6
+            {
                 agree += 1;
             }
         }

@@ -172,13 +172,12 @@ pub enum SolverKind {
     ClarabelSqp,
 }
 
-/// Result of one MPC solve.
+/// Result of one MPC solve. (Its objective J of SPEC sec. 2 is `Problem::objective(&u)`:
+/// closed loops never read it, and it cost 1.7 % of a known loop to compute per solve.)
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MpcSolution {
     /// u1_0..u1_9 then u2_0..u2_9.
     pub u: [f64; NU],
-    /// Objective J of SPEC sec. 2 at `u` (without elastic penalty).
-    pub objective: f64,
     pub status: MpcStatus,
     /// Largest violation of the hard constraints at `u` (0 when feasible).
     pub max_violation: f64,

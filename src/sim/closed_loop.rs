@@ -615,7 +615,6 @@ mod tests {
             };
             MpcSolution {
                 u,
-                objective: 0.0,
                 status,
                 max_violation: 0.0,
                 iterations: 2,
@@ -731,7 +730,6 @@ mod tests {
             fn plan(&mut self, _: &MpcState, _: &MpcWeights) -> MpcSolution {
                 MpcSolution {
                     u: [0.0; NU],
-                    objective: 0.0,
                     status: MpcStatus::Solved,
                     max_violation: 0.0,
                     iterations: 1,

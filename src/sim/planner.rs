@@ -120,7 +120,6 @@ impl Planner for CruisePlanner {
         u[0] = u1;
         MpcSolution {
             u,
-            objective: 0.0,
             status: MpcStatus::Solved,
             max_violation: 0.0,
             iterations: 1,
