@@ -523,10 +523,26 @@ fn sum4<L: Lane>(v: &[L]) -> L {
     reduce4(v, L::splat(0.0), |a, b| a + b)
 }
 
-/// Maximum of non-negative values (0 for none), in 4 partial maxima.
+/// The largest of `v` and +0 by [`Lane::fmax`]'s rule from +0, which never takes a NaN, nor
+/// a -0 over a +0: so any order gives the same bits, and it is taken as a tree of elementwise
+/// maxima. (As a loop of four partial maxima, LLVM compiled the check's copy lane by lane.)
 #[inline(always)]
-fn max4<L: Lane>(v: &[L]) -> L {
-    reduce4(v, L::splat(0.0), L::fmax)
+fn max_of<L: Lane, const N: usize>(v: &[L; N]) -> L {
+    let zero = L::splat(0.0);
+    let mut t: [L; N] = std::array::from_fn(|i| zero.fmax(v[i]));
+    let mut n = N;
+    while n > 1 {
+        let (h, m) = (n / 2, n - n / 2);
+        for i in 0..h {
+            t[i] = t[i].fmax(t[i + m]);
+        }
+        n = m;
+    }
+    if N == 0 {
+        zero
+    } else {
+        t[0]
+    }
 }
 
 /// `max(0, max_i(-dv_i / v_i))` from the reciprocals `inv_v = 1 / v` (with `NEG`, of `+dv_i`:
@@ -733,7 +749,7 @@ impl<L: Lane> Solver<L> {
             row_sum[NC + i] = c1 + c2;
             row_err[NC + i] = c1.fmax(c2);
         }
-        let err = amax(rd).fmax(max4(&row_err[..]));
+        let err = amax(rd).fmax(max_of(row_err));
         let comp_sum = sum4(&row_sum[..]);
         res.fail(!(err.is_finite() & comp_sum.is_finite()), it_at);
         res.finish(
@@ -1766,14 +1782,38 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(12);
         for n in 0..70 {
             let v: Vec<f64> = (0..n).map(|_| rng.random_range(0.0..10.0)).collect();
-            let (mut s, mut m) = (0.0, 0.0f64);
+            let mut s = 0.0;
             for x in &v {
                 s += x;
-                m = m.max(*x);
             }
             assert!((sum4(&v) - s).abs() <= 1e-13 * (1.0 + s), "n {n}");
-            assert_eq!(max4(&v), m, "n {n}");
         }
+    }
+
+    /// The tree of maxima against the four partial maxima that it replaced, on values
+    /// with NaN, signed zeros and ties, every bit.
+    #[test]
+    fn the_tree_of_maxima_is_the_running_maximum() {
+        fn check<const N: usize>(rng: &mut ChaCha8Rng) {
+            let special = [0.0, -0.0, f64::NAN, 1.0, 1.0, 3.5, 1e-300, f64::INFINITY];
+            for _ in 0..2000 {
+                let v: [f64; N] = std::array::from_fn(|_| {
+                    if rng.random_bool(0.3) {
+                        special[rng.random_range(0..special.len())]
+                    } else {
+                        rng.random_range(0.0..10.0)
+                    }
+                });
+                let four = reduce4(&v, 0.0, <f64 as Lane>::fmax);
+                assert_eq!(max_of(&v).to_bits(), four.to_bits(), "{v:?}");
+            }
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        check::<0>(&mut rng);
+        check::<1>(&mut rng);
+        check::<5>(&mut rng);
+        check::<7>(&mut rng);
+        check::<60>(&mut rng);
     }
 
     #[test]
