@@ -148,11 +148,8 @@ fn parts(c: &mut Criterion) {
         d1 += sc.dt * v1;
         d2 += sc.dt * v2 + 0.5 * sc.dt * sc.dt * u;
         v2 += sc.dt * u;
-        window.push(Transition {
-            x,
-            u2: u,
-            next: mpcbo::mpc::MpcState { d1, v1, d2, v2 },
-        });
+        let next = mpcbo::mpc::MpcState { d1, v1, d2, v2 };
+        window.push(&sc, Transition { x, u2: u, next });
     }
     let mut g = c.benchmark_group("parts");
     g.sample_size(20)

@@ -106,11 +106,6 @@ impl Transition {
     }
 }
 
-/// Mean observed features over a set of transitions (zeros if empty).
-pub fn mean_observed<'a>(sc: &Scenario, ts: impl Iterator<Item = &'a Transition>) -> Features {
-    mean(ts.map(|t| t.observed(sc)))
-}
-
 /// How an estimator predicts the human's action: which root of its cubic, clamped or not.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Predictor {
@@ -184,7 +179,8 @@ impl Wide for PredictedFeatures<'_> {
     }
 }
 
-fn mean(fs: impl Iterator<Item = Features>) -> Features {
+/// Mean of feature vectors, summed in the order they come (zeros if none).
+pub(super) fn mean(fs: impl Iterator<Item = Features>) -> Features {
     let mut sum = Mean::default();
     fs.for_each(|f| sum.add(f));
     sum.mean()

@@ -5,7 +5,7 @@
 //! scenario's shared weight (scaling all weights does not change the human's choice).
 use serde::{Deserialize, Serialize};
 
-use super::features::{mean_observed, mean_predicted, Prediction, Predictor, Weighting};
+use super::features::{mean_predicted, Prediction, Predictor, Weighting};
 use super::Window;
 use crate::float;
 use crate::hdv::{HumanWeights, Root};
@@ -192,7 +192,7 @@ impl Irl {
             return 0;
         }
         let st = &self.settings;
-        let obs = mean_observed(sc, window.iter());
+        let obs = window.mean_observed();
         // log10 of the estimate, carried from one iteration to the next
         let mut log_theta = self.theta.map(float::log10);
         let mut iters = 0;
@@ -289,7 +289,7 @@ pub(crate) mod tests {
             if window.len() >= 2 {
                 irl.update(sc, &window);
             }
-            window.push(*t);
+            window.push(sc, *t);
         }
         irl
     }
@@ -313,7 +313,7 @@ pub(crate) mod tests {
             };
             let data = human_data(&sc, &truth, random_start(&mut rng), 30);
             let mut window = Window::new(20);
-            data.iter().for_each(|t| window.push(*t));
+            data.iter().for_each(|t| window.push(&sc, *t));
             let mut irl = Irl::new(
                 &sc,
                 IrlSettings {
@@ -343,7 +343,7 @@ pub(crate) mod tests {
         };
         let data = human_data(&sc, &truth, random_start(&mut rng), 15);
         let mut window = Window::new(20);
-        data.iter().for_each(|t| window.push(*t));
+        data.iter().for_each(|t| window.push(&sc, *t));
         // (Irl::new rescales theta0 to s = sc.s, so c = sc.s keeps it as given)
         let c = sc.s;
         let one_step = |features, eta| {

@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
 
-use super::features::{mean_observed, mean_predicted, Predictor};
+use super::features::{mean_predicted, Predictor};
 use super::features::{Prediction, Weighting};
 use super::Window;
 use crate::float;
@@ -143,7 +143,7 @@ impl Svo {
             return 0;
         }
         let st = self.settings;
-        let obs = mean_observed(sc, window.iter());
+        let obs = window.mean_observed();
         let obs = [obs[0] + obs[1], obs[2]];
         let mut iters = 0;
         while iters < st.max_iter {
@@ -186,7 +186,7 @@ mod tests {
         };
         let mut w = Window::new(20);
         for t in human_data(sc, truth, pair, steps) {
-            w.push(t);
+            w.push(sc, t);
         }
         w
     }

@@ -1,6 +1,8 @@
 //! The last `G` observed transitions (SPEC sec. 4, `G = 20`), in a fixed-capacity ring
 //! buffer: pushing never allocates, so the estimators cost no heap traffic per step.
+use super::features::{mean, Features};
 use super::Transition;
+use crate::model::Scenario;
 
 /// Largest window the buffer holds.
 pub const MAX_WINDOW: usize = 64;
@@ -9,6 +11,9 @@ pub const MAX_WINDOW: usize = 64;
 #[derive(Debug, Clone)]
 pub struct Window {
     buf: [Transition; MAX_WINDOW],
+    /// Each transition's observed features, computed once as it comes in (the estimators take
+    /// their mean at every step).
+    observed: [Features; MAX_WINDOW],
     capacity: usize,
     len: usize,
     /// Index of the oldest element.
@@ -20,6 +25,7 @@ impl Window {
     pub fn new(capacity: usize) -> Self {
         Window {
             buf: [Transition::default(); MAX_WINDOW],
+            observed: [[0.0; 3]; MAX_WINDOW],
             capacity: capacity.clamp(1, MAX_WINDOW),
             len: 0,
             head: 0,
@@ -43,20 +49,42 @@ impl Window {
         self.head = 0;
     }
 
-    /// Appends a transition, dropping the oldest when full.
-    pub fn push(&mut self, t: Transition) {
-        if self.len < self.capacity {
-            self.buf[(self.head + self.len) % self.capacity] = t;
+    /// Appends a transition observed in `sc`, dropping the oldest when full.
+    pub fn push(&mut self, sc: &Scenario, t: Transition) {
+        let slot = if self.len < self.capacity {
             self.len += 1;
+            (self.head + self.len - 1) % self.capacity
         } else {
-            self.buf[self.head] = t;
+            let oldest = self.head;
             self.head = (self.head + 1) % self.capacity;
-        }
+            oldest
+        };
+        self.buf[slot] = t;
+        self.observed[slot] = t.observed(sc);
     }
 
-    /// The stored transitions, oldest first.
+    /// Mean observed features of the stored transitions, summed oldest first (zeros if empty).
+    pub fn mean_observed(&self) -> Features {
+        let (older, newer) = self.runs();
+        mean(
+            self.observed[older]
+                .iter()
+                .chain(&self.observed[newer])
+                .copied(),
+        )
+    }
+
+    /// The stored transitions, oldest first: the ring's two runs, without an index modulo
+    /// per element (the estimators iterate the window once per iteration).
     pub fn iter(&self) -> impl Iterator<Item = &Transition> + '_ {
-        (0..self.len).map(move |i| &self.buf[(self.head + i) % self.capacity])
+        let (older, newer) = self.runs();
+        self.buf[older].iter().chain(&self.buf[newer])
+    }
+
+    /// The ring's slots from the oldest to the end of the buffer, then from its start.
+    fn runs(&self) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+        let first = (self.capacity - self.head).min(self.len);
+        (self.head..self.head + first, 0..self.len - first)
     }
 }
 
@@ -84,19 +112,29 @@ mod tests {
         let mut w = Window::new(3);
         assert!(w.is_empty());
         for i in 0..2 {
-            w.push(tr(i));
+            w.push(&Scenario::default(), tr(i));
         }
         assert_eq!(w.iter().map(|t| t.u2).collect::<Vec<_>>(), vec![0.0, 1.0]);
         for i in 2..7 {
-            w.push(tr(i));
+            w.push(&Scenario::default(), tr(i));
         }
         assert_eq!(w.len(), 3);
         assert_eq!(
             w.iter().map(|t| t.u2).collect::<Vec<_>>(),
             vec![4.0, 5.0, 6.0]
         );
+        // the cached features are each transition's, summed oldest first
+        let sc = Scenario::default();
+        let mut sum = [0.0; 3];
+        for t in w.iter() {
+            let f = t.observed(&sc);
+            (0..3).for_each(|k| sum[k] += f[k]);
+        }
+        let want = sum.map(|s| s / 3.0);
+        assert_eq!(w.mean_observed().map(f64::to_bits), want.map(f64::to_bits));
         w.clear();
         assert_eq!(w.iter().count(), 0);
+        assert_eq!(w.mean_observed(), [0.0; 3]);
         assert_eq!(Window::new(1000).capacity(), MAX_WINDOW);
     }
 }
