@@ -292,15 +292,18 @@ impl<'a> ClosedLoop<'a> {
                 MpcStatus::MaxIterations | MpcStatus::NumericalError => self.failed += 1,
             }
             self.solver_iters += u64::from(sol.iterations);
-            let sc = self.sc;
-            self.window.push(
-                sc,
-                Transition {
-                    x,
-                    u2: a2,
-                    next: xn,
-                },
-            );
+            // (a strategy without an estimator reads no window)
+            if self.est.learns() {
+                let sc = self.sc;
+                self.window.push(
+                    sc,
+                    Transition {
+                        x,
+                        u2: a2,
+                        next: xn,
+                    },
+                );
+            }
             if self.reach1.is_none() && xn.d1 >= 0.0 {
                 self.reach1 = Some(t0 + crossing_time(dt, x.d1, x.v1, a1, xn.d1, xn.v1, 0.0));
             }
