@@ -40,7 +40,7 @@ use super::kernel::{Eval, Kernel, Mat};
 use super::problem::{clip, Multipliers, Problem, H, NC};
 use super::settings::MpcSettings;
 use super::types::NU;
-use crate::simd::{Lane, Mask};
+use crate::simd::{Fx, Lane, Mask, F4};
 
 /// How the interior-point iteration ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -312,23 +312,31 @@ fn initial_point(
     match warm {
         Some(m) => {
             let lowest = k.row_lower_bounds(lo, hi);
-            for i in 0..NC {
-                let c = ev.c[i];
+            // Four rows at a time in the lanes of an `F4`, each row with its own operations
+            // (so the scalar loop's bits; as that loop, with its branch, it stayed scalar).
+            let (floor, splat) = (set.warm_dual_floor, F4::splat);
+            for r in (0..NC).step_by(4) {
+                let four = |v: &[f64; NC]| Fx(std::array::from_fn(|l| v[r + l]));
+                let (c, rows) = (four(&ev.c), four(&m.rows));
                 // the central-path slack of the previous multiplier
-                it.s[i] = c.max((mu0 / m.rows[i].max(set.warm_dual_floor)).min(s_floor));
-                it.e[i] = e_of(c);
+                let s = c.max((splat(mu0) / rows.max(splat(floor))).min(splat(s_floor)));
+                let e = (-c).max(splat(0.0)) + mu0 / rho;
                 // A row that no plan in the box brings near its bound starts on the central
                 // path of the final barrier parameter: at the floor, its `s y` (slack up to
                 // ~1e3) was the largest term of the error at every check of the commonest
                 // warm solve, and falling 100x per step it set the solve's length
                 // (docs/performance.md).
-                let y = if lowest[i] > FAR_ROW {
-                    (set.tol / 10.0 / it.s[i]).min(set.warm_dual_floor)
-                } else {
-                    m.rows[i].max(set.warm_dual_floor)
-                };
-                it.y[i] = y.min(0.5 * rho);
-                it.w[i] = rho - it.y[i];
+                let y = F4::select(
+                    four(&lowest).gt(splat(FAR_ROW)),
+                    (splat(set.tol / 10.0) / s).min(splat(floor)),
+                    rows.max(splat(floor)),
+                )
+                .min(splat(0.5 * rho));
+                let w = splat(rho) - y;
+                for l in 0..4 {
+                    (it.s[r + l], it.e[r + l]) = (s.0[l], e.0[l]);
+                    (it.y[r + l], it.w[r + l]) = (y.0[l], w.0[l]);
+                }
             }
         }
         None => {
@@ -341,16 +349,17 @@ fn initial_point(
             }
         }
     }
-    for i in 0..NU {
-        let (dl, du) = (it.x[i] - lo, hi - it.x[i]);
-        match warm {
-            Some(m) => {
+    match warm {
+        Some(m) => {
+            for i in 0..NU {
                 it.zl[i] = m.lower[i].max(set.warm_dual_floor);
                 it.zu[i] = m.upper[i].max(set.warm_dual_floor);
             }
-            None => {
-                it.zl[i] = mu0 / dl;
-                it.zu[i] = mu0 / du;
+        }
+        None => {
+            for i in 0..NU {
+                it.zl[i] = mu0 / (it.x[i] - lo);
+                it.zu[i] = mu0 / (hi - it.x[i]);
             }
         }
     }
