@@ -152,8 +152,8 @@ enum Found {
     Empty,
 }
 
-/// Looks at `root`: a store, an empty (or missing) folder, or an error saying what it is.
-fn examine(root: &Path) -> Result<Found, ProtocolError> {
+/// Whether `root` has a marker, checked: of this format and intact.
+fn marker_present(root: &Path) -> Result<bool, ProtocolError> {
     let marker = marker_path(root);
     match fs::symlink_metadata(&marker) {
         Ok(_) => {
@@ -164,10 +164,17 @@ fn examine(root: &Path) -> Result<Found, ProtocolError> {
                     found: m.format,
                 });
             }
-            return Ok(Found::Store);
+            Ok(true)
         }
-        Err(e) if e.kind() == io::ErrorKind::NotFound => {}
-        Err(e) => return Err(io_err(&marker)(e)),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(io_err(&marker)(e)),
+    }
+}
+
+/// Looks at `root`: a store, an empty (or missing) folder, or an error saying what it is.
+fn examine(root: &Path) -> Result<Found, ProtocolError> {
+    if marker_present(root)? {
+        return Ok(Found::Store);
     }
     let rd = match fs::read_dir(root) {
         Ok(rd) => rd,
@@ -187,6 +194,11 @@ fn examine(root: &Path) -> Result<Found, ProtocolError> {
     }
     if names.is_empty() {
         return Ok(Found::Empty);
+    }
+    // A concurrent `run` may have created the store (its marker, written atomically, then its
+    // lock files) since the marker was looked for: then the folder is that store.
+    if marker_present(root)? {
+        return Ok(Found::Store);
     }
     let old = |what: String| ProtocolError::OldLayout {
         root: root.to_path_buf(),
