@@ -307,8 +307,7 @@ fn initial_point(
         }
     }
     let s_floor = mu0.sqrt().min(1e-1);
-    // one loop per case, so that the compiler can take four rows at a time
-    let e_of = |c: f64| (-c).max(0.0) + mu0 / rho;
+    // one loop per case: a branch per row kept the loop scalar
     match warm {
         Some(m) => {
             let lowest = k.row_lower_bounds(lo, hi);
@@ -343,7 +342,7 @@ fn initial_point(
             for i in 0..NC {
                 let c = ev.c[i];
                 it.s[i] = c.max(s_floor);
-                it.e[i] = e_of(c);
+                it.e[i] = (-c).max(0.0) + mu0 / rho;
                 it.y[i] = (mu0 / it.s[i]).min(0.5 * rho);
                 it.w[i] = rho - it.y[i];
             }
@@ -1802,7 +1801,7 @@ mod tests {
     /// The tree of maxima against the four partial maxima that it replaced, on values
     /// with NaN, signed zeros and ties, every bit.
     #[test]
-    fn the_tree_of_maxima_is_the_running_maximum() {
+    fn the_tree_of_maxima_is_the_four_partial_maxima() {
         fn check<const N: usize>(rng: &mut ChaCha8Rng) {
             let special = [0.0, -0.0, f64::NAN, 1.0, 1.0, 3.5, 1e-300, f64::INFINITY];
             for _ in 0..2000 {
