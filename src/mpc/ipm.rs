@@ -10,9 +10,9 @@
 //!
 //! Per iteration: the Newton system is condensed to 20x20,
 //! `W = Hess_L + J^T Sigma J + Sigma_box` with `Sigma_i = 1 / (s_i / y_i + e_i / w_i)`
-//! (`w` is the multiplier of `e >= 0`, `y + w = rho`; structured O(H^2) assembly in
-//! `Kernel::condensed_matrix_into`), factored by a row-major Cholesky with inertia correction
-//! `W + delta I` (the Lagrangian is nonconvex). The barrier parameter follows Mehrotra's
+//! (`w` is the multiplier of `e >= 0`, `y + w = rho`; by its parts along the horizon,
+//! `Kernel::stages_into`), factored by a Riccati recursion (`riccati`) with inertia
+//! correction `W + delta I` (the Lagrangian is nonconvex). The barrier parameter follows Mehrotra's
 //! probing rule (`sigma = (mu_aff / mu)^3`); the direction is affine in `mu`, so the affine,
 //! centred and second-order-corrected directions come from three back-solves of one
 //! factorisation; the corrector is kept only when it does not shorten the step.
@@ -36,8 +36,9 @@
 //! closed-loop outcomes at rounding level: bump `sim::CLOSED_LOOP_VERSION`.
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
-use super::kernel::{Eval, Kernel, Mat};
+use super::kernel::{Eval, Kernel};
 use super::problem::{clip, Multipliers, Problem, H, NC};
+use super::riccati::{factor_corrected, Riccati, Stages};
 use super::settings::MpcSettings;
 use super::types::NU;
 use crate::simd::{Fx, Lane, Mask, F4};
@@ -224,8 +225,8 @@ impl<L: Lane> Ended<L> {
 
 /// Scratch of one iteration: every entry is rewritten before it is read.
 struct Workspace<L> {
-    wmat: Mat<L>,
-    chol: Chol<L>,
+    stages: Stages<L>,
+    ric: Riccati<L>,
     nw: Newton<L>,
     dirs: [Direction<L>; 4],
     corr: Corrector<L>,
@@ -402,8 +403,8 @@ impl<L: Lane> Solver<L> {
                 lo: 0.0,
             },
             ws: Workspace {
-                wmat: [[z; NU]; NU],
-                chol: Chol::zeroed(),
+                stages: Stages::zeroed(),
+                ric: Riccati::zeroed(),
                 nw: Newton::zeroed(),
                 dirs: [Direction::zeroed(); 4],
                 corr: Corrector {
@@ -630,18 +631,6 @@ fn dot<L: Lane>(a: &[L; NU], b: &[L; NU]) -> L {
     res
 }
 
-/// `m x` in nalgebra's order (column by column).
-#[inline(always)]
-fn mat_vec<L: Lane>(m: &Mat<L>, x: &[L; NU]) -> [L; NU] {
-    std::array::from_fn(|i| {
-        let mut y = m[i][0] * x[0];
-        for j in 1..NU {
-            y = m[i][j] * x[j] + y;
-        }
-        y
-    })
-}
-
 /// Primal-dual iterate (scaled problem).
 #[derive(Debug, Clone, Copy)]
 struct Iterate<L> {
@@ -795,8 +784,8 @@ impl<L: Lane> Solver<L> {
         let (err, comp_sum) = (*err, *comp_sum);
         let (set, p, lo, hi) = (&*set, &*p, *lo, *hi);
         let Workspace {
-            wmat,
-            chol,
+            stages,
+            ric,
             nw,
             dirs,
             corr,
@@ -852,8 +841,8 @@ impl<L: Lane> Solver<L> {
             nw.zu_du[i] = it.zu[i] * nw.inv_du[i];
             sbox[i] = nw.zl_dl[i] + nw.zu_du[i];
         }
-        p.condensed_matrix_into(ev, &it.y, &nw.sigma, sbox, wmat);
-        let (ok, delta) = factor(wmat, chol, *delta_last, res.live);
+        p.stages_into(ev, &it.y, &nw.sigma, sbox, stages);
+        let (ok, delta) = factor_corrected(stages, ric, p.dt, *delta_last, res.live);
         res.fail(!ok, it_at);
         if !res.live.any() {
             return;
@@ -874,7 +863,7 @@ impl<L: Lane> Solver<L> {
         for i in 0..NU {
             rhs1[i] += nw.inv_dl[i] - nw.inv_du[i];
         }
-        chol.solve2_into(rhs0, rhs1, &mut nw.dx0, &mut nw.dx1);
+        ric.solve2_into(rhs0, rhs1, &mut nw.dx0, &mut nw.dx1);
         p.j_mul_into(&ev.traj, &nw.dx0, &mut nw.jdx0);
         p.j_mul_into(&ev.traj, &nw.dx1, &mut nw.jdx1);
         let nw = &*nw;
@@ -912,7 +901,7 @@ impl<L: Lane> Solver<L> {
             corr.cu[i] = -aff.dx[i] * aff.dzu[i];
             rhs2[i] += -corr.cl[i] * nw.inv_dl[i] + corr.cu[i] * nw.inv_du[i];
         }
-        chol.solve_into(rhs2, &mut corr.dx);
+        ric.solve_into(rhs2, &mut corr.dx);
         p.j_mul_into(&ev.traj, &corr.dx, &mut corr.jdx);
         // fraction to the boundary: tends to 1 only as the iterate converges (with the
         // barrier parameter alone, a tiny probed mu far from the solution drives box distances
@@ -965,7 +954,7 @@ impl<L: Lane> Solver<L> {
         // max_iter (then went to the Clarabel fallback)
         let raise = rp1.gt(L::splat(1e-6)) & res.live;
         if raise.any() {
-            let curv = dot(&d.dx, &mat_vec(wmat, &d.dx)).max(z) * 0.5;
+            let curv = stages.quadratic_form(&d.dx, p.dt).max(z) * 0.5;
             let need = (dphi_b + curv) / (rp1 * 0.9);
             *nu = L::select(raise & nu.lt(need), need + 1.0, *nu);
         }
@@ -1097,282 +1086,6 @@ impl<L: Lane> Solver<L> {
             IpmOutcome::MaxIterations,
         );
     }
-}
-
-/// Cholesky factor `L L^T` of a 20x20 symmetric matrix, row-major lower triangle, with the
-/// reciprocal diagonal, per lane. (A column-oriented variant whose updates vectorise was
-/// measured ~10 % slower per closed loop on SSE2 code: the loads and stores of the updated
-/// column cost more than the sequential inner products.)
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Chol<L> {
-    l: Mat<L>,
-    inv_diag: [L; NU],
-}
-
-impl<L: Lane> Chol<L> {
-    pub(crate) fn zeroed() -> Self {
-        Chol {
-            l: [[L::splat(0.0); NU]; NU],
-            inv_diag: [L::splat(0.0); NU],
-        }
-    }
-
-    /// Factors `a` in place of the previous factor (only the lower triangle is written and
-    /// read); per lane, whether `a` is (numerically) positive definite. A lane that is not
-    /// keeps a meaningless factor.
-    #[inline(always)]
-    pub(crate) fn factor(&mut self, a: &Mat<L>) -> L::M {
-        let Chol { l, inv_diag } = self;
-        let mut ok = L::M::splat(true);
-        // `a[i][i] - l[i][0]^2 - l[i][1]^2 - ...`, each square subtracted as soon as its entry
-        // is known (k ascending, the order of the inner product it replaces): as a loop of
-        // its own at the pivot, this reduction was compiled into half-scalar code
-        let mut diag: [L; NU] = std::array::from_fn(|i| a[i][i]);
-        // two columns at a time (NU is even): the rows below share the loads of both rows of
-        // the factor, and every entry keeps its own order of subtractions (k ascending)
-        for j in (0..NU).step_by(2) {
-            let j1 = j + 1;
-            let Some(inv) = Self::pivot(l, diag[j], j, &mut ok) else {
-                return ok;
-            };
-            inv_diag[j] = inv;
-            let mut v = a[j1][j];
-            for k in 0..j {
-                v -= l[j1][k] * l[j][k];
-            }
-            l[j1][j] = v * inv;
-            diag[j1] -= l[j1][j] * l[j1][j];
-            let Some(inv1) = Self::pivot(l, diag[j1], j1, &mut ok) else {
-                return ok;
-            };
-            inv_diag[j1] = inv1;
-            let (top, bottom) = l.split_at_mut(j1 + 1);
-            let (rj, rj1) = (&top[j], &top[j1]);
-            // two rows at a time: independent dependency chains that share the loads
-            let mut pairs = bottom.chunks_exact_mut(2);
-            let mut i = j1 + 1;
-            for pair in &mut pairs {
-                let (ra, rb) = pair.split_at_mut(1);
-                let (ra, rb) = (&mut ra[0], &mut rb[0]);
-                let (mut va, mut vb) = (a[i][j], a[i + 1][j]);
-                let (mut wa, mut wb) = (a[i][j1], a[i + 1][j1]);
-                for k in 0..j {
-                    let (ta, tb) = (ra[k], rb[k]);
-                    va -= ta * rj[k];
-                    vb -= tb * rj[k];
-                    wa -= ta * rj1[k];
-                    wb -= tb * rj1[k];
-                }
-                ra[j] = va * inv;
-                rb[j] = vb * inv;
-                wa -= ra[j] * rj1[j];
-                wb -= rb[j] * rj1[j];
-                ra[j1] = wa * inv1;
-                rb[j1] = wb * inv1;
-                diag[i] = (diag[i] - ra[j] * ra[j]) - ra[j1] * ra[j1];
-                diag[i + 1] = (diag[i + 1] - rb[j] * rb[j]) - rb[j1] * rb[j1];
-                i += 2;
-            }
-            for ri in pairs.into_remainder() {
-                let (mut v, mut w) = (a[i][j], a[i][j1]);
-                for k in 0..j {
-                    v -= ri[k] * rj[k];
-                    w -= ri[k] * rj1[k];
-                }
-                ri[j] = v * inv;
-                w -= ri[j] * rj1[j];
-                ri[j1] = w * inv1;
-                diag[i] = (diag[i] - ri[j] * ri[j]) - ri[j1] * ri[j1];
-            }
-        }
-        ok
-    }
-
-    /// The diagonal entry `j` of the factor from what is left of `a[j][j]` (`d`), and its
-    /// reciprocal; `None` once no lane of `ok` is positive definite.
-    #[inline(always)]
-    fn pivot(l: &mut Mat<L>, d: L, j: usize, ok: &mut L::M) -> Option<L> {
-        *ok = *ok & d.is_finite() & d.gt(L::splat(0.0));
-        if !ok.any() {
-            return None;
-        }
-        let ljj = d.sqrt();
-        l[j][j] = ljj;
-        Some(L::splat(1.0) / ljj)
-    }
-
-    /// Solves `L L^T x = b` for two right-hand sides at once into `x0`, `x1`: the same
-    /// operations as two `solve_into` calls (bit-identical), interleaved so that their
-    /// dependency chains overlap.
-    #[inline(always)]
-    pub(crate) fn solve2_into(
-        &self,
-        b0: &[L; NU],
-        b1: &[L; NU],
-        x0: &mut [L; NU],
-        x1: &mut [L; NU],
-    ) {
-        let (l, inv) = (&self.l, &self.inv_diag);
-        let mut y0 = [L::splat(0.0); NU];
-        let mut y1 = [L::splat(0.0); NU];
-        // forward, two rows at a time (they share the loads of y); every entry keeps its
-        // order of subtractions
-        for i in (0..NU).step_by(2) {
-            let (ra, rb) = (&l[i], &l[i + 1]);
-            let (mut a0, mut a1) = (b0[i], b1[i]);
-            let (mut c0, mut c1) = (b0[i + 1], b1[i + 1]);
-            for k in 0..i {
-                let (u0, u1) = (y0[k], y1[k]);
-                a0 -= ra[k] * u0;
-                a1 -= ra[k] * u1;
-                c0 -= rb[k] * u0;
-                c1 -= rb[k] * u1;
-            }
-            y0[i] = a0 * inv[i];
-            y1[i] = a1 * inv[i];
-            c0 -= rb[i] * y0[i];
-            c1 -= rb[i] * y1[i];
-            y0[i + 1] = c0 * inv[i + 1];
-            y1[i + 1] = c1 * inv[i + 1];
-        }
-        // backward, two rows at a time: row `hi`'s update of each entry before row `lo`'s
-        for lo in (0..NU).step_by(2).rev() {
-            let hi = lo + 1;
-            let (rh, rl) = (&l[hi], &l[lo]);
-            let (h0, h1) = (y0[hi] * inv[hi], y1[hi] * inv[hi]);
-            x0[hi] = h0;
-            x1[hi] = h1;
-            y0[lo] -= rh[lo] * h0;
-            y1[lo] -= rh[lo] * h1;
-            let (g0, g1) = (y0[lo] * inv[lo], y1[lo] * inv[lo]);
-            x0[lo] = g0;
-            x1[lo] = g1;
-            for k in 0..lo {
-                y0[k] = (y0[k] - rh[k] * h0) - rl[k] * g0;
-                y1[k] = (y1[k] - rh[k] * h1) - rl[k] * g1;
-            }
-        }
-    }
-
-    /// Solves `L L^T x = b` into `x`, two rows at a time as [`Chol::solve2_into`].
-    #[inline(always)]
-    pub(crate) fn solve_into(&self, b: &[L; NU], x: &mut [L; NU]) {
-        let (l, inv) = (&self.l, &self.inv_diag);
-        let mut y = [L::splat(0.0); NU];
-        for i in (0..NU).step_by(2) {
-            let (ra, rb) = (&l[i], &l[i + 1]);
-            let (mut a, mut c) = (b[i], b[i + 1]);
-            for k in 0..i {
-                a -= ra[k] * y[k];
-                c -= rb[k] * y[k];
-            }
-            y[i] = a * inv[i];
-            c -= rb[i] * y[i];
-            y[i + 1] = c * inv[i + 1];
-        }
-        for lo in (0..NU).step_by(2).rev() {
-            let hi = lo + 1;
-            let (rh, rl) = (&l[hi], &l[lo]);
-            let h = y[hi] * inv[hi];
-            x[hi] = h;
-            y[lo] -= rh[lo] * h;
-            let g = y[lo] * inv[lo];
-            x[lo] = g;
-            for k in 0..lo {
-                y[k] = (y[k] - rh[k] * h) - rl[k] * g;
-            }
-        }
-    }
-
-    fn lane(&self, l: usize) -> Chol<f64> {
-        Chol {
-            l: self.l.map(|r| r.map(|v| v.get(l))),
-            inv_diag: self.inv_diag.map(|v| v.get(l)),
-        }
-    }
-
-    fn set_lane(&mut self, l: usize, c: &Chol<f64>) {
-        for i in 0..NU {
-            for j in 0..NU {
-                self.l[i][j].set(l, c.l[i][j]);
-            }
-            self.inv_diag[i].set(l, c.inv_diag[i]);
-        }
-    }
-}
-
-#[cfg(test)]
-impl Chol<f64> {
-    /// `None` unless the matrix is (numerically) positive definite.
-    pub(crate) fn new(a: &Mat<f64>) -> Option<Self> {
-        let mut c = Self::zeroed();
-        c.factor(a).then_some(c)
-    }
-
-    pub(crate) fn solve(&self, b: &[f64; NU]) -> [f64; NU] {
-        let mut x = [0.0; NU];
-        self.solve_into(b, &mut x);
-        x
-    }
-}
-
-/// Cholesky of `W + delta I` into `chol`, per lane, increasing `delta` until it succeeds
-/// (inertia correction: the condensed matrix must be positive definite for a descent
-/// direction). Returns per lane whether it succeeded and the `delta` used (0 without
-/// correction); on success `w` holds `W + delta I`. Only the `live` lanes are corrected, one
-/// at a time (it is rare), by the one-problem code.
-#[inline(always)]
-fn factor<L: Lane>(w: &mut Mat<L>, chol: &mut Chol<L>, delta_last: L, live: L::M) -> (L::M, L) {
-    let mut ok = chol.factor(w);
-    let mut delta = L::splat(0.0);
-    let need = live & !ok;
-    if need.any() {
-        for l in 0..L::N {
-            if !need.test(l) {
-                continue;
-            }
-            let mut wl = w.map(|r| r.map(|v| v.get(l)));
-            let mut cl = chol.lane(l);
-            if let Some(dl) = inertia_correction(&mut wl, &mut cl, delta_last.get(l)) {
-                ok = ok.set_lane(l, true);
-                delta.set(l, dl);
-                chol.set_lane(l, &cl);
-                for i in 0..NU {
-                    w[i][i].set(l, wl[i][i]);
-                }
-            }
-        }
-    }
-    (ok, delta)
-}
-
-/// The correction loop of [`factor`] for one problem whose `w` failed to factor.
-fn inertia_correction(w: &mut Mat<f64>, chol: &mut Chol<f64>, delta_last: f64) -> Option<f64> {
-    let diag: [f64; NU] = std::array::from_fn(|i| w[i][i]);
-    // the trace as nalgebra sums it (from zero, in order)
-    let mut trace = 0.0;
-    for d in &diag {
-        trace += d;
-    }
-    let scale = (trace.abs() / NU as f64).max(1e-8);
-    let mut delta = if delta_last > 0.0 {
-        (delta_last / 3.0).max(1e-12 * scale)
-    } else {
-        1e-6 * scale
-    };
-    for _ in 0..40 {
-        for i in 0..NU {
-            w[i][i] = diag[i] + delta;
-        }
-        if chol.factor(w) {
-            return Some(delta);
-        }
-        delta *= if delta_last > 0.0 { 8.0 } else { 100.0 };
-        if !delta.is_finite() {
-            return None;
-        }
-    }
-    None
 }
 
 /// Mehrotra's second-order correction: the products of the affine-scaling step's components
@@ -1617,7 +1330,7 @@ fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L 
 mod tests {
     use super::*;
     use crate::float;
-    use crate::mpc::problem::{Mat20, Vec20};
+    use crate::mpc::problem::Vec20;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -1825,36 +1538,9 @@ mod tests {
     }
 
     #[test]
-    fn chol_solves_like_nalgebra_and_rejects_indefinite() {
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        for _ in 0..50 {
-            let m = Mat20::from_fn(|_, _| rng.random_range(-1.0..1.0));
-            let a = m * m.transpose() + Mat20::identity() * 0.1;
-            let arr: Mat<f64> = std::array::from_fn(|i| std::array::from_fn(|j| a[(i, j)]));
-            let b: [f64; NU] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-            let c = Chol::new(&arr).unwrap();
-            let x = c.solve(&b);
-            let b1: [f64; NU] = std::array::from_fn(|i| b[i] * 2.0 - 0.3);
-            let (mut x0, mut x1) = ([0.0; NU], [0.0; NU]);
-            c.solve2_into(&b, &b1, &mut x0, &mut x1);
-            assert_eq!((x0, x1), (x, c.solve(&b1)), "solve2 is two solves");
-            let xr = a.cholesky().unwrap().solve(&Vec20::from_column_slice(&b));
-            let xv = Vec20::from_column_slice(&x);
-            assert!((xv - xr).amax() < 1e-9 * (1.0 + xr.amax()));
-            assert!((a * xv - Vec20::from_column_slice(&b)).amax() < 1e-9);
-            let mut ind = arr;
-            for (i, row) in ind.iter_mut().enumerate() {
-                row[i] -= 50.0;
-            }
-            ind[7][7] = -1.0;
-            assert!(Chol::new(&ind).is_none());
-        }
-    }
-
-    #[test]
     fn nalgebra_reductions_are_reproduced_bit_for_bit() {
-        // the one-problem code used nalgebra's dot, matrix-vector product, amax and trace:
-        // their replacements must give the same bits, NaN and signed zeros included
+        // the one-problem code used nalgebra's dot and amax: their replacements must give
+        // the same bits, NaN and signed zeros included
         let mut rng = ChaCha8Rng::seed_from_u64(13);
         for case in 0..20_000 {
             let val = |rng: &mut ChaCha8Rng| match rng.random_range(0..40) {
@@ -1872,20 +1558,6 @@ mod tests {
                 "dot, case {case}"
             );
             assert_eq!(amax(&a).to_bits(), va.amax().to_bits(), "amax, case {case}");
-            if case % 20 == 0 {
-                let m: Mat<f64> = std::array::from_fn(|_| std::array::from_fn(|_| val(&mut rng)));
-                let mm = Mat20::from_fn(|i, j| m[i][j]);
-                let got = mat_vec(&m, &a);
-                let want = mm * va;
-                for i in 0..NU {
-                    assert_eq!(got[i].to_bits(), want[i].to_bits(), "m x, case {case}");
-                }
-                let mut trace = 0.0;
-                for i in 0..NU {
-                    trace += m[i][i];
-                }
-                assert_eq!(trace.to_bits(), mm.trace().to_bits(), "trace, case {case}");
-            }
         }
     }
 

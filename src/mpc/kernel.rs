@@ -8,6 +8,7 @@
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by row read best with indices
 
 use super::problem::{Problem, Trajectory, H, NC};
+use super::riccati::Stages;
 use super::types::NU;
 use crate::float;
 use crate::simd::Lane;
@@ -16,33 +17,6 @@ pub(crate) const V1MIN: usize = 0;
 pub(crate) const V1MAX: usize = H;
 pub(crate) const V2MIN: usize = 2 * H;
 pub(crate) const SAFE: usize = 3 * H;
-
-/// `i + j - 1` and `(i - 1/2)(j - 1/2)` of entry `(i, j)` of a block of the condensed matrix,
-/// computed at compile time with the `f64` operations the loop did (all exact).
-const LIN: [[f64; H]; H] = index_table(false);
-const CST: [[f64; H]; H] = index_table(true);
-
-const fn index_table(cst: bool) -> [[f64; H]; H] {
-    let mut t = [[0.0; H]; H];
-    let mut i = 0;
-    while i < H {
-        let mut j = 0;
-        while j < H {
-            let (fi, fj) = (i as f64, j as f64);
-            t[i][j] = if cst {
-                (fi - 0.5) * (fj - 0.5)
-            } else {
-                fi + fj - 1.0
-            };
-            j += 1;
-        }
-        i += 1;
-    }
-    t
-}
-
-/// 20x20 matrix of lanes, `m[i][j]` = row i, column j.
-pub(crate) type Mat<L> = [[L; NU]; NU];
 
 /// `L::N` problems side by side: what differs between them (state, weights, objective
 /// scale) per lane, what they share (scenario constants and constraint rows) once.
@@ -67,24 +41,6 @@ pub(crate) struct Kernel<L> {
     pub v2_floor: f64,
     pub v2_two_sided: bool,
     pub safety_r2: f64,
-}
-
-/// Suffix sums `S_p[m] = sum_{k>=m} a_k k^p` for p = 0, 1, 2.
-#[inline(always)]
-fn suffix<L: Lane>(a: &[L; H]) -> ([L; H], [L; H], [L; H]) {
-    let z = L::splat(0.0);
-    let (mut s0, mut s1, mut s2) = ([z; H], [z; H], [z; H]);
-    let (mut x0, mut x1, mut x2) = (z, z, z);
-    for k in (0..H).rev() {
-        let kf = k as f64;
-        x0 += a[k];
-        x1 += a[k] * kf;
-        x2 += a[k] * kf * kf;
-        s0[k] = x0;
-        s1[k] = x1;
-        s2[k] = x2;
-    }
-    (s0, s1, s2)
 }
 
 /// Everything the interior-point method needs at one point, computed in O(H).
@@ -412,30 +368,22 @@ impl<L: Lane> Kernel<L> {
         }
     }
 
-    /// The condensed Newton matrix `W = Hess_L(u, y) + J^T diag(sigma) J + diag(sigma_box)`,
-    /// assembled in O(H^2) from suffix sums (every block is a sum of `B_k B_k^T` terms of the
-    /// Toeplitz maps of `problem`), into `wm` (every entry is overwritten).
+    /// The condensed Newton matrix `W = Hess_L(u, y) + J^T diag(sigma) J + diag(sigma_box)`
+    /// by its parts along the horizon ([`Stages`]), in O(H), into `st` (every entry is
+    /// overwritten): the state after step `k` is weighed by the objective's and the rows'
+    /// curvature and `sigma` of its rows, the inputs by the objective and `sigma_box`.
     #[inline(always)]
-    pub fn condensed_matrix_into(
+    pub fn stages_into(
         &self,
         ev: &Eval<L>,
         y: &[L; NC],
         sigma: &[L; NC],
         sigma_box: &[L; NU],
-        wm: &mut Mat<L>,
+        st: &mut Stages<L>,
     ) {
         let sc = self.obj_scale;
-        let t2 = self.dt * self.dt;
-        let t4 = t2 * t2;
         let r2 = self.r * self.r;
         let vm2 = self.v_max * self.v_max;
-        let z = L::splat(0.0);
-        // per-step coefficients of B_k B_k^T (alpha) and of 1 1^T (beta)
-        let mut a11 = [z; H];
-        let mut a12 = [z; H];
-        let mut a22 = [z; H];
-        let mut b1 = [z; H];
-        let mut b2 = [z; H];
         let scs = sc * self.s;
         for k in 0..H {
             let (d1, d2, q) = (ev.traj.d1[k], ev.traj.d2[k], ev.q[k]);
@@ -443,50 +391,20 @@ impl<L: Lane> Kernel<L> {
             let iq2 = iq * iq;
             let ys = y[SAFE + k] * 2.0 / r2;
             let sg = sigma[SAFE + k] * 4.0 / (r2 * r2);
-            a11[k] = scs * (iq * -2.0 + d1 * 4.0 * d1 * iq2) - ys + sg * d1 * d1;
-            a22[k] = scs * (iq * -2.0 + d2 * 4.0 * d2 * iq2) - ys + sg * d2 * d2;
-            a12[k] = scs * 4.0 * d1 * d2 * iq2 + sg * d1 * d2;
-            b1[k] = sc * 2.0 * self.a_v + (sigma[V1MIN + k] + sigma[V1MAX + k]) / vm2;
-            b2[k] = if self.v2_two_sided {
+            st.a11[k] = scs * (iq * -2.0 + d1 * 4.0 * d1 * iq2) - ys + sg * d1 * d1;
+            st.a22[k] = scs * (iq * -2.0 + d2 * 4.0 * d2 * iq2) - ys + sg * d2 * d2;
+            st.a12[k] = scs * 4.0 * d1 * d2 * iq2 + sg * d1 * d2;
+            st.b1[k] = sc * 2.0 * self.a_v + (sigma[V1MIN + k] + sigma[V1MAX + k]) / vm2;
+            st.b2[k] = if self.v2_two_sided {
                 let g = self.v2_slope(ev.traj.v2[k]);
                 sc * 2.0 * self.h_v + sigma[V2MIN + k] * g * g / vm2 + y[V2MIN + k] * 2.0 / vm2
             } else {
                 sc * 2.0 * self.h_v + sigma[V2MIN + k] / vm2
             };
         }
-        let (p0, p1, p2) = suffix(&a11);
-        let (m0, m1, m2) = suffix(&a12);
-        let (n0, n1, n2) = suffix(&a22);
-        let (bb1, _, _) = suffix(&b1);
-        let (bb2, _, _) = suffix(&b2);
-        // every entry depends on (i, j) only through max(i, j), i + j and (i - 1/2)(j - 1/2):
-        // each block is symmetric, so compute i >= j and mirror (row by row, so that the
-        // suffix sums at max(i, j) = i are loaded once per row)
         for i in 0..H {
-            let (p, n, o) = (
-                (p0[i], p1[i], p2[i]),
-                (n0[i], n1[i], n2[i]),
-                (m0[i], m1[i], m2[i]),
-            );
-            let (c1, c2) = (bb1[i], bb2[i]);
-            for j in 0..=i {
-                let (lin, cst) = (LIN[i][j], CST[i][j]);
-                let d1 = (p.2 - p.1 * lin + p.0 * cst) * t4 + c1 * t2;
-                let d2 = (n.2 - n.1 * lin + n.0 * cst) * t4 + c2 * t2;
-                let off = (o.2 - o.1 * lin + o.0 * cst) * t4;
-                wm[i][j] = d1;
-                wm[j][i] = d1;
-                wm[H + i][H + j] = d2;
-                wm[H + j][H + i] = d2;
-                wm[i][H + j] = off;
-                wm[H + j][i] = off;
-                wm[j][H + i] = off;
-                wm[H + i][j] = off;
-            }
-        }
-        for i in 0..H {
-            wm[i][i] += sc * 2.0 * self.a_u + sigma_box[i];
-            wm[H + i][H + i] += sc * 2.0 * self.h_u + sigma_box[H + i];
+            st.r[i] = sc * 2.0 * self.a_u + sigma_box[i];
+            st.r[H + i] = sc * 2.0 * self.h_u + sigma_box[H + i];
         }
     }
 }

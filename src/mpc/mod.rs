@@ -13,6 +13,7 @@ mod ipm;
 mod kernel;
 mod lanes;
 pub mod problem;
+mod riccati;
 pub mod settings;
 mod sqp_clarabel;
 #[cfg(test)]

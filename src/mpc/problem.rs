@@ -9,9 +9,10 @@
 //! Two views of the same problem live here:
 //! - dense, straightforward evaluations (`gradient`, `hessian`, `constraint_jacobian`, ...)
 //!   that tests and the Clarabel SQP use;
-//! - structured O(H) / O(H^2) kernels (`kernel::Kernel`: `eval`, `jt_mul_into`, `j_mul_into`,
-//!   `condensed_matrix_into`) that the dense interior-point method uses in its hot path, for one
-//!   problem per lane. Tests check the second against the first.
+//! - structured O(H) kernels (`kernel::Kernel`: `eval`, `jt_mul_into`, `j_mul_into`,
+//!   `stages_into`, the condensed matrix by its parts along the horizon) that the
+//!   interior-point method uses in its hot path, for one problem per lane. Tests check the
+//!   second against the first.
 //!
 //! Scaling (what the solvers see): the objective is multiplied by `obj_scale = 1 / max(weights)`;
 //! constraint rows are dimensionless: speed rows divided by `v_max`, safety rows
@@ -453,6 +454,7 @@ impl Problem {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use crate::mpc::riccati::Stages;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -719,8 +721,9 @@ pub(crate) mod tests {
             for r in 0..NC {
                 assert!((jdx[r] - jdx_dense[r]).abs() < 1e-12 * (1.0 + jdx_dense.amax()));
             }
-            let mut wa = [[0.0; NU]; NU];
-            kn.condensed_matrix_into(&ev, &y, &sigma, &sbox, &mut wa);
+            let mut st = Stages::zeroed();
+            kn.stages_into(&ev, &y, &sigma, &sbox, &mut st);
+            let wa = st.dense(kn.dt);
             let wm = Mat20::from_fn(|i, j| wa[i][j]);
             let sig = SMatrix::<f64, NC, NC>::from_diagonal(
                 &SVector::<f64, NC>::from_column_slice(&sigma),

@@ -30,7 +30,9 @@ pub mod throughput;
 /// before the Clarabel fallback (`Mpc::conclude`).
 /// 6: warm starts put the duals of rows that cannot turn active on the central path, and the
 /// line search also accepts the filter's steps (`mpc::ipm`).
-pub const CLOSED_LOOP_VERSION: u32 = 6;
+/// 7: the condensed Newton matrix factored by a Riccati recursion along the horizon
+/// (`mpc::riccati`) instead of assembled and factored densely.
+pub const CLOSED_LOOP_VERSION: u32 = 7;
 
 pub use accounting::Accounting;
 pub use closed_loop::{simulate, simulate_each, simulate_many, Job, Run, SimError, LANES};
