@@ -4,11 +4,13 @@
 //! keeps the observed `d1'`.
 use serde::{Deserialize, Serialize};
 
+use super::window::MAX_WINDOW;
 use crate::float;
+use crate::hdv::lanes::States;
 use crate::hdv::{self, HumanWeights, Root};
 use crate::model::MpcState;
 use crate::model::Scenario;
-use crate::simd::{with_widest, Fx, Lane, Wide};
+use crate::simd::{with_widest, Fx, Lane, Wide, F4};
 
 /// How an estimator's features enter its step (SPEC sec. 4).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -113,69 +115,114 @@ pub struct Predictor {
     pub prediction: Prediction,
 }
 
+/// A window's transitions four at a time in the lanes of an `F4` (the lanes past the last
+/// transition repeat it), gathered once per estimator update: the estimator predicts over
+/// them at every one of its iterations.
+#[derive(Debug)]
+pub struct Gathered {
+    chunks: [Chunk; MAX_WINDOW / 4],
+    len: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Chunk {
+    x: States<F4>,
+    d1_next: F4,
+    xs: [MpcState; 4],
+}
+
+impl Gathered {
+    /// The transitions of `ts` (at most [`MAX_WINDOW`]), in their order.
+    pub fn of<'a>(ts: impl Iterator<Item = &'a Transition>) -> Self {
+        let first = Transition::default();
+        let z = F4::splat(0.0);
+        let empty = Chunk {
+            x: States {
+                d1: z,
+                v1: z,
+                d2: z,
+                v2: z,
+            },
+            d1_next: z,
+            xs: [first.x; 4],
+        };
+        let mut g = Gathered {
+            chunks: [empty; MAX_WINDOW / 4],
+            len: 0,
+        };
+        let mut chunk = [&first; 4];
+        let mut n = 0;
+        for t in ts.take(MAX_WINDOW) {
+            chunk[n % 4] = t;
+            n += 1;
+            if n % 4 == 0 {
+                g.chunks[n / 4 - 1] = Chunk::of(&chunk);
+            }
+        }
+        if n % 4 != 0 {
+            g.chunks[n / 4] = Chunk::of(&chunk[..n % 4]);
+        }
+        g.len = n;
+        g
+    }
+}
+
+impl Chunk {
+    fn of(ts: &[&Transition]) -> Self {
+        let t: [&Transition; 4] = std::array::from_fn(|i| ts[i.min(ts.len() - 1)]);
+        let xs = t.map(|t| t.x);
+        Chunk {
+            x: States {
+                d1: Fx(xs.map(|x| x.d1)),
+                v1: Fx(xs.map(|x| x.v1)),
+                d2: Fx(xs.map(|x| x.d2)),
+                v2: Fx(xs.map(|x| x.v2)),
+            },
+            d1_next: Fx(t.map(|t| t.next.d1)),
+            xs,
+        }
+    }
+}
+
 /// Mean predicted features under `w`: the predicted actions and features of four transitions
 /// at a time across SIMD lanes (`hdv::lanes`, the scalar bits), summed in the transitions'
 /// order.
-pub fn mean_predicted<'a>(
-    sc: &Scenario,
-    w: &HumanWeights,
-    p: Predictor,
-    ts: impl Iterator<Item = &'a Transition>,
-) -> Features {
-    let mut sum = Mean::default();
-    let first = Transition::default();
-    let mut chunk = [&first; 4];
-    let mut n = 0;
-    let flush = |ts: &[&Transition], sum: &mut Mean| {
-        let f = with_widest(PredictedFeatures { sc, ts, w, p });
-        f[..ts.len()].iter().for_each(|f| sum.add(*f));
-    };
-    for t in ts {
-        chunk[n] = t;
-        n += 1;
-        if n == chunk.len() {
-            flush(&chunk, &mut sum);
-            n = 0;
-        }
-    }
-    if n > 0 {
-        flush(&chunk[..n], &mut sum);
-    }
-    sum.mean()
+pub fn mean_predicted(sc: &Scenario, w: &HumanWeights, p: Predictor, g: &Gathered) -> Features {
+    with_widest(PredictedFeatures { sc, g, w, p }).mean()
 }
 
-/// The predicted features of up to four transitions (the lanes past them repeat the last),
-/// compiled for the widest instruction set.
+/// The sum of the predicted features of a gathered window, compiled for the widest
+/// instruction set.
 struct PredictedFeatures<'a> {
     sc: &'a Scenario,
-    ts: &'a [&'a Transition],
+    g: &'a Gathered,
     w: &'a HumanWeights,
     p: Predictor,
 }
 
 impl Wide for PredictedFeatures<'_> {
-    type Output = [Features; 4];
+    type Output = Mean;
     #[inline(always)]
-    fn run(self) -> [Features; 4] {
-        let t: [&Transition; 4] = std::array::from_fn(|i| self.ts[i.min(self.ts.len() - 1)]);
-        let xs = t.map(|t| t.x);
+    fn run(self) -> Mean {
         let clamped = self.p.prediction == Prediction::Clamped;
-        let u = hdv::lanes::predicted_actions(
-            self.sc,
-            &xs[..self.ts.len()],
-            self.w,
-            self.p.root,
-            clamped,
-        );
-        let lanes = |f: fn(&Transition) -> f64| Fx(t.map(f));
-        let f = with_action(
-            self.sc,
-            lanes(|t| t.x.v2),
-            lanes(|t| t.x.d2),
-            lanes(|t| t.next.d1),
-            u,
-        );
-        std::array::from_fn(|i| f.map(|v| v.get(i)))
+        let mut sum = Mean::default();
+        let len = self.g.len;
+        for (c, chunk) in self.g.chunks[..len.div_ceil(4)].iter().enumerate() {
+            let n = (len - 4 * c).min(4);
+            let u = hdv::lanes::predicted_actions_of(
+                self.sc,
+                &chunk.x,
+                &chunk.xs[..n],
+                self.w,
+                self.p.root,
+                clamped,
+            );
+            let f = with_action(self.sc, chunk.x.v2, chunk.x.d2, chunk.d1_next, u);
+            for i in 0..n {
+                sum.add(f.map(|v| v.get(i)));
+            }
+        }
+        sum
     }
 }
 
@@ -188,7 +235,7 @@ pub(super) fn mean(fs: impl Iterator<Item = Features>) -> Features {
 
 /// A running mean of feature vectors, summed in the order they come.
 #[derive(Default)]
-struct Mean {
+pub(crate) struct Mean {
     sum: Features,
     n: usize,
 }
@@ -246,7 +293,7 @@ mod tests {
             for root in [Root::Global, Root::Smallest] {
                 for prediction in [Prediction::Clamped, Prediction::Unclamped] {
                     let p = Predictor { root, prediction };
-                    let got = mean_predicted(&sc, &w, p, ts.iter());
+                    let got = mean_predicted(&sc, &w, p, &Gathered::of(ts.iter()));
                     let want = mean(ts.iter().map(|t| t.predicted_by(&sc, &w, p)));
                     assert_eq!(
                         got.map(f64::to_bits),

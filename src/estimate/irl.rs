@@ -5,7 +5,7 @@
 //! scenario's shared weight (scaling all weights does not change the human's choice).
 use serde::{Deserialize, Serialize};
 
-use super::features::{mean_predicted, Prediction, Predictor, Weighting};
+use super::features::{mean_predicted, Gathered, Prediction, Predictor, Weighting};
 use super::Window;
 use crate::float;
 use crate::hdv::{HumanWeights, Root};
@@ -193,6 +193,7 @@ impl Irl {
         }
         let st = &self.settings;
         let obs = window.mean_observed();
+        let gathered = Gathered::of(window.iter());
         // log10 of the estimate, carried from one iteration to the next
         let mut log_theta = self.theta.map(float::log10);
         let mut iters = 0;
@@ -203,7 +204,7 @@ impl Irl {
                 h_v: self.theta[1],
                 s: self.theta[2],
             };
-            let pred = mean_predicted(sc, &w, self.predictor, window.iter());
+            let pred = mean_predicted(sc, &w, self.predictor, &gathered);
             let (mut change_max, mut change_sq) = (0.0f64, 0.0f64);
             for i in 0..3 {
                 let scale = match self.features {

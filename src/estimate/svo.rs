@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 use std::f64::consts::FRAC_PI_2;
 
-use super::features::{mean_predicted, Predictor};
+use super::features::{mean_predicted, Gathered, Predictor};
 use super::features::{Prediction, Weighting};
 use super::Window;
 use crate::float;
@@ -144,13 +144,14 @@ impl Svo {
         }
         let st = self.settings;
         let obs = window.mean_observed();
+        let gathered = Gathered::of(window.iter());
         let obs = [obs[0] + obs[1], obs[2]];
         let mut iters = 0;
         while iters < st.max_iter {
             iters += 1;
             let phi = self.phi();
             let w = self.human_weights(sc);
-            let pred = mean_predicted(sc, &w, self.predictor, window.iter());
+            let pred = mean_predicted(sc, &w, self.predictor, &gathered);
             let mut e = [pred[0] + pred[1] - obs[0], pred[2] - obs[1]];
             if self.features == Weighting::Weighted {
                 // The authors' features `[cot phi (f_u + f_v), s f_d]`.

@@ -13,11 +13,32 @@ use crate::simd::cbrt::cbrt;
 use crate::simd::{Lane, Mask};
 
 /// `MpcState` of every lane.
-struct States<L> {
-    d1: L,
-    v1: L,
-    d2: L,
-    v2: L,
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct States<L> {
+    pub d1: L,
+    pub v1: L,
+    pub d2: L,
+    pub v2: L,
+}
+
+#[cfg(test)]
+impl<L: Lane> States<L> {
+    /// `xs` in the lanes (at most `L::N`; the lanes past them repeat the first state).
+    fn of(xs: &[MpcState]) -> Self {
+        let lane = |f: fn(&MpcState) -> f64| {
+            let mut v = L::splat(xs.first().map_or(0.0, f));
+            for (i, x) in xs.iter().take(L::N).enumerate() {
+                v.set(i, f(x));
+            }
+            v
+        };
+        States {
+            d1: lane(|x| x.d1),
+            v1: lane(|x| x.v1),
+            d2: lane(|x| x.d2),
+            v2: lane(|x| x.v2),
+        }
+    }
 }
 
 /// `super::OneStep` of every lane (`c`, `t`, the weights and `v_max` are shared).
@@ -114,9 +135,23 @@ fn polish<L: Lane>(c3: f64, c2: L, c1: L, c0: L, mut y: L) -> L {
 
 /// The predicted action of the human with weights `w` from each of `xs` (one per lane, at
 /// most `L::N`; missing lanes repeat the first state): [`predicted_action`] of each.
-#[inline(always)]
+#[cfg(test)]
 pub(crate) fn predicted_actions<L: Lane>(
     sc: &Scenario,
+    xs: &[MpcState],
+    w: &HumanWeights,
+    root: Root,
+    clamped: bool,
+) -> L {
+    predicted_actions_of(sc, &States::of(xs), xs, w, root, clamped)
+}
+
+/// [`predicted_actions`] with `xs` already in the lanes of `x` (the estimators gather their
+/// window once per update, not once per iteration).
+#[inline(always)]
+pub(crate) fn predicted_actions_of<L: Lane>(
+    sc: &Scenario,
+    x: &States<L>,
     xs: &[MpcState],
     w: &HumanWeights,
     root: Root,
@@ -132,20 +167,7 @@ pub(crate) fn predicted_actions<L: Lane>(
         }
         return out;
     }
-    let lane = |f: fn(&MpcState) -> f64| {
-        let mut v = L::splat(f(&xs[0]));
-        for (i, x) in xs.iter().take(lanes).enumerate() {
-            v.set(i, f(x));
-        }
-        v
-    };
-    let x = States {
-        d1: lane(|x| x.d1),
-        v1: lane(|x| x.v1),
-        d2: lane(|x| x.d2),
-        v2: lane(|x| x.v2),
-    };
-    let prob = OneStep::new(sc, &x, w);
+    let prob = OneStep::new(sc, x, w);
     let (c3, [c2, c1, c0]) = prob.cubic();
     let (u, found) = if c3 == 0.0 {
         (L::splat(0.0), L::M::splat(false))

@@ -382,8 +382,8 @@ fn inertia_correction(
 mod tests {
     use super::*;
     use crate::float;
-    use crate::simd::F4;
     use crate::mpc::problem::{Mat20, Vec20};
+    use crate::simd::F4;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
