@@ -1,4 +1,4 @@
-//! The structured O(H) / O(H^2) kernels of the condensed problem (SPEC sec. 2) that the
+//! The structured O(H) kernels of the condensed problem (SPEC sec. 2) that the
 //! interior-point method evaluates in its hot path, for one problem per lane ([`Lane`]).
 //! `problem` holds the dense, straightforward evaluations that tests check these against.
 //!
