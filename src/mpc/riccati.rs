@@ -4,11 +4,11 @@
 //! the state after step `k` (the two vehicles' distance and speed, by the double integrator
 //! of SPEC sec. 1) and `Q_k` weighs that state (the safety row's 2x2 block of the distances,
 //! the speed rows' diagonal). So `W x = b` is the stationarity of a linear-quadratic problem
-//! over the horizon, and the Riccati recursion is a block `L L^T` factorisation of `W` with
-//! the inputs eliminated backwards in time: `W` is positive definite exactly when every
-//! step's 2x2 pivot is. It costs O(H) where the dense factor of `W` cost O(H^3) and its
-//! assembly O(H^2): with its solves, a third of the instructions of an interior-point
-//! iteration (docs/performance.md).
+//! over the horizon, and the Riccati recursion is a block factorisation of `W` with the
+//! inputs eliminated backwards in time: `W` is positive definite exactly when every step's
+//! 2x2 pivot is. It costs O(H) where the dense factor of `W` cost O(H^3) and its assembly
+//! O(H^2), which with their solves were 42 % of the instructions of an interior-point
+//! iteration (docs/performance.md, version 7).
 #![allow(clippy::needless_range_loop)] // parallel arrays indexed by step read best with indices
 
 use super::problem::H;
