@@ -135,17 +135,7 @@ impl Gathered {
     /// The transitions of `ts` (at most [`MAX_WINDOW`]), in their order.
     pub fn of<'a>(ts: impl Iterator<Item = &'a Transition>) -> Self {
         let first = Transition::default();
-        let z = F4::splat(0.0);
-        let empty = Chunk {
-            x: States {
-                d1: z,
-                v1: z,
-                d2: z,
-                v2: z,
-            },
-            d1_next: z,
-            xs: [first.x; 4],
-        };
+        let empty = Chunk::of(&[&first]);
         let mut g = Gathered {
             chunks: [empty; MAX_WINDOW / 4],
             len: 0,
@@ -235,7 +225,7 @@ pub(super) fn mean(fs: impl Iterator<Item = Features>) -> Features {
 
 /// A running mean of feature vectors, summed in the order they come.
 #[derive(Default)]
-pub(crate) struct Mean {
+struct Mean {
     sum: Features,
     n: usize,
 }

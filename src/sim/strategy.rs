@@ -110,12 +110,12 @@ impl Estimator {
         }
     }
 
-    /// One update over the window; returns the estimator's iterations.
     /// Whether it learns from the window of transitions.
     pub(crate) fn learns(&self) -> bool {
         !matches!(self, Estimator::None)
     }
 
+    /// One update over the window; returns the estimator's iterations.
     pub(crate) fn update(&mut self, sc: &Scenario, window: &Window) -> u32 {
         match self {
             Estimator::None => 0,
