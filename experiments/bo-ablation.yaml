@@ -5,7 +5,7 @@
 # evaluated under `authors-sim` and under SPEC's model. Compare with the `spec` and
 # `authors-bo` BO points of experiments/authors-model.yaml (same settings and seeds). The
 # option axis is the slowest, so an interrupted run has whole options done; each option
-# costs three BO runs (about 7 min each on 2 cores with the SIMD lanes).
+# costs three BO runs (1.5 to 3 min each on 2 cores at closed-loop version 7).
 pipeline: ../pipelines/paper.yaml
 set:
   stages.initial_conditions.params.design: grid
