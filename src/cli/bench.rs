@@ -12,7 +12,7 @@ use anyhow::Context;
 use super::UserError;
 use crate::bo::benchmark::{self, target_regret, TestFunction};
 use crate::bo::BoSettings;
-use crate::mpc::MpcSettings;
+use crate::mpc::{MpcLanes, MpcSettings};
 use crate::sim::throughput;
 
 #[derive(Debug, clap::Args)]
@@ -81,10 +81,12 @@ fn run_closed_loop(a: ClosedLoopArgs) -> anyhow::Result<ExitCode> {
         return Err(UserError(format!("--repeats {}: allowed 1..=100", a.repeats)).into());
     }
     outln!(
-        "closed loops on one core, {} loops per batch, median of {} interleaved repeats (seed {})",
+        "closed loops on one core, {} loops per batch, median of {} interleaved repeats (seed {}); \
+         the lanes' MPC solves {} at a time",
         a.loops,
         a.repeats,
-        a.seed
+        a.seed,
+        MpcLanes::widest()
     );
     outln!(
         "{:<20} {:>10} {:>10} {:>14} {:>14} {:>7} {:>10}",

@@ -10,7 +10,7 @@ use crate::hdv::lanes::States;
 use crate::hdv::{self, HumanWeights, Root};
 use crate::model::MpcState;
 use crate::model::Scenario;
-use crate::simd::{with_widest, Fx, Lane, Wide, F4};
+use crate::simd::{with_widest, Lane, Wide, F4};
 
 /// How an estimator's features enter its step (SPEC sec. 4).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -163,12 +163,12 @@ impl Chunk {
         let xs = t.map(|t| t.x);
         Chunk {
             x: States {
-                d1: Fx(xs.map(|x| x.d1)),
-                v1: Fx(xs.map(|x| x.v1)),
-                d2: Fx(xs.map(|x| x.d2)),
-                v2: Fx(xs.map(|x| x.v2)),
+                d1: F4(xs.map(|x| x.d1)),
+                v1: F4(xs.map(|x| x.v1)),
+                d2: F4(xs.map(|x| x.d2)),
+                v2: F4(xs.map(|x| x.v2)),
             },
-            d1_next: Fx(t.map(|t| t.next.d1)),
+            d1_next: F4(t.map(|t| t.next.d1)),
             xs,
         }
     }

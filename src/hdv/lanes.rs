@@ -264,7 +264,7 @@ fn best_response<L: Lane>(
 mod tests {
     use super::*;
     use crate::hdv::Root;
-    use crate::simd::{Fx, F4};
+    use crate::simd::F4;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -329,7 +329,7 @@ mod tests {
         for _ in 0..1_000 {
             let (_, w) = case(&mut rng);
             let xs: Vec<MpcState> = (0..4).map(|_| case(&mut rng).0).collect();
-            let lane = |f: fn(&MpcState) -> f64| Fx::<4>(std::array::from_fn(|i| f(&xs[i])));
+            let lane = |f: fn(&MpcState) -> f64| F4(std::array::from_fn(|i| f(&xs[i])));
             let x = States {
                 d1: lane(|x| x.d1),
                 v1: lane(|x| x.v1),

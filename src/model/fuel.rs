@@ -141,12 +141,12 @@ mod tests {
 
     #[test]
     fn riemann_sums_across_lanes_have_the_bits_of_one_at_a_time() {
-        use crate::simd::{Fx, Lane, F4};
+        use crate::simd::{Lane, F4};
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for _ in 0..2_000 {
             let v0: [f64; 4] = std::array::from_fn(|_| rng.random_range(0.0..=20.0));
             let a: [f64; 4] = std::array::from_fn(|_| rng.random_range(-6.0..=3.0));
-            let got: F4 = right_riemann_lanes(Fx(v0), Fx(a), 0.2);
+            let got: F4 = right_riemann_lanes(F4(v0), F4(a), 0.2);
             for i in 0..4 {
                 // The sum as written before the lanes, with the rate spelled out.
                 let (h, mut v, mut want) = (0.2 / 1000.0, v0[i], 0.0);

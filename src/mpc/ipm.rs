@@ -41,7 +41,7 @@ use super::problem::{clip, Multipliers, Problem, H, NC};
 use super::riccati::{factor_corrected, Riccati, Stages};
 use super::settings::MpcSettings;
 use super::types::NU;
-use crate::simd::{Fx, Lane, Mask, F4};
+use crate::simd::{Lane, Mask, F4};
 
 /// How the interior-point iteration ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -119,7 +119,7 @@ pub(crate) struct Start {
 }
 
 /// Most lanes a [`Solver`] has.
-const MAX_LANES: usize = 4;
+const MAX_LANES: usize = 8;
 
 /// Interior-point solves, one per lane, that advance together one iteration at a time. A
 /// lane is loaded with a problem, iterates until its solve ends, and is then free for the
@@ -316,7 +316,7 @@ fn initial_point(
             // (so the scalar loop's bits; as that loop, with its branch, it stayed scalar).
             let (floor, splat) = (set.warm_dual_floor, F4::splat);
             for r in (0..NC).step_by(4) {
-                let four = |v: &[f64; NC]| Fx(std::array::from_fn(|l| v[r + l]));
+                let four = |v: &[f64; NC]| F4(std::array::from_fn(|l| v[r + l]));
                 let (c, rows) = (four(&ev.c), four(&m.rows));
                 // the central-path slack of the previous multiplier
                 let s = c.max((splat(mu0) / rows.max(splat(floor))).min(splat(s_floor)));
@@ -1597,19 +1597,19 @@ mod tests {
             && bits(&a.mult.upper) == bits(&b.mult.upper)
     }
 
-    /// Solves `problems` on a four-lane solver whose lanes take the next problem as soon as
-    /// their solve ends, one iteration at a time through `step`.
-    fn solve_staggered(
+    /// Solves `problems` on a solver of `L`'s lanes, each of which takes the next problem as
+    /// soon as its solve ends, one iteration at a time through `step`.
+    fn solve_staggered<L: Lane>(
         problems: &[(Problem, Start)],
         set: &MpcSettings,
-        step: impl Fn(&mut Solver<crate::simd::F4>),
+        step: impl Fn(&mut Solver<L>),
     ) -> Vec<IpmResult> {
         let mut solver = Solver::new(set);
         let mut out: Vec<Option<IpmResult>> = vec![None; problems.len()];
-        let mut lane_job = [None; 4];
+        let mut lane_job = vec![None; L::N];
         let mut next = 0;
         loop {
-            for l in 0..4 {
+            for l in 0..L::N {
                 if solver.busy(l) {
                     continue;
                 }
@@ -1635,8 +1635,8 @@ mod tests {
             .collect()
     }
 
-    struct Step<'a>(&'a mut Solver<crate::simd::F4>);
-    impl crate::simd::Wide for Step<'_> {
+    struct Step<'a, L: Lane>(&'a mut Solver<L>);
+    impl<L: Lane> crate::simd::Wide for Step<'_, L> {
         type Output = ();
         #[inline(always)]
         fn run(self) {
@@ -1645,7 +1645,8 @@ mod tests {
     }
 
     #[test]
-    fn four_lanes_give_the_one_problem_bits_on_every_path() {
+    fn four_and_eight_lanes_give_the_one_problem_bits_on_every_path() {
+        use crate::simd::{baseline, with_avx512, with_widest, F8};
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         let spec = MpcSettings::default();
         let plain = MpcSettings {
@@ -1667,12 +1668,30 @@ mod tests {
                     .iter()
                     .map(|(p, s)| solve(p, set, &s.u0, s.warm.then_some(&s.mult)))
                     .collect();
-                // the widest path the CPU has, and the baseline one
-                let wide = solve_staggered(&probs, set, |s| crate::simd::with_widest(Step(s)));
-                let base = solve_staggered(&probs, set, |s| crate::simd::baseline(Step(s)));
+                // four lanes on the widest path the CPU has and on the baseline one; eight on
+                // AVX-512 where the CPU has it (else as the widest path) and on the baseline
+                let paths: [(&str, Vec<IpmResult>); 4] = [
+                    (
+                        "4, dispatched",
+                        solve_staggered::<F4>(&probs, set, |s| with_widest(Step(s))),
+                    ),
+                    (
+                        "4, baseline",
+                        solve_staggered::<F4>(&probs, set, |s| baseline(Step(s))),
+                    ),
+                    (
+                        "8, dispatched",
+                        solve_staggered::<F8>(&probs, set, |s| with_avx512(Step(s))),
+                    ),
+                    (
+                        "8, baseline",
+                        solve_staggered::<F8>(&probs, set, |s| baseline(Step(s))),
+                    ),
+                ];
                 for (j, w) in want.iter().enumerate() {
-                    assert!(same_result(&wide[j], w), "problem {j} (dispatched)");
-                    assert!(same_result(&base[j], w), "problem {j} (baseline)");
+                    for (path, got) in &paths {
+                        assert!(same_result(&got[j], w), "problem {j} ({path})");
+                    }
                     *outcomes.entry(format!("{:?}", w.outcome)).or_insert(0) += 1;
                 }
             }

@@ -1,38 +1,66 @@
-//! Four MPCs that plan for four independent closed loops, their interior-point solves side
-//! by side across SIMD lanes: a lane whose solve ends gets its loop's next problem while
-//! the others go on. Every lane's solution is [`Mpc::step`]'s, bit for bit.
+//! MPCs that plan for independent closed loops, their interior-point solves side by side
+//! across SIMD lanes: a lane whose solve ends gets its loop's next problem while the others
+//! go on. Every lane's solution is [`Mpc::step`]'s, bit for bit, at either width.
 use super::ipm::{Solver, Start};
 use super::{Constraints, Mpc, MpcSolution, MpcState, MpcWeights, Problem, SolverKind};
-use crate::simd::F4;
-use crate::simd::{with_widest, Wide};
+use crate::simd::{eight_lanes, with_avx512, with_widest, Lane, Wide, F4, F8};
 
-/// Lanes of [`MpcLanes`]: one AVX register of `f64`. Eight lanes (two registers) ran
-/// slower (docs/performance.md).
-const LANES: usize = 4;
+/// Most lanes of [`MpcLanes`].
+const MAX_LANES: usize = 8;
 
-/// The MPCs of four closed loops and their shared interior-point solver.
+/// The shared solver at one of its widths: four lanes (one AVX register of `f64`), or eight
+/// (one AVX-512 register) where [`eight_lanes`] says so. Eight lanes in two AVX registers ran
+/// slower than four (docs/performance.md).
+#[derive(Debug)]
+enum Lanes {
+    Four(Box<Solver<F4>>),
+    Eight(Box<Solver<F8>>),
+}
+
+/// The MPCs of several closed loops and their shared interior-point solver.
 #[derive(Debug)]
 pub struct MpcLanes {
     mpcs: Vec<Mpc>,
-    solver: Solver<F4>,
+    solver: Lanes,
     /// The problem and start of each lane's running solve, for its conclusion.
-    running: [Option<(Problem, Start)>; LANES],
+    running: [Option<(Problem, Start)>; MAX_LANES],
     /// Requests waiting for the solver to take their constraint rows, with the order in
     /// which they came.
-    waiting: [Option<(u64, MpcState, MpcWeights)>; LANES],
+    waiting: [Option<(u64, MpcState, MpcWeights)>; MAX_LANES],
     arrivals: u64,
     /// The constraint rows of the running solves (they must share them).
     rows: Option<Constraints>,
 }
 
 impl MpcLanes {
-    /// Four clones of `proto` (settings, scenario, constraints; no warm start shared).
+    /// Clones of `proto` (settings, scenario, constraints; no warm start shared), one per lane
+    /// of the widest solver this CPU and build run well (8 with AVX-512, else 4).
     pub fn new(proto: &Mpc) -> Self {
+        Self::with_lanes(proto, Self::widest())
+    }
+
+    /// The lanes [`MpcLanes::new`] gives on this CPU with this build: 8 or 4.
+    pub fn widest() -> usize {
+        if eight_lanes() {
+            8
+        } else {
+            4
+        }
+    }
+
+    /// [`MpcLanes::new`] with `lanes` lanes, 4 or 8 (any other number is taken as 4). Both run
+    /// on every CPU, eight as two registers where AVX-512 is missing.
+    pub fn with_lanes(proto: &Mpc, lanes: usize) -> Self {
+        let solver = if lanes == 8 {
+            Lanes::Eight(Box::new(Solver::new(&proto.settings)))
+        } else {
+            Lanes::Four(Box::new(Solver::new(&proto.settings)))
+        };
         MpcLanes {
-            mpcs: vec![proto.clone(); LANES],
-            solver: Solver::new(&proto.settings),
-            running: [None; LANES],
-            waiting: [None; LANES],
+            mpcs: vec![proto.clone(); if lanes == 8 { 8 } else { 4 }],
+            solver,
+            running: [None; MAX_LANES],
+            waiting: [None; MAX_LANES],
             arrivals: 0,
             rows: None,
         }
@@ -40,7 +68,7 @@ impl MpcLanes {
 
     /// Number of lanes.
     pub fn lanes(&self) -> usize {
-        LANES
+        self.mpcs.len()
     }
 
     /// The MPC of `lane` (to reset or configure it between runs; not while it plans).
@@ -86,7 +114,10 @@ impl MpcLanes {
         };
         self.rows = Some(mpc.constraints);
         let (p, start) = self.running[lane].insert((p, start));
-        with_widest(Load(&mut self.solver, lane, p, start));
+        match &mut self.solver {
+            Lanes::Four(s) => with_widest(Load(s, lane, p, start)),
+            Lanes::Eight(s) => with_avx512(Load(s, lane, p, start)),
+        }
         None
     }
 
@@ -95,15 +126,26 @@ impl MpcLanes {
     /// Once no solve runs, the waiting requests with the rows of the one that has waited
     /// longest start (so that every row set gets its turn).
     pub fn advance(&mut self, ready: &mut Vec<(usize, MpcSolution)>) {
-        if self.solver.running() {
-            with_widest(Iteration(&mut self.solver));
+        match &mut self.solver {
+            Lanes::Four(s) if s.running() => with_widest(Iteration(s)),
+            Lanes::Eight(s) if s.running() => with_avx512(Iteration(s)),
+            _ => {}
         }
-        for (lane, run) in self.running.iter_mut().enumerate() {
-            if run.is_none() || self.solver.busy(lane) {
+        let n = self.mpcs.len();
+        for (lane, run) in self.running[..n].iter_mut().enumerate() {
+            let busy = match &self.solver {
+                Lanes::Four(s) => s.busy(lane),
+                Lanes::Eight(s) => s.busy(lane),
+            };
+            if run.is_none() || busy {
                 continue;
             }
+            let res = match &mut self.solver {
+                Lanes::Four(s) => s.take(lane),
+                Lanes::Eight(s) => s.take(lane),
+            };
             // concluded in place: the problem and start are not copied out first
-            if let (Some((p, s)), Some(res)) = (run.as_ref(), self.solver.take(lane)) {
+            if let (Some((p, s)), Some(res)) = (run.as_ref(), res) {
                 let warm = s.warm.then_some(&s.mult);
                 ready.push((lane, self.mpcs[lane].conclude(p, &s.u0, warm, res)));
             }
@@ -112,14 +154,14 @@ impl MpcLanes {
         if self.running.iter().any(Option::is_some) {
             return;
         }
-        let oldest = (0..LANES)
+        let oldest = (0..self.lanes())
             .filter_map(|l| self.waiting[l].map(|(seq, _, _)| (seq, l)))
             .min();
         let Some((_, first)) = oldest else {
             return;
         };
         let rows = self.mpcs[first].constraints;
-        for lane in 0..LANES {
+        for lane in 0..self.lanes() {
             if self.mpcs[lane].constraints != rows {
                 continue;
             }
@@ -132,10 +174,10 @@ impl MpcLanes {
     }
 }
 
-/// One iteration of a four-lane solver, compiled per instruction set.
-struct Iteration<'a>(&'a mut Solver<F4>);
+/// One iteration of the solver, compiled per instruction set.
+struct Iteration<'a, L: Lane>(&'a mut Solver<L>);
 
-impl Wide for Iteration<'_> {
+impl<L: Lane> Wide for Iteration<'_, L> {
     type Output = ();
     #[inline(always)]
     fn run(self) {
@@ -144,9 +186,9 @@ impl Wide for Iteration<'_> {
 }
 
 /// The start of one lane's solve, compiled per instruction set.
-struct Load<'a>(&'a mut Solver<F4>, usize, &'a Problem, &'a Start);
+struct Load<'a, L: Lane>(&'a mut Solver<L>, usize, &'a Problem, &'a Start);
 
-impl Wide for Load<'_> {
+impl<L: Lane> Wide for Load<'_, L> {
     type Output = ();
     #[inline(always)]
     fn run(self) {

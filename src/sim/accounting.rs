@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::float;
 use crate::model::{fuel, MpcState, Pair, Scenario};
-use crate::simd::{with_widest, Fx, Wide, F4};
+use crate::simd::{with_widest, Wide, F4};
 
 /// How a run's fuel, end and closest approach are counted (SPEC sec. 6).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -106,7 +106,7 @@ impl Wide for RiemannSums<'_> {
     #[inline(always)]
     fn run(self) -> F4 {
         let RiemannSums(q, dt) = self;
-        fuel::right_riemann_lanes(Fx(q.v0), Fx(q.a), dt)
+        fuel::right_riemann_lanes(F4(q.v0), F4(q.a), dt)
     }
 }
 

@@ -1195,9 +1195,11 @@ mod tests {
         let fresh = || crate::mpc::Mpc::new(sc, crate::mpc::MpcSettings::default());
         // one MPC for all jobs: `simulate` resets it before each run
         let single = simulate_each(&sc, &mut fresh(), Some(&map), &jobs);
-        for threads in [2, 1, 3] {
+        // both widths of the solver on every CPU (eight in two AVX registers without AVX-512)
+        for (threads, width) in [(2, 8), (1, 4), (3, 8), (2, 4)] {
             let mpc = CountedMpc {
                 mpc: fresh(),
+                width,
                 log: Default::default(),
             };
             let many = many_on(threads, &sc, &mpc, &map, &jobs);
@@ -1212,7 +1214,7 @@ mod tests {
             let log = mpc.log.lock().unwrap();
             let (st, waits) = (&log.stats, &log.waits);
             println!(
-                "{threads} threads: {st:?}, waits {waits:?}, at once beside other rows {}",
+                "{threads} threads, {width} lanes: {st:?}, waits {waits:?}, at once beside other rows {}",
                 log.other_rows_at_once
             );
             assert_eq!(st.idle_advances, 0, "{st:?}");
@@ -1295,6 +1297,8 @@ mod tests {
     #[derive(Clone)]
     struct CountedMpc {
         mpc: crate::mpc::Mpc,
+        /// Lanes of the solver ([`crate::mpc::MpcLanes::with_lanes`]).
+        width: usize,
         log: std::sync::Arc<std::sync::Mutex<CountLog>>,
     }
 
@@ -1320,8 +1324,10 @@ mod tests {
             Planner::configure(&mut self.mpc, model)
         }
         fn lanes(&self) -> Box<dyn LanePlanners + '_> {
-            let inner = self.mpc.lanes();
+            let inner: Box<dyn LanePlanners> =
+                Box::new(crate::mpc::MpcLanes::with_lanes(&self.mpc, self.width));
             let n = inner.lanes();
+            assert_eq!(n, self.width);
             Box::new(CountedLanes {
                 inner,
                 rows: vec![None; n],

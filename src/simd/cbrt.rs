@@ -104,7 +104,7 @@ mod tests {
     /// `x` as the lanes see it and as one number: both against the `libm` crate's correctly
     /// rounded cube root (CORE-MATH's).
     fn check(xs: [f64; 4]) {
-        let got = cbrt(crate::simd::Fx(xs));
+        let got = cbrt(crate::simd::F4(xs));
         for (i, &x) in xs.iter().enumerate() {
             let want = libm::cbrt(x);
             assert_eq!(got.get(i).to_bits(), want.to_bits(), "cbrt({x:e}) lane");
@@ -171,7 +171,7 @@ mod tests {
             assert!(!fallback.any(), "cbrt({x:e}) fell back");
             assert_eq!(y.get(0).to_bits(), libm::cbrt(x).to_bits());
         }
-        let (_, fallback) = cbrt_counted(crate::simd::Fx([0.0, 1e-300, 1e300, f64::NAN]));
+        let (_, fallback) = cbrt_counted(crate::simd::F4([0.0, 1e-300, 1e300, f64::NAN]));
         assert!(fallback.all());
     }
 }

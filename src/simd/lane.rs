@@ -188,21 +188,224 @@ impl Lane for f64 {
     }
 }
 
-/// `N` lanes of `f64`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[repr(C, align(32))]
-pub(crate) struct Fx<const N: usize>(pub [f64; N]);
+/// Lane types of one width: the numbers `$F` (`$n` lanes of `f64`, aligned as one register of
+/// that width, so that a vector load never straddles two cache lines) and their masks `$M`,
+/// all ones or all zeros per lane (what SIMD comparisons produce, so that selects are bitwise
+/// blends).
+macro_rules! lanes {
+    ($F:ident, $M:ident, $n:literal, $align:literal) => {
+        #[derive(Debug, Clone, Copy, PartialEq)]
+        #[repr(C, align($align))]
+        pub(crate) struct $F(pub [f64; $n]);
 
-/// Lane masks, all ones or all zeros per lane (what SIMD comparisons produce, so that
-/// selects are bitwise blends).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(C, align(32))]
-pub(crate) struct Mx<const N: usize>(pub [u64; N]);
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        #[repr(C, align($align))]
+        pub(crate) struct $M(pub [u64; $n]);
 
-/// Four lanes: one AVX register.
-pub(crate) type F4 = Fx<4>;
-#[cfg(test)]
-pub(crate) type M4 = Mx<4>;
+        impl BitAnd for $M {
+            type Output = Self;
+            #[inline(always)]
+            fn bitand(self, o: Self) -> Self {
+                $M(std::array::from_fn(|i| self.0[i] & o.0[i]))
+            }
+        }
+        impl BitOr for $M {
+            type Output = Self;
+            #[inline(always)]
+            fn bitor(self, o: Self) -> Self {
+                $M(std::array::from_fn(|i| self.0[i] | o.0[i]))
+            }
+        }
+        impl Not for $M {
+            type Output = Self;
+            #[inline(always)]
+            fn not(self) -> Self {
+                $M(std::array::from_fn(|i| !self.0[i]))
+            }
+        }
+
+        impl Mask for $M {
+            #[inline(always)]
+            fn splat(b: bool) -> Self {
+                $M([ones(b); $n])
+            }
+            #[inline(always)]
+            fn any(self) -> bool {
+                self.0.iter().fold(0, |a, &m| a | m) != 0
+            }
+            #[inline(always)]
+            fn all(self) -> bool {
+                self.0.iter().fold(u64::MAX, |a, &m| a & m) != 0
+            }
+            #[inline(always)]
+            fn test(self, lane: usize) -> bool {
+                self.0[lane] != 0
+            }
+            #[inline(always)]
+            fn set_lane(mut self, lane: usize, b: bool) -> Self {
+                self.0[lane] = ones(b);
+                self
+            }
+        }
+
+        lane_binop!($F, Add, add, +, AddAssign, add_assign);
+        lane_binop!($F, Sub, sub, -, SubAssign, sub_assign);
+        lane_binop!($F, Mul, mul, *, MulAssign, mul_assign);
+
+        impl Div for $F {
+            type Output = Self;
+            #[inline(always)]
+            fn div(self, o: Self) -> Self {
+                $F(std::array::from_fn(|i| self.0[i] / o.0[i]))
+            }
+        }
+        impl Div<f64> for $F {
+            type Output = Self;
+            #[inline(always)]
+            fn div(self, o: f64) -> Self {
+                $F(std::array::from_fn(|i| self.0[i] / o))
+            }
+        }
+        impl MulAssign<f64> for $F {
+            #[inline(always)]
+            fn mul_assign(&mut self, o: f64) {
+                *self = *self * o;
+            }
+        }
+        impl Neg for $F {
+            type Output = Self;
+            #[inline(always)]
+            fn neg(self) -> Self {
+                $F(std::array::from_fn(|i| -self.0[i]))
+            }
+        }
+
+        impl $F {
+            #[inline(always)]
+            fn map(self, f: impl Fn(f64) -> f64) -> Self {
+                $F(std::array::from_fn(|i| f(self.0[i])))
+            }
+            #[inline(always)]
+            fn zip(self, o: Self, f: impl Fn(f64, f64) -> f64) -> Self {
+                $F(std::array::from_fn(|i| f(self.0[i], o.0[i])))
+            }
+            #[inline(always)]
+            fn cmp(self, o: Self, f: impl Fn(f64, f64) -> bool) -> $M {
+                $M(std::array::from_fn(|i| ones(f(self.0[i], o.0[i]))))
+            }
+        }
+
+        impl Lane for $F {
+            type M = $M;
+            const N: usize = $n;
+            #[inline(always)]
+            fn splat(v: f64) -> Self {
+                $F([v; $n])
+            }
+            #[inline(always)]
+            fn get(self, lane: usize) -> f64 {
+                self.0[lane]
+            }
+            #[inline(always)]
+            fn set(&mut self, lane: usize, v: f64) {
+                self.0[lane] = v;
+            }
+            #[inline(always)]
+            fn sqrt(self) -> Self {
+                self.map(f64::sqrt)
+            }
+            #[inline(always)]
+            fn abs(self) -> Self {
+                self.map(f64::abs)
+            }
+            #[inline(always)]
+            fn signum(self) -> Self {
+                self.map(f64::signum)
+            }
+            #[inline(always)]
+            fn ln(self) -> Self {
+                super::ln(self)
+            }
+            #[inline(always)]
+            fn split_exponent(self) -> (Self, Self) {
+                let km = self.0.map(super::ln::split_exponent);
+                ($F(km.map(|(k, _)| k)), $F(km.map(|(_, m)| m)))
+            }
+            #[inline(always)]
+            fn max(self, o: Self) -> Self {
+                self.zip(o, f64::max)
+            }
+            #[inline(always)]
+            fn min(self, o: Self) -> Self {
+                self.zip(o, f64::min)
+            }
+            #[inline(always)]
+            fn fmax(self, o: Self) -> Self {
+                self.zip(o, <f64 as Lane>::fmax)
+            }
+            #[inline(always)]
+            fn fmin(self, o: Self) -> Self {
+                self.zip(o, <f64 as Lane>::fmin)
+            }
+            #[inline(always)]
+            fn gt(self, o: Self) -> $M {
+                self.cmp(o, |a, b| a > b)
+            }
+            #[inline(always)]
+            fn ge(self, o: Self) -> $M {
+                self.cmp(o, |a, b| a >= b)
+            }
+            #[inline(always)]
+            fn lt(self, o: Self) -> $M {
+                self.cmp(o, |a, b| a < b)
+            }
+            #[inline(always)]
+            fn le(self, o: Self) -> $M {
+                self.cmp(o, |a, b| a <= b)
+            }
+            #[inline(always)]
+            fn is_finite(self) -> $M {
+                // `x - x` is +0 for a finite `x` and NaN for NaN and both infinities. (`|x| <
+                // inf` gave the same mask, but LLVM turned it into a class test that it
+                // lowered lane by lane in integer code, with its `and`s and `or`s.)
+                #[allow(clippy::eq_op)] // `x - x` is the test, not a zero
+                let d = self - self;
+                d.cmp($F::splat(0.0), |a, b| a <= b)
+            }
+            #[inline(always)]
+            fn select(m: $M, a: Self, b: Self) -> Self {
+                $F(std::array::from_fn(|i| {
+                    f64::from_bits((a.0[i].to_bits() & m.0[i]) | (b.0[i].to_bits() & !m.0[i]))
+                }))
+            }
+        }
+    };
+}
+
+macro_rules! lane_binop {
+    ($F:ident, $tr:ident, $f:ident, $op:tt, $atr:ident, $af:ident) => {
+        impl $tr for $F {
+            type Output = Self;
+            #[inline(always)]
+            fn $f(self, o: Self) -> Self {
+                $F(std::array::from_fn(|i| self.0[i] $op o.0[i]))
+            }
+        }
+        impl $tr<f64> for $F {
+            type Output = Self;
+            #[inline(always)]
+            fn $f(self, o: f64) -> Self {
+                $F(std::array::from_fn(|i| self.0[i] $op o))
+            }
+        }
+        impl $atr for $F {
+            #[inline(always)]
+            fn $af(&mut self, o: Self) {
+                *self = *self $op o;
+            }
+        }
+    };
+}
 
 #[inline(always)]
 fn ones(b: bool) -> u64 {
@@ -213,207 +416,10 @@ fn ones(b: bool) -> u64 {
     }
 }
 
-impl<const N: usize> BitAnd for Mx<N> {
-    type Output = Self;
-    #[inline(always)]
-    fn bitand(self, o: Self) -> Self {
-        Mx(std::array::from_fn(|i| self.0[i] & o.0[i]))
-    }
-}
-impl<const N: usize> BitOr for Mx<N> {
-    type Output = Self;
-    #[inline(always)]
-    fn bitor(self, o: Self) -> Self {
-        Mx(std::array::from_fn(|i| self.0[i] | o.0[i]))
-    }
-}
-impl<const N: usize> Not for Mx<N> {
-    type Output = Self;
-    #[inline(always)]
-    fn not(self) -> Self {
-        Mx(std::array::from_fn(|i| !self.0[i]))
-    }
-}
-
-impl<const N: usize> Mask for Mx<N> {
-    #[inline(always)]
-    fn splat(b: bool) -> Self {
-        Mx([ones(b); N])
-    }
-    #[inline(always)]
-    fn any(self) -> bool {
-        self.0.iter().fold(0, |a, &m| a | m) != 0
-    }
-    #[inline(always)]
-    fn all(self) -> bool {
-        self.0.iter().fold(u64::MAX, |a, &m| a & m) != 0
-    }
-    #[inline(always)]
-    fn test(self, lane: usize) -> bool {
-        self.0[lane] != 0
-    }
-    #[inline(always)]
-    fn set_lane(mut self, lane: usize, b: bool) -> Self {
-        self.0[lane] = ones(b);
-        self
-    }
-}
-
-macro_rules! fx_binop {
-    ($tr:ident, $f:ident, $op:tt, $atr:ident, $af:ident) => {
-        impl<const N: usize> $tr for Fx<N> {
-            type Output = Self;
-            #[inline(always)]
-            fn $f(self, o: Self) -> Self {
-                Fx(std::array::from_fn(|i| self.0[i] $op o.0[i]))
-            }
-        }
-        impl<const N: usize> $tr<f64> for Fx<N> {
-            type Output = Self;
-            #[inline(always)]
-            fn $f(self, o: f64) -> Self {
-                Fx(std::array::from_fn(|i| self.0[i] $op o))
-            }
-        }
-        impl<const N: usize> $atr for Fx<N> {
-            #[inline(always)]
-            fn $af(&mut self, o: Self) {
-                *self = *self $op o;
-            }
-        }
-    };
-}
-fx_binop!(Add, add, +, AddAssign, add_assign);
-fx_binop!(Sub, sub, -, SubAssign, sub_assign);
-fx_binop!(Mul, mul, *, MulAssign, mul_assign);
-
-impl<const N: usize> Div for Fx<N> {
-    type Output = Self;
-    #[inline(always)]
-    fn div(self, o: Self) -> Self {
-        Fx(std::array::from_fn(|i| self.0[i] / o.0[i]))
-    }
-}
-impl<const N: usize> Div<f64> for Fx<N> {
-    type Output = Self;
-    #[inline(always)]
-    fn div(self, o: f64) -> Self {
-        Fx(std::array::from_fn(|i| self.0[i] / o))
-    }
-}
-impl<const N: usize> MulAssign<f64> for Fx<N> {
-    #[inline(always)]
-    fn mul_assign(&mut self, o: f64) {
-        *self = *self * o;
-    }
-}
-impl<const N: usize> Neg for Fx<N> {
-    type Output = Self;
-    #[inline(always)]
-    fn neg(self) -> Self {
-        Fx(std::array::from_fn(|i| -self.0[i]))
-    }
-}
-
-impl<const N: usize> Fx<N> {
-    #[inline(always)]
-    fn map(self, f: impl Fn(f64) -> f64) -> Self {
-        Fx(std::array::from_fn(|i| f(self.0[i])))
-    }
-    #[inline(always)]
-    fn zip(self, o: Self, f: impl Fn(f64, f64) -> f64) -> Self {
-        Fx(std::array::from_fn(|i| f(self.0[i], o.0[i])))
-    }
-    #[inline(always)]
-    fn cmp(self, o: Self, f: impl Fn(f64, f64) -> bool) -> Mx<N> {
-        Mx(std::array::from_fn(|i| ones(f(self.0[i], o.0[i]))))
-    }
-}
-
-impl<const N: usize> Lane for Fx<N> {
-    type M = Mx<N>;
-    const N: usize = N;
-    #[inline(always)]
-    fn splat(v: f64) -> Self {
-        Fx([v; N])
-    }
-    #[inline(always)]
-    fn get(self, lane: usize) -> f64 {
-        self.0[lane]
-    }
-    #[inline(always)]
-    fn set(&mut self, lane: usize, v: f64) {
-        self.0[lane] = v;
-    }
-    #[inline(always)]
-    fn sqrt(self) -> Self {
-        self.map(f64::sqrt)
-    }
-    #[inline(always)]
-    fn abs(self) -> Self {
-        self.map(f64::abs)
-    }
-    #[inline(always)]
-    fn signum(self) -> Self {
-        self.map(f64::signum)
-    }
-    #[inline(always)]
-    fn ln(self) -> Self {
-        super::ln(self)
-    }
-    #[inline(always)]
-    fn split_exponent(self) -> (Self, Self) {
-        let km = self.0.map(super::ln::split_exponent);
-        (Fx(km.map(|(k, _)| k)), Fx(km.map(|(_, m)| m)))
-    }
-    #[inline(always)]
-    fn max(self, o: Self) -> Self {
-        self.zip(o, f64::max)
-    }
-    #[inline(always)]
-    fn min(self, o: Self) -> Self {
-        self.zip(o, f64::min)
-    }
-    #[inline(always)]
-    fn fmax(self, o: Self) -> Self {
-        self.zip(o, <f64 as Lane>::fmax)
-    }
-    #[inline(always)]
-    fn fmin(self, o: Self) -> Self {
-        self.zip(o, <f64 as Lane>::fmin)
-    }
-    #[inline(always)]
-    fn gt(self, o: Self) -> Mx<N> {
-        self.cmp(o, |a, b| a > b)
-    }
-    #[inline(always)]
-    fn ge(self, o: Self) -> Mx<N> {
-        self.cmp(o, |a, b| a >= b)
-    }
-    #[inline(always)]
-    fn lt(self, o: Self) -> Mx<N> {
-        self.cmp(o, |a, b| a < b)
-    }
-    #[inline(always)]
-    fn le(self, o: Self) -> Mx<N> {
-        self.cmp(o, |a, b| a <= b)
-    }
-    #[inline(always)]
-    fn is_finite(self) -> Mx<N> {
-        // `x - x` is +0 for a finite `x` and NaN for NaN and both infinities. (`|x| < inf`
-        // gave the same mask, but LLVM turned it into a class test that it lowered lane by
-        // lane in integer code, with its `and`s and `or`s.)
-        #[allow(clippy::eq_op)] // `x - x` is the test, not a zero
-        let d = self - self;
-        d.cmp(Fx::splat(0.0), |a, b| a <= b)
-    }
-    #[inline(always)]
-    fn select(m: Mx<N>, a: Self, b: Self) -> Self {
-        Fx(std::array::from_fn(|i| {
-            f64::from_bits((a.0[i].to_bits() & m.0[i]) | (b.0[i].to_bits() & !m.0[i]))
-        }))
-    }
-}
+// Four lanes: one AVX register (two SSE2 or NEON registers).
+lanes!(F4, M4, 4, 32);
+// Eight lanes: one AVX-512 register (only the MPC's solver uses them, on AVX-512 machines).
+lanes!(F8, M8, 8, 64);
 
 #[cfg(test)]
 mod tests {
@@ -435,49 +441,63 @@ mod tests {
         3.0,
     ];
 
-    #[test]
-    fn every_f4_operation_is_the_scalar_one_per_lane() {
-        let n = SPECIAL.len();
-        for i in 0..n {
-            for j in 0..n {
-                // four different pairs per vector, so lanes cannot be confused
-                let a: F4 = Fx(std::array::from_fn(|k| SPECIAL[(i + k) % n]));
-                let b: F4 = Fx(std::array::from_fn(|k| SPECIAL[(j + 3 * k) % n]));
-                let bits = |v: F4| v.0.map(f64::to_bits);
-                for k in 0..4 {
-                    let (x, y) = (a.0[k], b.0[k]);
-                    let same = |v: F4, s: f64| assert_eq!(v.0[k].to_bits(), s.to_bits());
-                    same(a + b, x + y);
-                    same(a - b, x - y);
-                    same(a * b, x * y);
-                    same(a / b, x / y);
-                    same(-a, -x);
-                    same(a * 0.7, x * 0.7);
-                    same(a.sqrt(), x.sqrt());
-                    same(a.abs(), x.abs());
-                    same(a.signum(), x.signum());
-                    same(a.ln(), Lane::ln(x));
-                    same(a.max(b), x.max(y));
-                    same(a.min(b), x.min(y));
-                    same(a.fmax(b), Lane::fmax(x, y));
-                    same(a.fmin(b), Lane::fmin(x, y));
-                    same(a.clip(b, F4::splat(2.0)), Lane::clip(x, y, 2.0));
-                    assert_eq!(a.gt(b).test(k), x > y);
-                    assert_eq!(a.ge(b).test(k), x >= y);
-                    assert_eq!(a.lt(b).test(k), x < y);
-                    assert_eq!(a.le(b).test(k), x <= y);
-                    assert_eq!(a.is_finite().test(k), x.is_finite());
-                    let m = a.gt(b);
-                    same(F4::select(m, a, b), if x > y { x } else { y });
+    /// Every operation of the `$n`-lane type, lane by lane, against the `f64` one.
+    macro_rules! per_lane_test {
+        ($name:ident, $F:ident, $M:ident, $n:literal) => {
+            #[test]
+            fn $name() {
+                let n = SPECIAL.len();
+                for i in 0..n {
+                    for j in 0..n {
+                        // different pairs per vector, so lanes cannot be confused
+                        let a = $F(std::array::from_fn(|k| SPECIAL[(i + k) % n]));
+                        let b = $F(std::array::from_fn(|k| SPECIAL[(j + 3 * k) % n]));
+                        let bits = |v: $F| v.0.map(f64::to_bits);
+                        for k in 0..$n {
+                            let (x, y) = (a.0[k], b.0[k]);
+                            let same = |v: $F, s: f64| assert_eq!(v.0[k].to_bits(), s.to_bits());
+                            same(a + b, x + y);
+                            same(a - b, x - y);
+                            same(a * b, x * y);
+                            same(a / b, x / y);
+                            same(-a, -x);
+                            same(a * 0.7, x * 0.7);
+                            same(a.sqrt(), x.sqrt());
+                            same(a.abs(), x.abs());
+                            same(a.signum(), x.signum());
+                            same(a.ln(), Lane::ln(x));
+                            same(a.max(b), x.max(y));
+                            same(a.min(b), x.min(y));
+                            same(a.fmax(b), Lane::fmax(x, y));
+                            same(a.fmin(b), Lane::fmin(x, y));
+                            same(a.clip(b, $F::splat(2.0)), Lane::clip(x, y, 2.0));
+                            assert_eq!(a.gt(b).test(k), x > y);
+                            assert_eq!(a.ge(b).test(k), x >= y);
+                            assert_eq!(a.lt(b).test(k), x < y);
+                            assert_eq!(a.le(b).test(k), x <= y);
+                            assert_eq!(a.is_finite().test(k), x.is_finite());
+                            let m = a.gt(b);
+                            same($F::select(m, a, b), if x > y { x } else { y });
+                        }
+                        assert_eq!(bits(a), bits($F::select($M::splat(true), a, b)));
+                    }
                 }
-                assert_eq!(bits(a), bits(F4::select(M4::splat(true), a, b)));
             }
-        }
+        };
+    }
+    per_lane_test!(every_f4_operation_is_the_scalar_one_per_lane, F4, M4, 4);
+    per_lane_test!(every_f8_operation_is_the_scalar_one_per_lane, F8, M8, 8);
+
+    #[test]
+    fn wide_lanes_are_aligned_as_their_registers() {
+        assert_eq!(std::mem::align_of::<F4>(), 32);
+        assert_eq!(std::mem::align_of::<F8>(), 64);
+        assert_eq!(std::mem::size_of::<[F8; 3]>(), 3 * 64);
     }
 
     #[test]
     fn masks_reduce_over_lanes() {
-        let m = Fx([1.0, 2.0, 3.0, 4.0]).gt(F4::splat(2.5));
+        let m = F4([1.0, 2.0, 3.0, 4.0]).gt(F4::splat(2.5));
         assert!(m.any() && !m.all());
         assert!(!(m & !m).any() && (m | !m).all());
         assert_eq!(

@@ -86,7 +86,7 @@ pub(crate) fn ln<L: Lane>(x: L) -> L {
 mod tests {
     #![allow(clippy::disallowed_methods)] // glibc's `f64::ln` is the independent reference
     use super::*;
-    use crate::simd::{Fx, F4};
+    use crate::simd::F4;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -173,7 +173,7 @@ mod tests {
                     10f64.powf(rng.random_range(-300.0..300.0))
                 }
             });
-            let got: F4 = ln(Fx(xs));
+            let got: F4 = ln(F4(xs));
             for (l, &x) in xs.iter().enumerate() {
                 assert_eq!(got.get(l).to_bits(), ln(x).to_bits(), "lane {l}: ln({x:e})");
             }
