@@ -228,7 +228,8 @@ struct Workspace<L> {
     stages: Stages<L>,
     ric: Riccati<L>,
     nw: Newton<L>,
-    dirs: [Direction<L>; 4],
+    /// The affine-scaling direction, and the one taken (corrected, plain, or per lane either).
+    dirs: [Direction<L>; 2],
     corr: Corrector<L>,
     /// Per-row terms of the sums and maxima over the rows (added by `sum4`, `max4`).
     row_err: [L; NC + NU],
@@ -406,7 +407,7 @@ impl<L: Lane> Solver<L> {
                 stages: Stages::zeroed(),
                 ric: Riccati::zeroed(),
                 nw: Newton::zeroed(),
-                dirs: [Direction::zeroed(); 4],
+                dirs: [Direction::zeroed(); 2],
                 corr: Corrector {
                     cs: [z; NC],
                     ce: [z; NC],
@@ -560,31 +561,55 @@ fn max_of<L: Lane, const N: usize>(v: &[L; N]) -> L {
 /// smallest `dv_i / v_i` from -0 by the mirrored rule and negates it: the same bits as the
 /// largest `-dv_i / v_i` from +0 (negation is exact and mirrors every comparison, signed
 /// zeros and NaN included), without negating every product.
+/// (Every slice it gets is a multiple of 4 long: no remainder after the partial maxima.)
 #[inline(always)]
 fn max_ratio<const NEG: bool, L: Lane>(inv_v: &[L], dv: &[L]) -> L {
-    let better = |acc: L, p: L| {
+    let mut acc = RatioMax::<NEG, L>::new();
+    for (i, (x, d)) in inv_v.iter().zip(dv).enumerate() {
+        acc.push(i, *d * *x);
+    }
+    acc.finish()
+}
+
+/// The running maxima of [`max_ratio`] (4 partial ones, entry `i` into partial `i % 4`), so
+/// that a pass that computes the ratios without storing them gets its bits.
+#[derive(Clone, Copy)]
+struct RatioMax<const NEG: bool, L> {
+    acc: [L; 4],
+}
+
+impl<const NEG: bool, L: Lane> RatioMax<NEG, L> {
+    #[inline(always)]
+    fn new() -> Self {
+        RatioMax {
+            acc: [L::splat(if NEG { 0.0 } else { -0.0 }); 4],
+        }
+    }
+
+    #[inline(always)]
+    fn better(acc: L, p: L) -> L {
         if NEG {
             acc.fmax(p)
         } else {
             acc.fmin(p)
         }
-    };
-    let mut acc = [L::splat(if NEG { 0.0 } else { -0.0 }); 4];
-    let mut vc = inv_v.chunks_exact(4);
-    let mut dc = dv.chunks_exact(4);
-    for (x, d) in (&mut vc).zip(&mut dc) {
-        for k in 0..4 {
-            acc[k] = better(acc[k], d[k] * x[k]);
+    }
+
+    /// Entry `i`'s ratio `dv_i / v_i` (as `dv_i * inv_v_i`).
+    #[inline(always)]
+    fn push(&mut self, i: usize, p: L) {
+        self.acc[i % 4] = Self::better(self.acc[i % 4], p);
+    }
+
+    #[inline(always)]
+    fn finish(self) -> L {
+        let a = &self.acc;
+        let m = Self::better(Self::better(a[0], a[1]), Self::better(a[2], a[3]));
+        if NEG {
+            m
+        } else {
+            -m
         }
-    }
-    let mut m = better(better(acc[0], acc[1]), better(acc[2], acc[3]));
-    for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
-        m = better(m, *d * *x);
-    }
-    if NEG {
-        m
-    } else {
-        -m
     }
 }
 
@@ -658,12 +683,6 @@ impl<L: Lane> Iterate<L> {
             zu: [z; NU],
         }
     }
-}
-
-/// `a` in the lanes of `m`, else `b`, for every entry.
-#[inline(always)]
-fn select_all<L: Lane, const N: usize>(m: L::M, a: &[L; N], b: &[L; N]) -> [L; N] {
-    std::array::from_fn(|i| L::select(m, a[i], b[i]))
 }
 
 impl<L: Lane> Solver<L> {
@@ -871,7 +890,7 @@ impl<L: Lane> Solver<L> {
         let (dl, du) = (&nw.dl, &nw.du);
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
-        let [aff, dc, dplain, dmix] = dirs;
+        let [aff, dc] = dirs;
         direction(aff, it, ev, nw, z, None);
         let (ap, ad) = step_lengths(nw, aff, L::splat(1.0));
         for i in 0..NC {
@@ -917,23 +936,18 @@ impl<L: Lane> Solver<L> {
             if (keep | !res.live).all() {
                 (&*dc, apc, adc)
             } else {
-                direction(dplain, it, ev, nw, mu, None);
-                let (ap_plain, ad_plain) = step_lengths(nw, dplain, tau);
+                let (ap_plain, ad_plain) = plain_step_lengths(it, ev, nw, mu, tau);
                 keep = keep | apc.min(adc).ge(ap_plain.min(ad_plain) * 0.9);
-                if (keep | !res.live).all() {
-                    (&*dc, apc, adc)
-                } else if !(keep & res.live).any() {
-                    (&*dplain, ap_plain, ad_plain)
-                } else {
-                    dmix.select_from(keep, dc, dplain);
-                    let ap = L::select(keep, apc, ap_plain);
-                    (&*dmix, ap, L::select(keep, adc, ad_plain))
+                if !(keep | !res.live).all() {
+                    blend_plain(dc, keep, it, ev, nw, mu);
                 }
+                let ap = L::select(keep, apc, ap_plain);
+                (&*dc, ap, L::select(keep, adc, ad_plain))
             }
         } else {
-            direction(dplain, it, ev, nw, mu, None);
-            let (ap, ad) = step_lengths(nw, dplain, tau);
-            (&*dplain, ap, ad)
+            direction(dc, it, ev, nw, mu, None);
+            let (ap, ad) = step_lengths(nw, dc, tau);
+            (&*dc, ap, ad)
         };
 
         // ---- merit line search on (x, s, e) ----
@@ -1125,18 +1139,6 @@ impl<L: Lane> Direction<L> {
             dzu: [z; NU],
         }
     }
-
-    /// `a` in the lanes of `m`, else `b`.
-    #[inline(always)]
-    fn select_from(&mut self, m: L::M, a: &Self, b: &Self) {
-        self.dx = select_all(m, &a.dx, &b.dx);
-        self.ds = select_all(m, &a.ds, &b.ds);
-        self.de = select_all(m, &a.de, &b.de);
-        self.dy = select_all(m, &a.dy, &b.dy);
-        self.dw = select_all(m, &a.dw, &b.dw);
-        self.dzl = select_all(m, &a.dzl, &b.dzl);
-        self.dzu = select_all(m, &a.dzu, &b.dzu);
-    }
 }
 
 impl<L: Lane> Iterate<L> {
@@ -1223,42 +1225,132 @@ fn direction<L: Lane>(
     mu: L,
     corr: Option<&Corrector<L>>,
 ) {
-    for i in 0..NU {
-        d.dx[i] = nw.dx0[i] + nw.dx1[i] * mu;
-    }
-    if let Some(c) = corr {
-        for i in 0..NU {
-            d.dx[i] += c.dx[i];
-        }
-    }
-    let dx = &d.dx;
     for i in 0..NC {
-        let (s, e) = (it.s[i], it.e[i]);
-        // complementarity targets: mu, minus Mehrotra's second-order term when correcting
-        let (ts, te, jdx) = match corr {
-            Some(c) => (
-                mu - c.cs[i],
-                mu - c.ce[i],
-                nw.jdx0[i] + mu * nw.jdx1[i] + c.jdx[i],
-            ),
-            None => (mu, mu, nw.jdx0[i] + mu * nw.jdx1[i]),
-        };
-        // with dw = r_w - dy from the dual equation rho - y - w = 0
-        let (ts_y, te_w) = (ts * nw.inv_y[i], te * nw.inv_w[i]);
-        let r = ts_y - te_w - ev.c[i] + nw.erw_w[i];
-        let dy = nw.sigma[i] * (r - jdx);
-        d.dy[i] = dy;
-        d.dw[i] = nw.rw[i] - dy;
-        d.ds[i] = ts_y - s - nw.s_y[i] * dy;
-        d.de[i] = te_w - e - nw.erw_w[i] + nw.e_w[i] * dy;
+        [d.dy[i], d.dw[i], d.ds[i], d.de[i]] = row_step(i, it, ev, nw, mu, corr);
     }
     for i in 0..NU {
-        let (tl, tu) = match corr {
-            Some(c) => (mu - c.cl[i], mu - c.cu[i]),
-            None => (mu, mu),
-        };
-        d.dzl[i] = tl / nw.dl[i] - it.zl[i] - nw.zl_dl[i] * dx[i];
-        d.dzu[i] = tu / nw.du[i] - it.zu[i] + nw.zu_du[i] * dx[i];
+        [d.dx[i], d.dzl[i], d.dzu[i]] = input_step(i, it, nw, mu, corr);
+    }
+}
+
+/// Row `i` of the direction for `mu`: `[dy, dw, ds, de]`.
+#[inline(always)]
+fn row_step<L: Lane>(
+    i: usize,
+    it: &Iterate<L>,
+    ev: &Eval<L>,
+    nw: &Newton<L>,
+    mu: L,
+    corr: Option<&Corrector<L>>,
+) -> [L; 4] {
+    let (s, e) = (it.s[i], it.e[i]);
+    // complementarity targets: mu, minus Mehrotra's second-order term when correcting
+    let (ts, te, jdx) = match corr {
+        Some(c) => (
+            mu - c.cs[i],
+            mu - c.ce[i],
+            nw.jdx0[i] + mu * nw.jdx1[i] + c.jdx[i],
+        ),
+        None => (mu, mu, nw.jdx0[i] + mu * nw.jdx1[i]),
+    };
+    // with dw = r_w - dy from the dual equation rho - y - w = 0
+    let (ts_y, te_w) = (ts * nw.inv_y[i], te * nw.inv_w[i]);
+    let r = ts_y - te_w - ev.c[i] + nw.erw_w[i];
+    let dy = nw.sigma[i] * (r - jdx);
+    [
+        dy,
+        nw.rw[i] - dy,
+        ts_y - s - nw.s_y[i] * dy,
+        te_w - e - nw.erw_w[i] + nw.e_w[i] * dy,
+    ]
+}
+
+/// Input `i` of the direction for `mu`: `[dx, dzl, dzu]`.
+#[inline(always)]
+fn input_step<L: Lane>(
+    i: usize,
+    it: &Iterate<L>,
+    nw: &Newton<L>,
+    mu: L,
+    corr: Option<&Corrector<L>>,
+) -> [L; 3] {
+    let mut dx = nw.dx0[i] + nw.dx1[i] * mu;
+    let (tl, tu) = match corr {
+        Some(c) => {
+            dx += c.dx[i];
+            (mu - c.cl[i], mu - c.cu[i])
+        }
+        None => (mu, mu),
+    };
+    [
+        dx,
+        tl / nw.dl[i] - it.zl[i] - nw.zl_dl[i] * dx,
+        tu / nw.du[i] - it.zu[i] + nw.zu_du[i] * dx,
+    ]
+}
+
+/// [`step_lengths`] of the plain direction for `mu` ([`direction`] without a corrector),
+/// computed without storing the direction: most iterations only compare its step with the
+/// corrected one's and then keep the corrected direction.
+#[inline(always)]
+fn plain_step_lengths<L: Lane>(
+    it: &Iterate<L>,
+    ev: &Eval<L>,
+    nw: &Newton<L>,
+    mu: L,
+    tau: L,
+) -> (L, L) {
+    let (mut rs, mut re) = (RatioMax::<false, L>::new(), RatioMax::<false, L>::new());
+    let (mut ry, mut rw) = (RatioMax::<false, L>::new(), RatioMax::<false, L>::new());
+    for i in 0..NC {
+        let [dy, dw, ds, de] = row_step(i, it, ev, nw, mu, None);
+        rs.push(i, ds * nw.inv_s[i]);
+        re.push(i, de * nw.inv_e[i]);
+        ry.push(i, dy * nw.inv_y[i]);
+        rw.push(i, dw * nw.inv_w[i]);
+    }
+    let (mut rl, mut ru) = (RatioMax::<false, L>::new(), RatioMax::<true, L>::new());
+    let (mut rzl, mut rzu) = (RatioMax::<false, L>::new(), RatioMax::<false, L>::new());
+    for i in 0..NU {
+        let [dx, dzl, dzu] = input_step(i, it, nw, mu, None);
+        rl.push(i, dx * nw.inv_dl[i]);
+        ru.push(i, dx * nw.inv_du[i]);
+        rzl.push(i, dzl * nw.inv_zl[i]);
+        rzu.push(i, dzu * nw.inv_zu[i]);
+    }
+    let mp = rs
+        .finish()
+        .fmax(re.finish())
+        .fmax(rl.finish().fmax(ru.finish()));
+    let md = ry
+        .finish()
+        .fmax(rw.finish())
+        .fmax(rzl.finish().fmax(rzu.finish()));
+    (step_from_ratio(mp, tau), step_from_ratio(md, tau))
+}
+
+/// The plain direction for `mu` written over `d` in the lanes outside `keep`.
+#[inline(always)]
+fn blend_plain<L: Lane>(
+    d: &mut Direction<L>,
+    keep: L::M,
+    it: &Iterate<L>,
+    ev: &Eval<L>,
+    nw: &Newton<L>,
+    mu: L,
+) {
+    for i in 0..NC {
+        let p = row_step(i, it, ev, nw, mu, None);
+        d.dy[i] = L::select(keep, d.dy[i], p[0]);
+        d.dw[i] = L::select(keep, d.dw[i], p[1]);
+        d.ds[i] = L::select(keep, d.ds[i], p[2]);
+        d.de[i] = L::select(keep, d.de[i], p[3]);
+    }
+    for i in 0..NU {
+        let p = input_step(i, it, nw, mu, None);
+        d.dx[i] = L::select(keep, d.dx[i], p[0]);
+        d.dzl[i] = L::select(keep, d.dzl[i], p[1]);
+        d.dzu[i] = L::select(keep, d.dzu[i], p[2]);
     }
 }
 
@@ -1284,7 +1376,7 @@ fn step_lengths<L: Lane>(nw: &Newton<L>, d: &Direction<L>, tau: L) -> (L, L) {
 /// rule, so a product stays above 1e-144; one that overflowed (16 ratios above 1e19) would
 /// make the merit change non-finite and the line search would halve the step, which is the
 /// right answer to such a step.
-const _: () = assert!(NC.is_multiple_of(8) && NU.is_multiple_of(2));
+const _: () = assert!(NC.is_multiple_of(8) && NU.is_multiple_of(4));
 
 #[inline(always)]
 fn barrier_log_change<L: Lane>(nw: &Newton<L>, d: &Direction<L>, alpha: L) -> L {
