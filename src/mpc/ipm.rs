@@ -228,8 +228,9 @@ struct Workspace<L> {
     stages: Stages<L>,
     ric: Riccati<L>,
     nw: Newton<L>,
-    /// The affine-scaling direction, and the one taken (corrected, plain, or per lane either).
-    dirs: [Direction<L>; 2],
+    /// The affine-scaling direction, the corrected one, the plain one and their mix (eight
+    /// lanes use the first two only).
+    dirs: [Direction<L>; 4],
     corr: Corrector<L>,
     /// Per-row terms of the sums and maxima over the rows (added by `sum4`, `max4`).
     row_err: [L; NC + NU],
@@ -407,7 +408,7 @@ impl<L: Lane> Solver<L> {
                 stages: Stages::zeroed(),
                 ric: Riccati::zeroed(),
                 nw: Newton::zeroed(),
-                dirs: [Direction::zeroed(); 2],
+                dirs: [Direction::zeroed(); 4],
                 corr: Corrector {
                     cs: [z; NC],
                     ce: [z; NC],
@@ -564,15 +565,31 @@ fn max_of<L: Lane, const N: usize>(v: &[L; N]) -> L {
 /// (Every slice it gets is a multiple of 4 long: no remainder after the partial maxima.)
 #[inline(always)]
 fn max_ratio<const NEG: bool, L: Lane>(inv_v: &[L], dv: &[L]) -> L {
-    let mut acc = RatioMax::<NEG, L>::new();
-    for (i, (x, d)) in inv_v.iter().zip(dv).enumerate() {
-        acc.push(i, *d * *x);
+    let better = RatioMax::<NEG, L>::better;
+    let mut acc = [L::splat(if NEG { 0.0 } else { -0.0 }); 4];
+    let mut vc = inv_v.chunks_exact(4);
+    let mut dc = dv.chunks_exact(4);
+    for (x, d) in (&mut vc).zip(&mut dc) {
+        for k in 0..4 {
+            acc[k] = better(acc[k], d[k] * x[k]);
+        }
     }
-    acc.finish()
+    let mut m = better(better(acc[0], acc[1]), better(acc[2], acc[3]));
+    for (x, d) in vc.remainder().iter().zip(dc.remainder()) {
+        m = better(m, *d * *x);
+    }
+    if NEG {
+        m
+    } else {
+        -m
+    }
 }
 
 /// The running maxima of [`max_ratio`] (4 partial ones, entry `i` into partial `i % 4`), so
-/// that a pass that computes the ratios without storing them gets its bits.
+/// that a pass that computes the ratios without storing them gets its bits. Callers loop over
+/// blocks of 4 with a constant partial index, so that the partials stay in registers.
+/// (`max_ratio` keeps its own loop: written with this type, the four-lane path executed 14 %
+/// more instructions.)
 #[derive(Clone, Copy)]
 struct RatioMax<const NEG: bool, L> {
     acc: [L; 4],
@@ -595,10 +612,10 @@ impl<const NEG: bool, L: Lane> RatioMax<NEG, L> {
         }
     }
 
-    /// Entry `i`'s ratio `dv_i / v_i` (as `dv_i * inv_v_i`).
+    /// The ratio `dv_i / v_i` (as `dv_i * inv_v_i`) of an entry `i` with `i % 4 == k`.
     #[inline(always)]
-    fn push(&mut self, i: usize, p: L) {
-        self.acc[i % 4] = Self::better(self.acc[i % 4], p);
+    fn push(&mut self, k: usize, p: L) {
+        self.acc[k] = Self::better(self.acc[k], p);
     }
 
     #[inline(always)]
@@ -683,6 +700,12 @@ impl<L: Lane> Iterate<L> {
             zu: [z; NU],
         }
     }
+}
+
+/// `a` in the lanes of `m`, else `b`, for every entry.
+#[inline(always)]
+fn select_all<L: Lane, const N: usize>(m: L::M, a: &[L; N], b: &[L; N]) -> [L; N] {
+    std::array::from_fn(|i| L::select(m, a[i], b[i]))
 }
 
 impl<L: Lane> Solver<L> {
@@ -890,7 +913,7 @@ impl<L: Lane> Solver<L> {
         let (dl, du) = (&nw.dl, &nw.du);
 
         // probing: affine-scaling step (mu = 0) and the complementarity it would reach
-        let [aff, dc] = dirs;
+        let [aff, dc, dplain, dmix] = dirs;
         direction(aff, it, ev, nw, z, None);
         let (ap, ad) = step_lengths(nw, aff, L::splat(1.0));
         for i in 0..NC {
@@ -935,14 +958,35 @@ impl<L: Lane> Solver<L> {
             let mut keep = apc.min(adc).ge(L::splat(0.9));
             if (keep | !res.live).all() {
                 (&*dc, apc, adc)
-            } else {
+            } else if L::N >= 8 {
+                // Eight lanes: the plain direction's step lengths without storing it, and
+                // its values only in the lanes that take it (in most iterations none does).
+                // With four lanes that ran slower, and the stored direction stays.
                 let (ap_plain, ad_plain) = plain_step_lengths(it, ev, nw, mu, tau);
                 keep = keep | apc.min(adc).ge(ap_plain.min(ad_plain) * 0.9);
-                if !(keep | !res.live).all() {
+                if (keep | !res.live).all() {
+                    (&*dc, apc, adc)
+                } else if !(keep & res.live).any() {
+                    direction(dc, it, ev, nw, mu, None);
+                    (&*dc, ap_plain, ad_plain)
+                } else {
                     blend_plain(dc, keep, it, ev, nw, mu);
+                    let ap = L::select(keep, apc, ap_plain);
+                    (&*dc, ap, L::select(keep, adc, ad_plain))
                 }
-                let ap = L::select(keep, apc, ap_plain);
-                (&*dc, ap, L::select(keep, adc, ad_plain))
+            } else {
+                direction(dplain, it, ev, nw, mu, None);
+                let (ap_plain, ad_plain) = step_lengths(nw, dplain, tau);
+                keep = keep | apc.min(adc).ge(ap_plain.min(ad_plain) * 0.9);
+                if (keep | !res.live).all() {
+                    (&*dc, apc, adc)
+                } else if !(keep & res.live).any() {
+                    (&*dplain, ap_plain, ad_plain)
+                } else {
+                    dmix.select_from(keep, dc, dplain);
+                    let ap = L::select(keep, apc, ap_plain);
+                    (&*dmix, ap, L::select(keep, adc, ad_plain))
+                }
             }
         } else {
             direction(dc, it, ev, nw, mu, None);
@@ -1139,6 +1183,18 @@ impl<L: Lane> Direction<L> {
             dzu: [z; NU],
         }
     }
+
+    /// `a` in the lanes of `m`, else `b`.
+    #[inline(always)]
+    fn select_from(&mut self, m: L::M, a: &Self, b: &Self) {
+        self.dx = select_all(m, &a.dx, &b.dx);
+        self.ds = select_all(m, &a.ds, &b.ds);
+        self.de = select_all(m, &a.de, &b.de);
+        self.dy = select_all(m, &a.dy, &b.dy);
+        self.dw = select_all(m, &a.dw, &b.dw);
+        self.dzl = select_all(m, &a.dzl, &b.dzl);
+        self.dzu = select_all(m, &a.dzu, &b.dzu);
+    }
 }
 
 impl<L: Lane> Iterate<L> {
@@ -1302,21 +1358,27 @@ fn plain_step_lengths<L: Lane>(
 ) -> (L, L) {
     let (mut rs, mut re) = (RatioMax::<false, L>::new(), RatioMax::<false, L>::new());
     let (mut ry, mut rw) = (RatioMax::<false, L>::new(), RatioMax::<false, L>::new());
-    for i in 0..NC {
-        let [dy, dw, ds, de] = row_step(i, it, ev, nw, mu, None);
-        rs.push(i, ds * nw.inv_s[i]);
-        re.push(i, de * nw.inv_e[i]);
-        ry.push(i, dy * nw.inv_y[i]);
-        rw.push(i, dw * nw.inv_w[i]);
+    for b in (0..NC).step_by(4) {
+        for k in 0..4 {
+            let i = b + k;
+            let [dy, dw, ds, de] = row_step(i, it, ev, nw, mu, None);
+            rs.push(k, ds * nw.inv_s[i]);
+            re.push(k, de * nw.inv_e[i]);
+            ry.push(k, dy * nw.inv_y[i]);
+            rw.push(k, dw * nw.inv_w[i]);
+        }
     }
     let (mut rl, mut ru) = (RatioMax::<false, L>::new(), RatioMax::<true, L>::new());
     let (mut rzl, mut rzu) = (RatioMax::<false, L>::new(), RatioMax::<false, L>::new());
-    for i in 0..NU {
-        let [dx, dzl, dzu] = input_step(i, it, nw, mu, None);
-        rl.push(i, dx * nw.inv_dl[i]);
-        ru.push(i, dx * nw.inv_du[i]);
-        rzl.push(i, dzl * nw.inv_zl[i]);
-        rzu.push(i, dzu * nw.inv_zu[i]);
+    for b in (0..NU).step_by(4) {
+        for k in 0..4 {
+            let i = b + k;
+            let [dx, dzl, dzu] = input_step(i, it, nw, mu, None);
+            rl.push(k, dx * nw.inv_dl[i]);
+            ru.push(k, dx * nw.inv_du[i]);
+            rzl.push(k, dzl * nw.inv_zl[i]);
+            rzu.push(k, dzu * nw.inv_zu[i]);
+        }
     }
     let mp = rs
         .finish()
