@@ -17,6 +17,29 @@ enum Lanes {
     Eight(Box<Solver<F8>>),
 }
 
+impl Lanes {
+    fn running(&self) -> bool {
+        match self {
+            Lanes::Four(s) => s.running(),
+            Lanes::Eight(s) => s.running(),
+        }
+    }
+
+    fn busy(&self, lane: usize) -> bool {
+        match self {
+            Lanes::Four(s) => s.busy(lane),
+            Lanes::Eight(s) => s.busy(lane),
+        }
+    }
+
+    fn take(&mut self, lane: usize) -> Option<super::ipm::IpmResult> {
+        match self {
+            Lanes::Four(s) => s.take(lane),
+            Lanes::Eight(s) => s.take(lane),
+        }
+    }
+}
+
 /// The MPCs of several closed loops and their shared interior-point solver.
 #[derive(Debug)]
 pub struct MpcLanes {
@@ -36,7 +59,7 @@ impl MpcLanes {
     /// Clones of `proto` (settings, scenario, constraints; no warm start shared), one per lane
     /// of the widest solver this CPU and build run well (8 with AVX-512, else 4).
     pub fn new(proto: &Mpc) -> Self {
-        Self::with_lanes(proto, Self::widest())
+        Self::with_lanes(proto, eight_lanes())
     }
 
     /// The lanes [`MpcLanes::new`] gives on this CPU with this build: 8 or 4.
@@ -48,16 +71,16 @@ impl MpcLanes {
         }
     }
 
-    /// [`MpcLanes::new`] with `lanes` lanes, 4 or 8 (any other number is taken as 4). Both run
-    /// on every CPU, eight as two registers where AVX-512 is missing.
-    pub fn with_lanes(proto: &Mpc, lanes: usize) -> Self {
-        let solver = if lanes == 8 {
-            Lanes::Eight(Box::new(Solver::new(&proto.settings)))
+    /// [`MpcLanes::new`] with eight lanes or with four, whatever the CPU (eight run in two AVX
+    /// registers where AVX-512 is missing): for the tests of both widths.
+    pub(crate) fn with_lanes(proto: &Mpc, eight: bool) -> Self {
+        let (solver, n) = if eight {
+            (Lanes::Eight(Box::new(Solver::new(&proto.settings))), 8)
         } else {
-            Lanes::Four(Box::new(Solver::new(&proto.settings)))
+            (Lanes::Four(Box::new(Solver::new(&proto.settings))), 4)
         };
         MpcLanes {
-            mpcs: vec![proto.clone(); if lanes == 8 { 8 } else { 4 }],
+            mpcs: vec![proto.clone(); n],
             solver,
             running: [None; MAX_LANES],
             waiting: [None; MAX_LANES],
@@ -126,26 +149,19 @@ impl MpcLanes {
     /// Once no solve runs, the waiting requests with the rows of the one that has waited
     /// longest start (so that every row set gets its turn).
     pub fn advance(&mut self, ready: &mut Vec<(usize, MpcSolution)>) {
-        match &mut self.solver {
-            Lanes::Four(s) if s.running() => with_widest(Iteration(s)),
-            Lanes::Eight(s) if s.running() => with_avx512(Iteration(s)),
-            _ => {}
+        if self.solver.running() {
+            match &mut self.solver {
+                Lanes::Four(s) => with_widest(Iteration(s)),
+                Lanes::Eight(s) => with_avx512(Iteration(s)),
+            }
         }
         let n = self.mpcs.len();
         for (lane, run) in self.running[..n].iter_mut().enumerate() {
-            let busy = match &self.solver {
-                Lanes::Four(s) => s.busy(lane),
-                Lanes::Eight(s) => s.busy(lane),
-            };
-            if run.is_none() || busy {
+            if run.is_none() || self.solver.busy(lane) {
                 continue;
             }
-            let res = match &mut self.solver {
-                Lanes::Four(s) => s.take(lane),
-                Lanes::Eight(s) => s.take(lane),
-            };
             // concluded in place: the problem and start are not copied out first
-            if let (Some((p, s)), Some(res)) = (run.as_ref(), res) {
+            if let (Some((p, s)), Some(res)) = (run.as_ref(), self.solver.take(lane)) {
                 let warm = s.warm.then_some(&s.mult);
                 ready.push((lane, self.mpcs[lane].conclude(p, &s.u0, warm, res)));
             }

@@ -1325,7 +1325,7 @@ mod tests {
         }
         fn lanes(&self) -> Box<dyn LanePlanners + '_> {
             let inner: Box<dyn LanePlanners> =
-                Box::new(crate::mpc::MpcLanes::with_lanes(&self.mpc, self.width));
+                Box::new(crate::mpc::MpcLanes::with_lanes(&self.mpc, self.width == 8));
             let n = inner.lanes();
             assert_eq!(n, self.width);
             Box::new(CountedLanes {
