@@ -562,7 +562,8 @@ fn max_of<L: Lane, const N: usize>(v: &[L; N]) -> L {
 /// smallest `dv_i / v_i` from -0 by the mirrored rule and negates it: the same bits as the
 /// largest `-dv_i / v_i` from +0 (negation is exact and mirrors every comparison, signed
 /// zeros and NaN included), without negating every product.
-/// (Every slice it gets is a multiple of 4 long: no remainder after the partial maxima.)
+/// ([`RatioMax`] gives the same bits because every slice it gets is a multiple of 4 long,
+/// with no remainder after the partial maxima.)
 #[inline(always)]
 fn max_ratio<const NEG: bool, L: Lane>(inv_v: &[L], dv: &[L]) -> L {
     let better = RatioMax::<NEG, L>::better;
