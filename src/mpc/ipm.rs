@@ -229,7 +229,7 @@ struct Workspace<L> {
     ric: Riccati<L>,
     nw: Newton<L>,
     /// The affine-scaling direction, the corrected one, the plain one and their mix (eight
-    /// lanes use the first two only).
+    /// lanes blend the plain one into the corrected one instead).
     dirs: [Direction<L>; 4],
     corr: Corrector<L>,
     /// Per-row terms of the sums and maxima over the rows (added by `sum4`, `max4`).
@@ -959,34 +959,34 @@ impl<L: Lane> Solver<L> {
             let mut keep = apc.min(adc).ge(L::splat(0.9));
             if (keep | !res.live).all() {
                 (&*dc, apc, adc)
-            } else if L::N >= 8 {
-                // Eight lanes: the plain direction's step lengths without storing it, and
-                // its values only in the lanes that take it (in most iterations none does).
-                // With four lanes that ran slower, and the stored direction stays.
-                let (ap_plain, ad_plain) = plain_step_lengths(it, ev, nw, mu, tau);
-                keep = keep | apc.min(adc).ge(ap_plain.min(ad_plain) * 0.9);
-                if (keep | !res.live).all() {
-                    (&*dc, apc, adc)
-                } else if !(keep & res.live).any() {
-                    direction(dc, it, ev, nw, mu, None);
-                    (&*dc, ap_plain, ad_plain)
-                } else {
-                    blend_plain(dc, keep, it, ev, nw, mu);
-                    let ap = L::select(keep, apc, ap_plain);
-                    (&*dc, ap, L::select(keep, adc, ad_plain))
-                }
             } else {
-                direction(dplain, it, ev, nw, mu, None);
-                let (ap_plain, ad_plain) = step_lengths(nw, dplain, tau);
+                // The plain direction's step lengths. Eight lanes compute them without storing
+                // the direction, and its values only where some lane takes it (in most
+                // iterations none does); with four lanes that ran slower than storing it.
+                let (ap_plain, ad_plain) = if L::N >= 8 {
+                    plain_step_lengths(it, ev, nw, mu, tau)
+                } else {
+                    direction(dplain, it, ev, nw, mu, None);
+                    step_lengths(nw, dplain, tau)
+                };
                 keep = keep | apc.min(adc).ge(ap_plain.min(ad_plain) * 0.9);
                 if (keep | !res.live).all() {
                     (&*dc, apc, adc)
                 } else if !(keep & res.live).any() {
+                    if L::N >= 8 {
+                        direction(dplain, it, ev, nw, mu, None);
+                    }
                     (&*dplain, ap_plain, ad_plain)
                 } else {
-                    dmix.select_from(keep, dc, dplain);
+                    let d = if L::N >= 8 {
+                        blend_plain(dc, keep, it, ev, nw, mu);
+                        &*dc
+                    } else {
+                        dmix.select_from(keep, dc, dplain);
+                        &*dmix
+                    };
                     let ap = L::select(keep, apc, ap_plain);
-                    (&*dmix, ap, L::select(keep, adc, ad_plain))
+                    (d, ap, L::select(keep, adc, ad_plain))
                 }
             }
         } else {
