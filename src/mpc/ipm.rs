@@ -90,19 +90,9 @@ fn relaxed_box(a_min: f64, a_max: f64) -> (f64, f64) {
 
 /// Solves one elastic problem from primal start `u0` (projected into the box interior) and,
 /// when given, a dual warm start.
-pub(crate) fn solve(
-    p: &Problem,
-    set: &MpcSettings,
-    u0: &[f64; NU],
-    warm: Option<&Multipliers>,
-) -> IpmResult {
-    let start = Start {
-        u0: *u0,
-        warm: warm.is_some(),
-        mult: warm.copied().unwrap_or_default(),
-    };
+pub(crate) fn solve(p: &Problem, set: &MpcSettings, start: &Start) -> IpmResult {
     let mut solver = Solver::<f64>::new(set);
-    solver.load(0, p, &start);
+    solver.load(0, p, start);
     while solver.running() {
         solver.iterate();
     }
@@ -116,6 +106,28 @@ pub(crate) struct Start {
     pub u0: [f64; NU],
     pub warm: bool,
     pub mult: Multipliers,
+}
+
+impl Start {
+    /// No acceleration, no multipliers: the start of a solve without a warm start.
+    pub(crate) const COLD: Start = Start {
+        u0: [0.0; NU],
+        warm: false,
+        mult: Multipliers {
+            rows: [0.0; NC],
+            lower: [0.0; NU],
+            upper: [0.0; NU],
+        },
+    };
+
+    /// From the primal start `u0` and, when given, the multipliers of a warm start.
+    pub(crate) fn new(u0: &[f64; NU], warm: Option<&Multipliers>) -> Self {
+        Start {
+            u0: *u0,
+            warm: warm.is_some(),
+            mult: warm.copied().unwrap_or_default(),
+        }
+    }
 }
 
 /// Most lanes a [`Solver`] has.
@@ -1819,10 +1831,7 @@ mod tests {
                     .filter(|(p, _)| p.v2_two_sided == variant)
                     .copied()
                     .collect();
-                let want: Vec<IpmResult> = probs
-                    .iter()
-                    .map(|(p, s)| solve(p, set, &s.u0, s.warm.then_some(&s.mult)))
-                    .collect();
+                let want: Vec<IpmResult> = probs.iter().map(|(p, s)| solve(p, set, s)).collect();
                 // four lanes on the widest path the CPU has and on the baseline one; eight on
                 // AVX-512 where the CPU has it (else as the widest path) and on the baseline
                 let paths: [(&str, Vec<IpmResult>); 4] = [

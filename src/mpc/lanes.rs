@@ -1,8 +1,9 @@
 //! MPCs that plan for independent closed loops, their interior-point solves side by side
 //! across SIMD lanes: a lane whose solve ends gets its loop's next problem while the others
 //! go on. Every lane's solution is [`Mpc::step`]'s, bit for bit, at either width.
-use super::ipm::{Solver, Start};
-use super::{Constraints, Mpc, MpcSolution, MpcState, MpcWeights, Problem, SolverKind};
+use super::ipm::{IpmResult, Solver, Start};
+use super::SolverKind;
+use super::{after_cold_retry, Constraints, Mpc, MpcSolution, MpcState, MpcWeights, Problem};
 use crate::simd::{eight_lanes, with_avx512, with_widest, Lane, Wide, F4, F8};
 
 /// Most lanes of [`MpcLanes`].
@@ -32,10 +33,18 @@ impl Lanes {
         }
     }
 
-    fn take(&mut self, lane: usize) -> Option<super::ipm::IpmResult> {
+    fn take(&mut self, lane: usize) -> Option<IpmResult> {
         match self {
             Lanes::Four(s) => s.take(lane),
             Lanes::Eight(s) => s.take(lane),
+        }
+    }
+
+    /// Starts solving `p` from `start` in the free `lane`.
+    fn load(&mut self, lane: usize, p: &Problem, start: &Start) {
+        match self {
+            Lanes::Four(s) => with_widest(Load(s, lane, p, start)),
+            Lanes::Eight(s) => with_avx512(Load(s, lane, p, start)),
         }
     }
 }
@@ -47,6 +56,8 @@ pub struct MpcLanes {
     solver: Lanes,
     /// The problem and start of each lane's running solve, for its conclusion.
     running: [Option<(Problem, Start)>; MAX_LANES],
+    /// The result of each lane's warm solve while its cold retry runs.
+    warm_ended: [Option<IpmResult>; MAX_LANES],
     /// Requests waiting for the solver to take their constraint rows, with the order in
     /// which they came.
     waiting: [Option<(u64, MpcState, MpcWeights)>; MAX_LANES],
@@ -83,6 +94,7 @@ impl MpcLanes {
             mpcs: vec![proto.clone(); n],
             solver,
             running: [None; MAX_LANES],
+            warm_ended: [None; MAX_LANES],
             waiting: [None; MAX_LANES],
             arrivals: 0,
             rows: None,
@@ -130,17 +142,9 @@ impl MpcLanes {
         if let Some(sol) = mpc.unsolvable(&p) {
             return Some(sol);
         }
-        let start = Start {
-            u0,
-            warm: warm.is_some(),
-            mult: warm.unwrap_or_default(),
-        };
         self.rows = Some(mpc.constraints);
-        let (p, start) = self.running[lane].insert((p, start));
-        match &mut self.solver {
-            Lanes::Four(s) => with_widest(Load(s, lane, p, start)),
-            Lanes::Eight(s) => with_avx512(Load(s, lane, p, start)),
-        }
+        let (p, start) = self.running[lane].insert((p, Start::new(&u0, warm.as_ref())));
+        self.solver.load(lane, p, start);
         None
     }
 
@@ -162,8 +166,18 @@ impl MpcLanes {
             }
             // concluded in place: the problem and start are not copied out first
             if let (Some((p, s)), Some(res)) = (run.as_ref(), self.solver.take(lane)) {
-                let warm = s.warm.then_some(&s.mult);
-                ready.push((lane, self.mpcs[lane].conclude(p, &s.u0, warm, res)));
+                let mpc = &mut self.mpcs[lane];
+                let res = match self.warm_ended[lane].take() {
+                    Some(warm) => after_cold_retry(warm, res),
+                    None if mpc.retries_cold(s, &res) => {
+                        // the cold retry in the same lane, as `Mpc::step` runs it alone
+                        self.warm_ended[lane] = Some(res);
+                        self.solver.load(lane, p, &Start::COLD);
+                        continue;
+                    }
+                    None => res,
+                };
+                ready.push((lane, mpc.conclude(p, s, res)));
             }
             *run = None;
         }

@@ -119,7 +119,7 @@ impl Mpc {
                 let (u0, m0) = shift(&u, &m);
                 (u0, Some(m0))
             }
-            None => (COLD_START, None),
+            None => (ipm::Start::COLD.u0, None),
         }
     }
 
@@ -144,39 +144,43 @@ impl Mpc {
         if let Some(sol) = self.unsolvable(&p) {
             return sol;
         }
-        let res = match self.settings.solver {
-            SolverKind::Dense => ipm::solve(&p, &self.settings, u0, warm),
+        let start = ipm::Start::new(u0, warm);
+        let mut res = match self.settings.solver {
+            SolverKind::Dense => ipm::solve(&p, &self.settings, &start),
             SolverKind::ClarabelSqp => {
                 sqp_clarabel::solve(&mut self.qp, &p, &self.settings, u0, warm)
             }
         };
-        self.conclude(&p, u0, warm, res)
+        if self.retries_cold(&start, &res) {
+            res = after_cold_retry(res, ipm::solve(&p, &self.settings, &ipm::Start::COLD));
+        }
+        self.conclude(&p, &start, res)
     }
 
-    /// The solution from the solver's result: when a warm dense solve ended without one, the
-    /// dense solve from a cold start; then, if that failed too, the Clarabel fallback; the
-    /// status, and the warm-start memory for the next step.
+    /// Whether a solve that ended with `res` goes on to the dense solve from a cold start (see
+    /// [`after_cold_retry`]): a warm dense solve that did not converge.
     ///
     /// Why the cold retry first: most warm solves that stall (the penalised merit once its
     /// penalty has risen) converge cold, and a cold solve costs a fraction of the Clarabel
     /// fallback (measured in docs/performance.md).
+    pub(crate) fn retries_cold(&self, start: &ipm::Start, res: &IpmResult) -> bool {
+        res.outcome != IpmOutcome::Converged
+            && self.settings.solver == SolverKind::Dense
+            && start.warm
+    }
+
+    /// The solution from the solver's result (after its cold retry, [`Mpc::retries_cold`]):
+    /// if that failed too, the Clarabel fallback; the status, and the warm-start memory for
+    /// the next step.
     pub(crate) fn conclude(
         &mut self,
         p: &Problem,
-        u0: &[f64; NU],
-        warm: Option<&Multipliers>,
+        start: &ipm::Start,
         mut res: IpmResult,
     ) -> MpcSolution {
         let set = &self.settings;
         let dense = set.solver == SolverKind::Dense;
-        if res.outcome != IpmOutcome::Converged && dense && warm.is_some() {
-            let cold = ipm::solve(p, set, &COLD_START, None);
-            let spent = res.iterations + cold.iterations;
-            if cold.outcome == IpmOutcome::Converged {
-                res = cold;
-            }
-            res.iterations = spent;
-        }
+        let (u0, warm) = (&start.u0, start.warm.then_some(&start.mult));
         if res.outcome != IpmOutcome::Converged && set.fallback && dense {
             let first = res.iterations;
             let alt = sqp_clarabel::solve(&mut self.qp, p, set, u0, warm);
@@ -197,8 +201,18 @@ impl Mpc {
     }
 }
 
-/// The primal start of a solve without a warm start: no acceleration.
-const COLD_START: [f64; NU] = [0.0; NU];
+/// The result of a warm solve and of its cold retry ([`Mpc::retries_cold`]): the cold one
+/// when it converged, else the warm one, with the iterations of both.
+pub(crate) fn after_cold_retry(warm: IpmResult, cold: IpmResult) -> IpmResult {
+    let spent = warm.iterations + cold.iterations;
+    let mut res = if cold.outcome == IpmOutcome::Converged {
+        cold
+    } else {
+        warm
+    };
+    res.iterations = spent;
+    res
+}
 
 /// Warm start for the next step: inputs and multipliers shifted by one step (the new last
 /// input is 0, the new last row keeps the old last multiplier; the box multipliers of the new

@@ -579,3 +579,71 @@ fn dropped_safety_and_the_hdv_speed_ceiling_change_feasibility() {
     };
     assert_eq!(status(ceiling, &fast), MpcStatus::Elastic);
 }
+
+/// A warm solve that ends without converging is retried cold in its own lane, then falls back
+/// to Clarabel (or not): every lane's solutions are `Mpc::step`'s bit for bit at both widths.
+/// With three iterations most warm solves between unrelated states end at the cap, so the
+/// retry and the fallback both run often, in lanes that other solves keep busy.
+#[test]
+fn lanes_retry_cold_and_fall_back_as_step_does() {
+    const STEPS: usize = 12;
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    for (eight, fallback) in [(false, true), (true, true), (false, false), (true, false)] {
+        let proto = Mpc::new(
+            Scenario::default(),
+            MpcSettings {
+                max_iter: 3,
+                fallback,
+                ..Default::default()
+            },
+        );
+        let mut lanes = MpcLanes::with_lanes(&proto, eight);
+        let n = lanes.lanes();
+        let cases: Vec<Vec<(MpcState, MpcWeights)>> = (0..n)
+            .map(|_| (0..STEPS).map(|_| random_case(&mut rng)).collect())
+            .collect();
+        let want: Vec<Vec<MpcSolution>> = cases
+            .iter()
+            .map(|seq| {
+                let mut mpc = proto.clone();
+                seq.iter().map(|(x, w)| mpc.step(x, w)).collect()
+            })
+            .collect();
+        let mut got: Vec<Vec<MpcSolution>> = vec![Vec::new(); n];
+        let mut pending = vec![false; n];
+        let mut ready = Vec::new();
+        loop {
+            for l in 0..n {
+                while !pending[l] && got[l].len() < STEPS {
+                    let (x, w) = &cases[l][got[l].len()];
+                    match lanes.submit(l, x, w) {
+                        Some(sol) => got[l].push(sol),
+                        None => pending[l] = true,
+                    }
+                }
+            }
+            if !pending.contains(&true) {
+                break;
+            }
+            lanes.advance(&mut ready);
+            for (l, sol) in ready.drain(..) {
+                assert!(pending[l], "lane {l} answered twice");
+                pending[l] = false;
+                got[l].push(sol);
+            }
+        }
+        let (mut retried, mut fell_back) = (0, 0);
+        for (g, w) in got.iter().flatten().zip(want.iter().flatten()) {
+            assert_eq!(g.u.map(f64::to_bits), w.u.map(f64::to_bits));
+            assert_eq!(
+                (g.status, g.iterations, g.max_violation.to_bits()),
+                (w.status, w.iterations, w.max_violation.to_bits())
+            );
+            // the warm solve's 3 iterations and the cold one's; the fallback's SQP iterations
+            retried += usize::from(w.iterations > 3);
+            fell_back += usize::from(w.iterations > 6);
+        }
+        assert!(retried >= n * STEPS / 4, "{retried} retried");
+        assert_eq!(fell_back >= n, fallback, "{fell_back} fell back");
+    }
+}
