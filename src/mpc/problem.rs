@@ -384,7 +384,41 @@ impl Problem {
     }
 
     /// [`Problem::max_violation`] of `u` with its trajectory `tr`.
+    ///
+    /// In five running maxima instead of [`Problem::max_violation_in_order`]'s one chain of
+    /// `max` (~4 % of a closed loop), with its bits: NaN is skipped by both, the largest
+    /// positive violation is the same in any order, none positive gives +0, and the rare case
+    /// of a zero largest violation takes the chain, which decides that zero's sign.
     pub(crate) fn max_violation_of(&self, u: &[f64; NU], tr: &Trajectory) -> f64 {
+        let up = |m: f64, v: f64| if v > m { v } else { m };
+        let mut m = [f64::NEG_INFINITY; 5];
+        for c in u.chunks_exact(4) {
+            for k in 0..4 {
+                m[k] = up(up(m[k], self.a_min - c[k]), c[k] - self.a_max);
+            }
+        }
+        for k in 0..H {
+            m[0] = up(m[0], -tr.v1[k]);
+            m[1] = up(m[1], tr.v1[k] - self.v_max);
+            m[2] = up(m[2], self.v2_floor - tr.v2[k]);
+            if self.v2_two_sided {
+                m[3] = up(m[3], tr.v2[k] - self.v_max);
+            }
+            let dist = (tr.d1[k] * tr.d1[k] + tr.d2[k] * tr.d2[k]).sqrt();
+            m[4] = up(m[4], self.safety_radius - dist);
+        }
+        let top = up(up(up(m[0], m[1]), up(m[2], m[3])), m[4]);
+        if top > 0.0 {
+            top
+        } else if top < 0.0 {
+            0.0
+        } else {
+            self.max_violation_in_order(u, tr)
+        }
+    }
+
+    /// [`Problem::max_violation_of`] as one chain of `max` in the order of the rows.
+    fn max_violation_in_order(&self, u: &[f64; NU], tr: &Trajectory) -> f64 {
         let mut v: f64 = 0.0;
         for &a in u.iter() {
             v = v.max(self.a_min - a).max(a - self.a_max);
@@ -734,6 +768,57 @@ pub(crate) mod tests {
             let err = (wm - dense).amax();
             assert!(err < 1e-10 * (1.0 + dense.amax()), "W mismatch {err}");
         }
+    }
+
+    /// The five running maxima give the bits of the one chain in the rows' order: plans in
+    /// and out of the box and at its bounds, vehicles standing or at the speed limit (zero
+    /// and minus-zero violations), both HDV speed rows, NaN in the trajectory.
+    #[test]
+    fn max_violation_in_five_maxima_has_the_bits_of_the_chain() {
+        let sc = Scenario::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut positive, mut zero) = (0, 0);
+        for n in 0..20_000 {
+            let speed = |rng: &mut ChaCha8Rng| match rng.random_range(0..4) {
+                0 => 0.0,
+                1 => sc.v_max,
+                _ => rng.random_range(-1.0..sc.v_max + 1.0),
+            };
+            let x = MpcState {
+                d1: rng.random_range(-50.0..10.0),
+                v1: speed(&mut rng),
+                d2: rng.random_range(-65.0..10.0),
+                v2: speed(&mut rng),
+            };
+            let w = MpcWeights {
+                a_u: 1.0,
+                a_v: 1.0,
+                h_u: 1.0,
+                h_v: 1.0,
+                s: 1000.0,
+            };
+            let mut p = Problem::new(&sc, x, w);
+            p.v2_two_sided = rng.random_bool(0.5);
+            let u: [f64; NU] = std::array::from_fn(|_| match rng.random_range(0..6) {
+                0 => p.a_min,
+                1 => p.a_max,
+                2 => 0.0,
+                3 => -0.0,
+                _ => rng.random_range(p.a_min - 0.5..p.a_max + 0.5),
+            });
+            let mut tr = p.trajectory(&u);
+            if n % 97 == 0 {
+                tr.d1[rng.random_range(0..H)] = f64::NAN;
+            }
+            let (got, want) = (
+                p.max_violation_of(&u, &tr),
+                p.max_violation_in_order(&u, &tr),
+            );
+            assert_eq!(got.to_bits(), want.to_bits(), "{x:?} {u:?}: {got} {want}");
+            positive += usize::from(want > 0.0);
+            zero += usize::from(want == 0.0);
+        }
+        assert!(positive > 5000 && zero > 1000, "{positive} {zero}");
     }
 
     #[test]
