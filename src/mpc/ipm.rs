@@ -546,13 +546,14 @@ fn sum4<L: Lane>(v: &[L]) -> L {
     reduce4(v, L::splat(0.0), |a, b| a + b)
 }
 
-/// The largest of `v` and +0 by [`Lane::fmax`]'s rule from +0, which never takes a NaN, nor
+/// The largest of `t` and +0 by [`Lane::fmax`]'s rule from +0, which never takes a NaN, nor
 /// a -0 over a +0: so any order gives the same bits, and it is taken as a tree of elementwise
-/// maxima. (As a loop of four partial maxima, LLVM compiled the check's copy lane by lane.)
+/// maxima, in `t`, whose entries must already be `+0.fmax(v_i)` (scratch: a copy of the 60
+/// rows cost 2 % of a closed loop in `memcpy`). (As a loop of four partial maxima, LLVM
+/// compiled the check's copy lane by lane.)
 #[inline(always)]
-fn max_of<L: Lane, const N: usize>(v: &[L; N]) -> L {
+fn max_in_place<L: Lane, const N: usize>(t: &mut [L; N]) -> L {
     let zero = L::splat(0.0);
-    let mut t: [L; N] = std::array::from_fn(|i| zero.fmax(v[i]));
     let mut n = N;
     while n > 1 {
         let (h, m) = (n / 2, n - n / 2);
@@ -776,7 +777,7 @@ impl<L: Lane> Solver<L> {
             ..
         } = ws;
         let rho = set.elastic_penalty;
-        let it_at = *iter;
+        let (it_at, z) = (*iter, L::splat(0.0));
         // ---- residuals and convergence ----
         p.jt_mul_into(&ev.traj, &it.y, jty);
         for i in 0..NU {
@@ -791,7 +792,7 @@ impl<L: Lane> Solver<L> {
             rw[i] = L::splat(rho) - it.y[i] - it.w[i];
             let (c1, c2) = (it.s[i] * it.y[i], it.e[i] * it.w[i]);
             row_sum[i] = c1 + c2;
-            row_err[i] = rp[i].abs().fmax(rw[i].abs()).fmax(c1.fmax(c2));
+            row_err[i] = z.fmax(rp[i].abs().fmax(rw[i].abs()).fmax(c1.fmax(c2)));
         }
         let (dl, du) = (&mut nw.dl, &mut nw.du);
         for i in 0..NU {
@@ -799,9 +800,9 @@ impl<L: Lane> Solver<L> {
             du[i] = L::splat(hi) - it.x[i];
             let (c1, c2) = (dl[i] * it.zl[i], du[i] * it.zu[i]);
             row_sum[NC + i] = c1 + c2;
-            row_err[NC + i] = c1.fmax(c2);
+            row_err[NC + i] = z.fmax(c1.fmax(c2));
         }
-        let err = amax(rd).fmax(max_of(row_err));
+        let err = amax(rd).fmax(max_in_place(row_err));
         let comp_sum = sum4(&row_sum[..]);
         res.fail(!(err.is_finite() & comp_sum.is_finite()), it_at);
         res.finish(
@@ -1693,7 +1694,8 @@ mod tests {
                     }
                 });
                 let four = reduce4(&v, 0.0, <f64 as Lane>::fmax);
-                assert_eq!(max_of(&v).to_bits(), four.to_bits(), "{v:?}");
+                let mut t = v.map(|x| 0f64.fmax(x));
+                assert_eq!(max_in_place(&mut t).to_bits(), four.to_bits(), "{v:?}");
             }
         }
         let mut rng = ChaCha8Rng::seed_from_u64(13);
