@@ -770,6 +770,14 @@ pub(crate) mod tests {
         }
     }
 
+    const UNIT_WEIGHTS: MpcWeights = MpcWeights {
+        a_u: 1.0,
+        a_v: 1.0,
+        h_u: 1.0,
+        h_v: 1.0,
+        s: 1000.0,
+    };
+
     /// The five running maxima give the bits of the one chain in the rows' order: plans in
     /// and out of the box and at its bounds, vehicles standing or at the speed limit (zero
     /// and minus-zero violations), both HDV speed rows, NaN in the trajectory.
@@ -790,14 +798,7 @@ pub(crate) mod tests {
                 d2: rng.random_range(-65.0..10.0),
                 v2: speed(&mut rng),
             };
-            let w = MpcWeights {
-                a_u: 1.0,
-                a_v: 1.0,
-                h_u: 1.0,
-                h_v: 1.0,
-                s: 1000.0,
-            };
-            let mut p = Problem::new(&sc, x, w);
+            let mut p = Problem::new(&sc, x, UNIT_WEIGHTS);
             p.v2_two_sided = rng.random_bool(0.5);
             let u: [f64; NU] = std::array::from_fn(|_| match rng.random_range(0..6) {
                 0 => p.a_min,
@@ -824,13 +825,7 @@ pub(crate) mod tests {
     #[test]
     fn max_violation_is_zero_exactly_when_feasible() {
         let sc = Scenario::default();
-        let w = MpcWeights {
-            a_u: 1.0,
-            a_v: 1.0,
-            h_u: 1.0,
-            h_v: 1.0,
-            s: 1000.0,
-        };
+        let w = UNIT_WEIGHTS;
         // far apart, cruising: feasible
         let p = Problem::new(
             &sc,
