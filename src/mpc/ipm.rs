@@ -548,9 +548,8 @@ fn sum4<L: Lane>(v: &[L]) -> L {
 
 /// The largest of `t` and +0 by [`Lane::fmax`]'s rule from +0, which never takes a NaN, nor
 /// a -0 over a +0: so any order gives the same bits, and it is taken as a tree of elementwise
-/// maxima, in `t`, whose entries must already be `+0.fmax(v_i)` (scratch: a copy of the 60
-/// rows cost 2 % of a closed loop in `memcpy`). (As a loop of four partial maxima, LLVM
-/// compiled the check's copy lane by lane.)
+/// maxima, in `t`, whose entries must already be `+0.fmax(v_i)`: the caller's scratch, since
+/// a copy of the check's 60 rows was a `memcpy` per check.
 #[inline(always)]
 fn max_in_place<L: Lane, const N: usize>(t: &mut [L; N]) -> L {
     let zero = L::splat(0.0);
